@@ -1,0 +1,10 @@
+"""Intervention-Aware Shared Autonomy: copilots that assist a pilot on Lunar Lander."""
+
+from gymnasium.envs.registration import register, registry
+
+__version__ = "0.1.0"
+
+if "iasa/LunarLander-v0" not in registry:
+    register(id="iasa/LunarLander-v0", entry_point="iasa.lander:make_lander")
+if "iasa/CopilotLunarLander-v0" not in registry:
+    register(id="iasa/CopilotLunarLander-v0", entry_point="iasa.copilot_env:CopilotLunarLander")

@@ -1,0 +1,318 @@
+"""The copilot's environment: the lander, a simulated pilot and an intervention rule.
+
+The copilot observes the state (pad x zeroed when the pad is random), the
+one-hot pilot action, and for the budget method the remaining budget fraction.
+Its action is what it proposes; the step executes what the rule decides.
+
+:class:`CopilotBatch` holds ``num_envs`` landers stepped side by side with one
+batched pilot and one :class:`~iasa.interventions.InterventionRule`;
+:class:`CopilotLunarLander` (registered as ``iasa/CopilotLunarLander-v0``) is
+that batch with one environment, and :class:`CopilotVectorEnv` the Gymnasium
+vector env (same-step autoreset) used for training many copilots at once.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
+
+from iasa.actions import NUM_ACTIONS, one_hot
+from iasa.errors import ConfigError
+from iasa.interventions import InterventionConfig, InterventionRule, penalised_reward
+from iasa.lander import MAX_EPISODE_STEPS, make_lander, observation_size
+from iasa.pilots import Pilot, make_pilot, pilot_rng
+
+_INTERVENTION_KEYS = (
+    "alpha",
+    "budget",
+    "penalty",
+    "target_rate",
+    "dual_lr",
+    "initial_penalty",
+    "exhausted_penalty",
+)
+
+
+def copilot_observation_size(pad: str, method: str) -> int:
+    """Length of the copilot's observation."""
+    return observation_size(pad) + NUM_ACTIONS + (1 if method == "budget" else 0)
+
+
+def copilot_observation_space(pad: str, method: str, base: spaces.Box) -> spaces.Box:
+    """Bounds: the state's, then [0, 1] for the one-hot action and the budget fraction."""
+    extra = copilot_observation_size(pad, method) - base.shape[0]
+    low = np.concatenate([base.low, np.zeros(extra, dtype=np.float32)])
+    high = np.concatenate([base.high, np.ones(extra, dtype=np.float32)])
+    return spaces.Box(low, high, dtype=np.float32)
+
+
+class CopilotBatch:
+    """``num_envs`` assisted landers stepped together (no autoreset).
+
+    ``adapt_penalty``: whether :meth:`step` itself takes the adaptive method's
+    dual step (standalone use); a trainer that steps lambda after its update
+    turns it off and calls ``rule.adapt``; evaluation and play freeze lambda.
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        pilot: str | Pilot,
+        intervention: InterventionConfig,
+        pad: str = "center",
+        pilot_params: dict[str, Any] | None = None,
+        adapt_penalty: bool = True,
+        max_episode_steps: int = MAX_EPISODE_STEPS,
+        render_mode: str | None = None,
+        landers: list[gym.Env] | None = None,
+    ) -> None:
+        if isinstance(pilot, Pilot):
+            if pilot_params:
+                raise ConfigError("pilot_params: only allowed when pilot is given by name")
+            if pilot.num_envs != num_envs:
+                raise ConfigError(
+                    f"pilot: built for {pilot.num_envs} environments, the batch has {num_envs}"
+                )
+            self.pilot = pilot
+        else:
+            self.pilot = make_pilot(pilot, num_envs, pad=pad, **(pilot_params or {}))
+        self.num_envs = num_envs
+        self.pad = pad
+        self.intervention = intervention
+        self.adapt_penalty = adapt_penalty
+        self.landers = landers or [
+            make_lander(pad, max_episode_steps, render_mode) for _ in range(num_envs)
+        ]
+        self.rule = InterventionRule(intervention, num_envs)
+        self.state_size = observation_size(pad)
+        self.observation_space = copilot_observation_space(
+            pad, intervention.method, self.landers[0].observation_space
+        )
+        self.action_space = spaces.Discrete(NUM_ACTIONS)
+        self.states = np.zeros((num_envs, self.state_size), dtype=np.float32)
+        self.pilot_actions = np.ones(num_envs, dtype=np.int64)
+        self.episode_steps = np.zeros(num_envs, dtype=np.int64)
+        self.episode_interventions = np.zeros(num_envs, dtype=np.int64)
+
+    # -- observations --------------------------------------------------------
+    def observations(self) -> np.ndarray:
+        """The copilot's observations for the current states and pilot actions."""
+        parts = [self.states, one_hot(self.pilot_actions)]
+        if self.rule.uses_budget:
+            parts.append(self.rule.budget_fraction()[:, None])
+        obs = np.concatenate(parts, axis=1)
+        if self.pad == "random":
+            obs[:, self.state_size - 1] = 0.0  # the copilot must infer the goal
+        return obs
+
+    def observe_pilot(self, indices: np.ndarray | None = None) -> None:
+        """Let the pilot act on the current states (only environments ``indices``, if given)."""
+        if indices is None:
+            self.pilot_actions = self.pilot.act(self.states)
+        elif len(indices):
+            self.pilot_actions[indices] = self.pilot.act(self.states[indices], indices)
+
+    # -- reset -----------------------------------------------------------------
+    def reset_one(self, index: int, seed: int | None = None) -> None:
+        """Reset environment ``index``; a seed fixes its terrain, start, pilot noise and lambda."""
+        state, _ = self.landers[index].reset(seed=seed)
+        self.states[index] = state
+        self.pilot.reset(index, None if seed is None else pilot_rng(seed))
+        self.rule.reset(index, restart_penalty=seed is not None)
+        self.episode_steps[index] = 0
+        self.episode_interventions[index] = 0
+
+    def reset(self, seeds: list[int | None]) -> np.ndarray:
+        """Reset every environment (one seed each) and return the copilot's observations."""
+        for index, seed in enumerate(seeds):
+            self.reset_one(index, seed)
+        self.observe_pilot()
+        return self.observations()
+
+    # -- step --------------------------------------------------------------
+    def step(
+        self, copilot_actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Step every environment; returns reward, terminated, truncated and infos.
+
+        The pilot then acts on the new states, so :meth:`observations` gives the
+        copilot's next observations (for finished episodes: their last one).
+        ``infos`` holds one array per key.
+        """
+        copilot_actions = np.asarray(copilot_actions, dtype=np.int64)
+        pilot_actions = self.pilot_actions
+        positions = self.states[:, :2].copy()
+        penalty_in_force = self.rule.penalty.copy()
+        decision = self.rule.apply(copilot_actions, pilot_actions)
+        raw = np.empty(self.num_envs)
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        outcomes = np.full(self.num_envs, "", dtype=object)
+        for i, lander in enumerate(self.landers):
+            state, raw[i], terminated[i], truncated[i], info = lander.step(decision.executed[i])
+            self.states[i] = state
+            outcomes[i] = info.get("outcome", "")
+        self.observe_pilot()
+        reward = penalised_reward(raw, decision.charged, penalty_in_force)
+        if self.adapt_penalty:
+            self.rule.adapt(decision.intervened)
+        self.episode_steps += 1
+        self.episode_interventions += decision.intervened
+        infos: dict[str, Any] = {
+            "pilot_action": pilot_actions,
+            "copilot_action": copilot_actions,
+            "executed_action": decision.executed,
+            "intervened": decision.intervened,
+            "charged": decision.charged,
+            "raw_reward": raw,
+            "penalty": penalty_in_force,
+            "x": positions[:, 0],
+            "y": positions[:, 1],
+            "outcome": outcomes,
+            "next_pilot_action": self.pilot_actions,
+            "interventions": self.episode_interventions.copy(),
+            "intervention_rate": self.episode_interventions / self.episode_steps,
+        }
+        if self.rule.uses_budget:
+            infos["budget_left"] = self.rule.budget_left.copy()
+        return reward, terminated, truncated, infos
+
+
+
+def _intervention_from_kwargs(method: str, kwargs: dict[str, Any]) -> InterventionConfig:
+    unknown = set(kwargs) - set(_INTERVENTION_KEYS)
+    if unknown:
+        raise ConfigError(
+            f"unknown argument(s) {', '.join(sorted(unknown))}; "
+            f"allowed: pilot, method, pad, pilot_params, {', '.join(_INTERVENTION_KEYS)}"
+        )
+    return InterventionConfig(method=method, **kwargs)
+
+
+class CopilotLunarLander(gym.Env):
+    """The copilot's view of one assisted lander (``iasa/CopilotLunarLander-v0``).
+
+    >>> env = CopilotLunarLander(pilot="sensor", method="penalty", penalty=0.1)
+    >>> obs, info = env.reset(seed=0)
+    >>> obs, reward, terminated, truncated, info = env.step(info["pilot_action"])
+    >>> bool(info["intervened"])
+    False
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        pilot: str | Pilot = "heuristic",
+        method: str = "penalty",
+        pad: str = "center",
+        pilot_params: dict[str, Any] | None = None,
+        adapt_penalty: bool = True,
+        max_episode_steps: int = MAX_EPISODE_STEPS,
+        render_mode: str | None = None,
+        **intervention: Any,
+    ) -> None:
+        if not intervention and method == "penalty":
+            intervention = {"penalty": 0.0}
+        config = _intervention_from_kwargs(method, intervention)
+        self.batch = CopilotBatch(
+            1, pilot, config, pad, pilot_params, adapt_penalty, max_episode_steps, render_mode
+        )
+        self.observation_space = self.batch.observation_space
+        self.action_space = self.batch.action_space
+        self.render_mode = render_mode
+
+    @property
+    def rule(self) -> InterventionRule:
+        return self.batch.rule
+
+    @property
+    def penalty(self) -> float:
+        """The lambda in force (adaptive: moves by dual ascent; settable)."""
+        return float(self.batch.rule.penalty[0])
+
+    @penalty.setter
+    def penalty(self, value: float) -> None:
+        self.batch.rule.set_penalty(value)
+
+    def _scalar_info(self, infos: dict[str, Any]) -> dict[str, Any]:
+        return {k: (v[0].item() if isinstance(v[0], np.generic) else v[0]) for k, v in infos.items()}
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        obs = self.batch.reset([seed])
+        info = {"pilot_action": int(self.batch.pilot_actions[0])}
+        if self.batch.rule.uses_budget:
+            info["budget_left"] = int(self.batch.rule.budget_left[0])
+        return obs[0], info
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        reward, terminated, truncated, infos = self.batch.step(np.array([action]))
+        info = self._scalar_info(infos)
+        if not (terminated[0] or truncated[0]):
+            del info["outcome"], info["interventions"], info["intervention_rate"]
+        return self.batch.observations()[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
+
+    def render(self) -> Any:
+        return self.batch.landers[0].render()
+
+    def close(self) -> None:
+        for lander in self.batch.landers:
+            lander.close()
+
+
+class CopilotVectorEnv(gym.vector.VectorEnv):
+    """Many assisted landers with same-step autoreset, for batched training.
+
+    On a finished episode the returned observation is the next episode's first
+    and ``infos["final_obs"]`` holds the finished one's last (rows of finished
+    environments only are meaningful). ``reset(seed=s)`` seeds environment
+    ``i`` with ``s + i``, so it matches single envs seeded that way.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(self, num_envs: int, **kwargs: Any) -> None:
+        pilot = kwargs.pop("pilot", "heuristic")
+        method = kwargs.pop("method", "penalty")
+        pad = kwargs.pop("pad", "center")
+        pilot_params = kwargs.pop("pilot_params", None)
+        adapt_penalty = kwargs.pop("adapt_penalty", True)
+        max_episode_steps = kwargs.pop("max_episode_steps", MAX_EPISODE_STEPS)
+        config = kwargs.pop("intervention", None) or _intervention_from_kwargs(method, kwargs)
+        self.batch = CopilotBatch(
+            num_envs, pilot, config, pad, pilot_params, adapt_penalty, max_episode_steps
+        )
+        self.num_envs = num_envs
+        self.single_observation_space = self.batch.observation_space
+        self.single_action_space = self.batch.action_space
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        if isinstance(seed, int):
+            seeds: list[int | None] = [seed + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed) if seed is not None else [None] * self.num_envs
+        return self.batch.reset(seeds), {}
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        reward, terminated, truncated, infos = self.batch.step(actions)
+        done = terminated | truncated
+        if done.any():
+            infos["final_obs"] = self.batch.observations()
+            finished = np.flatnonzero(done)
+            for index in finished:
+                self.batch.reset_one(int(index))
+            self.batch.observe_pilot(finished)
+        return self.batch.observations(), reward, terminated, truncated, infos

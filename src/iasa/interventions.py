@@ -1,0 +1,274 @@
+"""The four ways to control interventions, each rule defined once over arrays.
+
+Every function here works on arrays with one entry per environment, so the
+same code serves one environment, many environments stepped together, the
+learner and the play mode.
+
+- ``tolerance`` (Reddy et al. 2018): the copilot picks its action with
+  :func:`tolerance_action`; whatever it picks is executed, at no cost.
+- ``budget``: at most ``budget`` interventions per episode; once spent, the
+  pilot's action is executed and each attempt to intervene costs
+  ``exhausted_penalty``.
+- ``penalty``: each intervention costs ``penalty``.
+- ``adaptive``: like ``penalty``, with lambda moved by dual ascent toward the
+  target intervention rate: ``lambda <- max(0, lambda - dual_lr * (c - I))``.
+
+A step's reward is ``raw_reward - penalty * charged`` (:func:`penalised_reward`);
+``charged`` is the intervention flag for penalty/adaptive and the
+exhausted-budget attempt for budget.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from iasa.actions import compose, lateral_engine, main_engine
+from iasa.errors import ConfigError, check_choice, check_range
+
+METHODS = ("tolerance", "budget", "penalty", "adaptive")
+
+#: The parameter that sets how much each method intervenes.
+MAIN_PARAMETER = {
+    "tolerance": "alpha",
+    "budget": "budget",
+    "penalty": "penalty",
+    "adaptive": "target_rate",
+}
+#: Secondary parameters and their defaults.
+EXTRA_PARAMETERS: dict[str, dict[str, float]] = {
+    "tolerance": {},
+    "budget": {"exhausted_penalty": 1.0},
+    "penalty": {},
+    "adaptive": {"dual_lr": 0.01, "initial_penalty": 1.0},
+}
+_ALL_PARAMETERS = (
+    "alpha",
+    "budget",
+    "penalty",
+    "target_rate",
+    "dual_lr",
+    "initial_penalty",
+    "exhausted_penalty",
+)
+
+
+@dataclass(frozen=True)
+class InterventionConfig:
+    """A method and its parameters, validated at construction.
+
+    Parameters that do not belong to ``method`` must be left ``None``;
+    secondary parameters left ``None`` take the defaults in :data:`EXTRA_PARAMETERS`.
+    """
+
+    method: str
+    alpha: float | None = None
+    budget: int | None = None
+    penalty: float | None = None
+    target_rate: float | None = None
+    dual_lr: float | None = None
+    initial_penalty: float | None = None
+    exhausted_penalty: float | None = None
+
+    def __post_init__(self) -> None:
+        check_choice("method", self.method, METHODS)
+        main = MAIN_PARAMETER[self.method]
+        allowed = (main, *EXTRA_PARAMETERS[self.method])
+        for name in _ALL_PARAMETERS:
+            value = getattr(self, name)
+            if value is not None and name not in allowed:
+                raise ConfigError(
+                    f"{name}: {value!r} does not belong to method {self.method!r}; "
+                    f"its parameters are {', '.join(allowed)}"
+                )
+        if getattr(self, main) is None:
+            raise ConfigError(f"{main}: missing; method {self.method!r} needs it")
+        for name, default in EXTRA_PARAMETERS[self.method].items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, default)
+        for name in allowed:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ConfigError(f"{name}: {value!r} is not allowed; it must be a number")
+            if not math.isfinite(value):
+                raise ConfigError(f"{name}: {value!r} is not allowed; it must be finite")
+        if self.method in ("tolerance",):
+            check_range("alpha", self.alpha, 0.0, 1.0)
+        if self.method == "budget":
+            if int(self.budget) != self.budget or self.budget < 0:
+                raise ConfigError(
+                    f"budget: {self.budget!r} is not allowed; it must be a whole number >= 0"
+                )
+            object.__setattr__(self, "budget", int(self.budget))
+            check_range("exhausted_penalty", self.exhausted_penalty, 0.0)
+        if self.method == "penalty":
+            check_range("penalty", self.penalty, 0.0)
+        if self.method == "adaptive":
+            check_range("target_rate", self.target_rate, 0.0, 1.0)
+            check_range("dual_lr", self.dual_lr, 0.0)
+            check_range("initial_penalty", self.initial_penalty, 0.0)
+
+    @property
+    def parameter_name(self) -> str:
+        """Name of the method's main parameter (alpha, budget, penalty, target_rate)."""
+        return MAIN_PARAMETER[self.method]
+
+    @property
+    def parameter(self) -> float:
+        """Value of the method's main parameter."""
+        return float(getattr(self, self.parameter_name))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The set fields only (round-trips through :meth:`from_dict`)."""
+        return {k: v for k, v in asdict(self).items() if v is not None}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> InterventionConfig:
+        unknown = set(data) - {"method", *_ALL_PARAMETERS}
+        if unknown:
+            raise ConfigError(f"unknown intervention parameter(s): {', '.join(sorted(unknown))}")
+        return cls(**data)
+
+
+# -- pure rules over arrays ----------------------------------------------------
+def tolerance_action(q_values: np.ndarray, pilot_actions: np.ndarray, alpha: float | np.ndarray) -> np.ndarray:
+    """Reddy et al.'s cascade: the first acceptable of four candidate actions.
+
+    ``q_values`` is ``[N, 6]``. With ``Q' = Q - min Q``, an action is acceptable
+    if ``Q'(a) >= (1 - alpha) * max Q'``. Candidates in order: the pilot's
+    action; the pilot's main engine with the lateral part of the copilot's best
+    action; the best action's main engine with the pilot's lateral part; the
+    best action (always acceptable).
+    """
+    q = np.asarray(q_values, dtype=np.float64)
+    pilot = np.asarray(pilot_actions, dtype=np.int64)
+    alpha = np.broadcast_to(np.asarray(alpha, dtype=np.float64), pilot.shape)
+    shifted = q - q.min(axis=1, keepdims=True)
+    threshold = (1.0 - alpha) * shifted.max(axis=1)
+    best = shifted.argmax(axis=1)
+    candidates = (
+        pilot,
+        compose(main_engine(pilot), lateral_engine(best)),
+        compose(main_engine(best), lateral_engine(pilot)),
+    )
+    chosen = best.copy()
+    undecided = np.ones(len(pilot), dtype=bool)
+    rows = np.arange(len(pilot))
+    for candidate in candidates:
+        ok = undecided & (shifted[rows, candidate] >= threshold)
+        chosen[ok] = candidate[ok]
+        undecided &= ~ok
+    return chosen
+
+
+class Decision(NamedTuple):
+    """What the intervention rule made of one step, one entry per environment."""
+
+    executed: np.ndarray  # action sent to the lander
+    intervened: np.ndarray  # executed != pilot's action
+    charged: np.ndarray  # whether this step pays the penalty
+
+
+def decide(
+    copilot_actions: np.ndarray,
+    pilot_actions: np.ndarray,
+    budget_left: np.ndarray | None = None,
+    method: str = "penalty",
+) -> Decision:
+    """What is executed and what is charged (budget: while budget is left, see below).
+
+    Under ``budget`` the copilot's action is executed while ``budget_left > 0``;
+    afterwards the pilot's is, and a differing copilot action is charged. The
+    intervention that spends the last unit is not charged. Other methods
+    always execute the copilot's action; penalty/adaptive charge every intervention.
+    """
+    copilot = np.asarray(copilot_actions, dtype=np.int64)
+    pilot = np.asarray(pilot_actions, dtype=np.int64)
+    differs = copilot != pilot
+    if method == "budget":
+        exhausted = np.asarray(budget_left) <= 0
+        executed = np.where(exhausted, pilot, copilot)
+        return Decision(executed, differs & ~exhausted, differs & exhausted)
+    charged = differs if method in ("penalty", "adaptive") else np.zeros_like(differs)
+    return Decision(copilot, differs, charged)
+
+
+def penalised_reward(raw_reward: np.ndarray, charged: np.ndarray, penalty: np.ndarray) -> np.ndarray:
+    """``raw_reward - penalty * charged``."""
+    return np.asarray(raw_reward) - np.asarray(penalty) * np.asarray(charged, dtype=np.float64)
+
+
+def dual_step(
+    penalty: np.ndarray, target_rate: float | np.ndarray, dual_lr: float | np.ndarray, intervened: np.ndarray
+) -> np.ndarray:
+    """One dual-ascent step: ``max(0, lambda - dual_lr * (target_rate - I))``."""
+    step = np.asarray(dual_lr) * (np.asarray(target_rate) - np.asarray(intervened, dtype=np.float64))
+    return np.maximum(0.0, np.asarray(penalty, dtype=np.float64) - step)
+
+
+class InterventionRule:
+    """The per-environment state of a method: budgets left and the lambda in force.
+
+    ``penalty`` (lambda, one per environment) belongs to the copilot: it
+    persists across episodes and can be read and set with :meth:`set_penalty`
+    (to save it with a model and load it back). A *seeded* reset restarts it
+    from the value last set (or the method's initial value), so that a seed
+    fixes a whole trajectory.
+    """
+
+    def __init__(self, config: InterventionConfig, num_envs: int = 1) -> None:
+        self.config = config
+        self.num_envs = num_envs
+        self.budget_left = np.full(num_envs, config.budget or 0, dtype=np.int64)
+        self.penalty = np.full(num_envs, self.initial_penalty(config), dtype=np.float64)
+        self._restart_penalty = self.penalty.copy()
+
+    @staticmethod
+    def initial_penalty(config: InterventionConfig) -> float:
+        """The lambda a fresh copilot starts with."""
+        return {
+            "tolerance": 0.0,
+            "budget": config.exhausted_penalty,
+            "penalty": config.penalty,
+            "adaptive": config.initial_penalty,
+        }[config.method]
+
+    @property
+    def uses_budget(self) -> bool:
+        return self.config.method == "budget"
+
+    def set_penalty(self, values: float | np.ndarray) -> None:
+        """Set lambda (all environments, or one value each) and restart seeded resets from it."""
+        self.penalty = np.broadcast_to(np.asarray(values, dtype=np.float64), (self.num_envs,)).copy()
+        self._restart_penalty = self.penalty.copy()
+
+    def reset(self, index: int, restart_penalty: bool = False) -> None:
+        """A new episode in environment ``index``: the budget is refilled; lambda persists
+        unless ``restart_penalty`` (a seeded reset) puts it back to its last set value."""
+        if self.uses_budget:
+            self.budget_left[index] = self.config.budget
+        if restart_penalty:
+            self.penalty[index] = self._restart_penalty[index]
+
+    def budget_fraction(self) -> np.ndarray:
+        """Remaining budget as a fraction of the budget (0 when the budget is 0)."""
+        if not self.config.budget:
+            return np.zeros(self.num_envs, dtype=np.float32)
+        return (self.budget_left / self.config.budget).astype(np.float32)
+
+    def apply(self, copilot_actions: np.ndarray, pilot_actions: np.ndarray) -> Decision:
+        """Decide one step for every environment and spend budget."""
+        decision = decide(copilot_actions, pilot_actions, self.budget_left, self.config.method)
+        if self.uses_budget:
+            self.budget_left -= decision.intervened
+        return decision
+
+    def adapt(self, intervened: np.ndarray) -> None:
+        """One dual step on lambda (adaptive method only; others are unchanged)."""
+        if self.config.method == "adaptive":
+            self.penalty = dual_step(
+                self.penalty, self.config.target_rate, self.config.dual_lr, intervened
+            )

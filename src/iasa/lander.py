@@ -1,0 +1,191 @@
+"""Lunar Lander with six discrete actions, an optional random landing pad and outcomes.
+
+:class:`PadLunarLander` subclasses Gymnasium's continuous ``LunarLander`` (it
+does not copy it): with ``pad="center"`` it is the stock environment; with
+``pad="random"`` the terrain is rebuilt after the stock reset with the pad on a
+chunk drawn from the env's own seeded generator (chunks 1..9 of 11, as Reddy et
+al. 2018), the pad's x is appended to the observation, and the distance shaping
+and the landing bonus are measured from the pad. Every episode's last ``info``
+carries ``outcome``: ``"success"`` (at rest between the flags), ``"crash"``
+(body contact, leaving the screen, or coming to rest off the pad) or
+``"timeout"`` (``max_episode_steps`` reached).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.envs.box2d.lunar_lander import SCALE, VIEWPORT_H, VIEWPORT_W, LunarLander
+
+from iasa.actions import CONTINUOUS_COMMANDS, NUM_ACTIONS
+from iasa.errors import ConfigError, check_choice
+
+PAD_MODES = ("center", "random")
+OUTCOMES = ("success", "crash", "timeout")
+MAX_EPISODE_STEPS = 1000
+CHUNKS = 11
+FIRST_PAD_CHUNK, LAST_PAD_CHUNK = 1, CHUNKS - 2
+
+_W = VIEWPORT_W / SCALE
+_H = VIEWPORT_H / SCALE
+
+
+def observation_size(pad: str) -> int:
+    """Length of the full (pilot's) observation for a pad mode."""
+    return 9 if pad == "random" else 8
+
+
+def pad_x_of(observations: np.ndarray) -> np.ndarray:
+    """Normalised pad x of full observations (0 when the pad is at the centre)."""
+    observations = np.atleast_2d(observations)
+    if observations.shape[1] > 8:
+        return observations[:, 8]
+    return np.zeros(len(observations), dtype=observations.dtype)
+
+
+class PadLunarLander(LunarLander):
+    """Continuous Lunar Lander with ``pad`` = "center" | "random", outcomes and a time limit."""
+
+    def __init__(
+        self,
+        pad: str = "center",
+        max_episode_steps: int = MAX_EPISODE_STEPS,
+        render_mode: str | None = None,
+    ) -> None:
+        check_choice("pad", pad, PAD_MODES)
+        if max_episode_steps < 1:
+            raise ConfigError(
+                f"max_episode_steps: {max_episode_steps!r} is not allowed; it must be >= 1"
+            )
+        super().__init__(render_mode=render_mode, continuous=True)
+        self.pad = pad
+        self.max_episode_steps = max_episode_steps
+        self.pad_chunk = CHUNKS // 2
+        self.pad_x = 0.0
+        self._steps = 0
+        self._prev_pad_shaping: float | None = None
+        self._in_stock_reset = False
+        if pad == "random":
+            low = np.append(self.observation_space.low, -1.0).astype(np.float32)
+            high = np.append(self.observation_space.high, 1.0).astype(np.float32)
+            self.observation_space = spaces.Box(low, high)
+
+    # -- reset -------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        gym.Env.reset(self, seed=seed)
+        if self.pad == "random":
+            self.pad_chunk = int(self.np_random.integers(FIRST_PAD_CHUNK, LAST_PAD_CHUNK + 1))
+        # The stock reset builds the centre-pad world (seeding was done above)
+        # and ends with one stock step, which must not count as ours.
+        self._in_stock_reset = True
+        try:
+            state, info = super().reset(seed=None, options=options)
+        finally:
+            self._in_stock_reset = False
+        self._steps = 0
+        if self.pad == "random":
+            self._rebuild_terrain(self.pad_chunk)
+            self._prev_pad_shaping = self._pad_shaping(state)
+            state = np.append(state, np.float32(self.pad_x))
+        return state, info
+
+    def _rebuild_terrain(self, chunk: int) -> None:
+        """Replace the stock terrain by one whose flat pad is centred on ``chunk``."""
+        chunk_x = [_W / (CHUNKS - 1) * i for i in range(CHUNKS)]
+        height = self.np_random.uniform(0, _H / 2, size=(CHUNKS + 1,))
+        for i in range(chunk - 2, chunk + 3):
+            if 0 <= i < len(height):
+                height[i] = self.helipad_y
+        smooth_y = [
+            (height[i - 1] + height[i] + height[i + 1]) / 3 if 0 < i < CHUNKS else height[i]
+            for i in range(CHUNKS)
+        ]
+        for i in range(chunk - 1, chunk + 2):  # the pad itself is exactly flat
+            if 0 <= i < CHUNKS:
+                smooth_y[i] = self.helipad_y
+        self.helipad_x1 = chunk_x[max(chunk - 1, 0)]
+        self.helipad_x2 = chunk_x[min(chunk + 1, CHUNKS - 1)]
+        self.pad_x = float((chunk_x[chunk] - _W / 2) / (_W / 2))
+
+        self.world.DestroyBody(self.moon)
+        from Box2D.b2 import edgeShape  # Box2D is imported by Gymnasium's module already
+
+        self.moon = self.world.CreateStaticBody(shapes=edgeShape(vertices=[(0, 0), (_W, 0)]))
+        self.sky_polys = []
+        for i in range(CHUNKS - 1):
+            p1 = (chunk_x[i], smooth_y[i])
+            p2 = (chunk_x[i + 1], smooth_y[i + 1])
+            self.moon.CreateEdgeFixture(vertices=[p1, p2], density=0, friction=0.1)
+            self.sky_polys.append([p1, p2, (p2[0], _H), (p1[0], _H)])
+        self.moon.color1 = (0.0, 0.0, 0.0)
+        self.moon.color2 = (0.0, 0.0, 0.0)
+
+    # -- step --------------------------------------------------------------
+    def _pad_shaping(self, s: np.ndarray) -> float:
+        """Gymnasium's potential, with the distance measured from the pad."""
+        return float(
+            -100 * np.hypot(s[0] - self.pad_x, s[1])
+            - 100 * np.hypot(s[2], s[3])
+            - 100 * abs(s[4])
+            + 10 * s[6]
+            + 10 * s[7]
+        )
+
+    def on_pad(self) -> bool:
+        """Whether the lander's centre is between the flags."""
+        return bool(self.helipad_x1 <= self.lander.position.x <= self.helipad_x2)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._in_stock_reset:
+            return super().step(action)
+        prev_stock_shaping = self.prev_shaping
+        state, reward, terminated, _, info = super().step(action)
+        self._steps += 1
+        at_rest = not self.lander.awake
+        crashed = self.game_over or abs(state[0]) >= 1.0
+        if self.pad == "random":
+            shaping = self._pad_shaping(state)
+            if terminated:
+                reward = 100.0 if (at_rest and not crashed and self.on_pad()) else -100.0
+            else:
+                fuel = reward - (self.prev_shaping - prev_stock_shaping)
+                reward = shaping - self._prev_pad_shaping + fuel
+            self._prev_pad_shaping = shaping
+            state = np.append(state, np.float32(self.pad_x))
+        truncated = not terminated and self._steps >= self.max_episode_steps
+        if terminated:
+            success = at_rest and not crashed and self.on_pad()
+            info["outcome"] = "success" if success else "crash"
+        elif truncated:
+            info["outcome"] = "timeout"
+        return state, float(reward), terminated, truncated, info
+
+
+class SixActions(gym.ActionWrapper):
+    """Discrete(6) actions mapped onto the continuous command with a 0.75 throttle.
+
+    >>> env = SixActions(PadLunarLander())
+    >>> _ = env.reset(seed=0)
+    >>> _ = env.step(4)  # main engine only
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.action_space = spaces.Discrete(NUM_ACTIONS)
+
+    def action(self, action: int) -> np.ndarray:
+        return CONTINUOUS_COMMANDS[int(action)]
+
+
+def make_lander(
+    pad: str = "center",
+    max_episode_steps: int = MAX_EPISODE_STEPS,
+    render_mode: str | None = None,
+) -> SixActions:
+    """The six-action lander (the env registered as ``iasa/LunarLander-v0``)."""
+    return SixActions(PadLunarLander(pad, max_episode_steps, render_mode))

@@ -1,0 +1,265 @@
+"""Simulated pilots, each acting on a batch of full observations at once.
+
+A pilot keeps one random generator and one piece of state per environment of
+the batch (``num_envs``), so a batch of pilots behaves exactly like the same
+pilots called one by one with the same seeds. Generators are handed over by
+the environment at ``reset(seed=...)`` (see :func:`pilot_rng`); a pilot never
+draws from global randomness.
+
+Pilots built on the optimal pilot (``laggy``, ``noisy``) take any *policy*: a
+callable from a ``[N, obs]`` array of full observations to ``N`` actions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+from gymnasium.envs.box2d.lunar_lander import heuristic as gym_heuristic
+
+from iasa.actions import NOOP, NUM_ACTIONS, compose, lateral_engine, main_engine
+from iasa.errors import ConfigError, check_choice, check_range
+from iasa.lander import pad_x_of
+
+Policy = Callable[[np.ndarray], np.ndarray]
+
+PILOT_NAMES = ("optimal", "heuristic", "noop", "laggy", "noisy", "sensor")
+NOISE_MODES = ("independent", "burst")
+_PILOT_STREAM = 0x9170  # separates the pilot's stream from the environment's
+
+
+def pilot_rng(seed: int) -> np.random.Generator:
+    """The pilot's generator for an environment reset with ``seed``."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), _PILOT_STREAM]))
+
+
+def heuristic_policy(observations: np.ndarray) -> np.ndarray:
+    """Gymnasium's Lunar Lander heuristic, relative to the pad, discretised to six actions.
+
+    Main engine on when its continuous main command is positive; lateral
+    engine toward -x / +x when its command is below -0.5 / above +0.5.
+    """
+    observations = np.atleast_2d(np.asarray(observations, dtype=np.float64))
+    shifted = observations[:, :8].copy()
+    shifted[:, 0] -= pad_x_of(observations)
+    continuous_env = SimpleNamespace(unwrapped=SimpleNamespace(continuous=True))
+    actions = np.empty(len(shifted), dtype=np.int64)
+    for i, state in enumerate(shifted):
+        main_cmd, lateral_cmd = gym_heuristic(continuous_env, state)
+        lateral = 0 if lateral_cmd < -0.5 else 2 if lateral_cmd > 0.5 else 1
+        actions[i] = compose(int(main_cmd > 0), lateral)
+    return actions
+
+
+class Pilot:
+    """Base class: a batched pilot with per-environment generators and state."""
+
+    name = "pilot"
+
+    def __init__(self, num_envs: int = 1) -> None:
+        if num_envs < 1:
+            raise ConfigError(f"num_envs: {num_envs!r} is not allowed; it must be >= 1")
+        self.num_envs = num_envs
+        self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(num_envs)]
+
+    def reset(self, index: int, rng: np.random.Generator | None = None) -> None:
+        """Start a new episode in environment ``index`` (a new generator if given)."""
+        if rng is not None:
+            self.rngs[index] = rng
+        self._reset_state(index)
+
+    def _reset_state(self, index: int) -> None:
+        """Clear per-episode state; stateless pilots have none."""
+
+    def act(self, observations: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
+        """Actions (int64) for a batch of observations.
+
+        ``observations`` has one row per environment, or one row per entry of
+        ``indices`` when only those environments act (the others' generators
+        and state are left untouched).
+        """
+        raise NotImplementedError
+
+    def _indices(self, indices: np.ndarray | None) -> np.ndarray:
+        return np.arange(self.num_envs) if indices is None else np.asarray(indices)
+
+    def params(self) -> dict[str, Any]:
+        """The pilot's settings, for configs and model files."""
+        return {}
+
+
+class NoopPilot(Pilot):
+    """Never does anything (action 1)."""
+
+    name = "noop"
+
+    def act(self, observations: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
+        return np.full(len(observations), NOOP, dtype=np.int64)
+
+
+class SensorPilot(Pilot):
+    """Steers laterally toward the pad and never fires the main engine."""
+
+    name = "sensor"
+
+    def __init__(self, num_envs: int = 1, deadband: float = 0.1) -> None:
+        super().__init__(num_envs)
+        check_range("deadband", deadband, 0.0)
+        self.deadband = deadband
+
+    def act(self, observations: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
+        offset = pad_x_of(observations) - observations[:, 0]
+        actions = np.full(len(observations), NOOP, dtype=np.int64)
+        actions[offset < -self.deadband] = 0
+        actions[offset > self.deadband] = 2
+        return actions
+
+    def params(self) -> dict[str, Any]:
+        return {"deadband": self.deadband}
+
+
+class PolicyPilot(Pilot):
+    """Acts with a policy: the optimal pilot (a network) or the scripted heuristic."""
+
+    def __init__(self, policy: Policy, num_envs: int = 1, name: str = "optimal") -> None:
+        super().__init__(num_envs)
+        self.policy = policy
+        self.name = name
+
+    def act(self, observations: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
+        return np.asarray(self.policy(observations), dtype=np.int64)
+
+
+class LaggyPilot(Pilot):
+    """With probability ``p`` repeats its own previous action, else acts with the policy."""
+
+    name = "laggy"
+
+    def __init__(self, policy: Policy, num_envs: int = 1, p: float = 0.8) -> None:
+        super().__init__(num_envs)
+        check_range("p", p, 0.0, 1.0)
+        self.policy = policy
+        self.p = p
+        self.previous = np.full(num_envs, -1, dtype=np.int64)
+
+    def _reset_state(self, index: int) -> None:
+        self.previous[index] = -1
+
+    def act(self, observations: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
+        rows = self._indices(indices)
+        fresh = np.asarray(self.policy(observations), dtype=np.int64)
+        draws = np.array([self.rngs[i].random() for i in rows])
+        previous = self.previous[rows]
+        actions = np.where((previous >= 0) & (draws < self.p), previous, fresh)
+        self.previous[rows] = actions
+        return actions
+
+    def params(self) -> dict[str, Any]:
+        return {"p": self.p}
+
+
+class NoisyPilot(Pilot):
+    """Corrupts the policy's action.
+
+    ``mode="independent"`` (default): each engine is corrupted independently
+    with probability ``p`` (the main engine flipped; the lateral engine switched
+    to one of its two other values), about 28% of steps at ``p=0.15``.
+    ``mode="burst"`` (IDA, McMahan et al. 2024): a corruption burst switches on
+    with probability ``burst_on`` per step and off with ``burst_off``; during a
+    burst the action is uniformly random.
+    """
+
+    name = "noisy"
+
+    def __init__(
+        self,
+        policy: Policy,
+        num_envs: int = 1,
+        p: float = 0.15,
+        mode: str = "independent",
+        burst_on: float = 0.1,
+        burst_off: float = 0.1,
+    ) -> None:
+        super().__init__(num_envs)
+        check_range("p", p, 0.0, 1.0)
+        check_choice("mode", mode, NOISE_MODES)
+        check_range("burst_on", burst_on, 0.0, 1.0)
+        check_range("burst_off", burst_off, 0.0, 1.0)
+        self.policy = policy
+        self.p, self.mode = p, mode
+        self.burst_on, self.burst_off = burst_on, burst_off
+        self.in_burst = np.zeros(num_envs, dtype=bool)
+
+    def _reset_state(self, index: int) -> None:
+        self.in_burst[index] = False
+
+    def act(self, observations: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
+        actions = np.asarray(self.policy(observations), dtype=np.int64).copy()
+        for row, i in enumerate(self._indices(indices)):
+            rng = self.rngs[i]
+            if self.mode == "independent":
+                flip_main, switch_lateral = rng.random(2) < self.p
+                shift = rng.integers(1, 3)  # one of the two other lateral values
+                main = main_engine(actions[row]) ^ int(flip_main)
+                lateral = (lateral_engine(actions[row]) + shift * int(switch_lateral)) % 3
+                actions[row] = compose(main, lateral)
+            else:
+                switch = rng.random() < (self.burst_off if self.in_burst[i] else self.burst_on)
+                self.in_burst[i] ^= switch
+                random_action = rng.integers(NUM_ACTIONS)
+                if self.in_burst[i]:
+                    actions[row] = random_action
+        return actions
+
+    def params(self) -> dict[str, Any]:
+        if self.mode == "burst":
+            return {"mode": "burst", "burst_on": self.burst_on, "burst_off": self.burst_off}
+        return {"mode": "independent", "p": self.p}
+
+
+def optimal_policy(pad: str = "center") -> Policy:
+    """The policy behind ``pilot="optimal"`` for a pad mode.
+
+    Until a trained network ships with the package this is the scripted heuristic.
+    """
+    return heuristic_policy
+
+
+_PARAMS: dict[str, tuple[str, ...]] = {
+    "optimal": (),
+    "heuristic": (),
+    "noop": (),
+    "sensor": ("deadband",),
+    "laggy": ("p", "base"),
+    "noisy": ("p", "mode", "burst_on", "burst_off", "base"),
+}
+_BASES = ("optimal", "heuristic")
+
+
+def make_pilot(
+    name: str, num_envs: int = 1, pad: str = "center", **params: Any
+) -> Pilot:
+    """Build a named pilot; ``base`` picks the policy under laggy/noisy ("optimal" or "heuristic")."""
+    check_choice("pilot", name, PILOT_NAMES)
+    for key in params:
+        if key not in _PARAMS[name]:
+            allowed = ", ".join(_PARAMS[name]) or "none"
+            raise ConfigError(
+                f"pilot parameter {key!r} does not belong to pilot {name!r}; allowed: {allowed}"
+            )
+    base = params.pop("base", "optimal")
+    check_choice("base", base, _BASES)
+    policy = heuristic_policy if base == "heuristic" else optimal_policy(pad)
+    if name == "noop":
+        return NoopPilot(num_envs)
+    if name == "sensor":
+        return SensorPilot(num_envs, **params)
+    if name == "heuristic":
+        return PolicyPilot(heuristic_policy, num_envs, name="heuristic")
+    if name == "optimal":
+        return PolicyPilot(optimal_policy(pad), num_envs, name="optimal")
+    if name == "laggy":
+        return LaggyPilot(policy, num_envs, **params)
+    return NoisyPilot(policy, num_envs, **params)
