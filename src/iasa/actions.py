@@ -16,10 +16,7 @@ THROTTLE = 0.75
 
 #: Continuous ``[main, lateral]`` command for each discrete action.
 CONTINUOUS_COMMANDS = np.array(
-    [
-        [-THROTTLE if a < 3 else THROTTLE, (a % 3 - 1) * THROTTLE]
-        for a in range(NUM_ACTIONS)
-    ],
+    [[-THROTTLE if a < 3 else THROTTLE, (a % 3 - 1) * THROTTLE] for a in range(NUM_ACTIONS)],
     dtype=np.float32,
 )
 
@@ -51,6 +48,6 @@ def compose(main: np.ndarray, lateral: np.ndarray) -> np.ndarray:
 def one_hot(actions: np.ndarray) -> np.ndarray:
     """One-hot rows (float32) for a batch of actions."""
     actions = np.asarray(actions, dtype=np.int64)
-    out = np.zeros(actions.shape + (NUM_ACTIONS,), dtype=np.float32)
+    out = np.zeros((*actions.shape, NUM_ACTIONS), dtype=np.float32)
     np.put_along_axis(out, actions[..., None], 1.0, axis=-1)
     return out

@@ -53,16 +53,19 @@ def copilot_observation_space(pad: str, method: str, base: spaces.Box) -> spaces
 class CopilotBatch:
     """``num_envs`` assisted landers stepped together (no autoreset).
 
+    ``intervention`` is one config, or one per environment (same method).
     ``adapt_penalty``: whether :meth:`step` itself takes the adaptive method's
     dual step (standalone use); a trainer that steps lambda after its update
     turns it off and calls ``rule.adapt``; evaluation and play freeze lambda.
+    ``pilot=None`` means no pilot at all: the agent flies alone and observes
+    the full state (how the optimal pilot is trained).
     """
 
     def __init__(
         self,
         num_envs: int,
-        pilot: str | Pilot,
-        intervention: InterventionConfig,
+        pilot: str | Pilot | None,
+        intervention: InterventionConfig | list[InterventionConfig],
         pad: str = "center",
         pilot_params: dict[str, Any] | None = None,
         adapt_penalty: bool = True,
@@ -70,7 +73,9 @@ class CopilotBatch:
         render_mode: str | None = None,
         landers: list[gym.Env] | None = None,
     ) -> None:
-        if isinstance(pilot, Pilot):
+        if pilot is None:
+            self.pilot: Pilot | None = None
+        elif isinstance(pilot, Pilot):
             if pilot_params:
                 raise ConfigError("pilot_params: only allowed when pilot is given by name")
             if pilot.num_envs != num_envs:
@@ -82,15 +87,17 @@ class CopilotBatch:
             self.pilot = make_pilot(pilot, num_envs, pad=pad, **(pilot_params or {}))
         self.num_envs = num_envs
         self.pad = pad
-        self.intervention = intervention
         self.adapt_penalty = adapt_penalty
         self.landers = landers or [
             make_lander(pad, max_episode_steps, render_mode) for _ in range(num_envs)
         ]
         self.rule = InterventionRule(intervention, num_envs)
         self.state_size = observation_size(pad)
-        self.observation_space = copilot_observation_space(
-            pad, intervention.method, self.landers[0].observation_space
+        state_space = self.landers[0].observation_space
+        self.observation_space = (
+            state_space
+            if self.pilot is None
+            else copilot_observation_space(pad, self.rule.method, state_space)
         )
         self.action_space = spaces.Discrete(NUM_ACTIONS)
         self.states = np.zeros((num_envs, self.state_size), dtype=np.float32)
@@ -101,6 +108,8 @@ class CopilotBatch:
     # -- observations --------------------------------------------------------
     def observations(self) -> np.ndarray:
         """The copilot's observations for the current states and pilot actions."""
+        if self.pilot is None:
+            return self.states.copy()
         parts = [self.states, one_hot(self.pilot_actions)]
         if self.rule.uses_budget:
             parts.append(self.rule.budget_fraction()[:, None])
@@ -111,6 +120,8 @@ class CopilotBatch:
 
     def observe_pilot(self, indices: np.ndarray | None = None) -> None:
         """Let the pilot act on the current states (only environments ``indices``, if given)."""
+        if self.pilot is None:
+            return
         if indices is None:
             self.pilot_actions = self.pilot.act(self.states)
         elif len(indices):
@@ -121,7 +132,8 @@ class CopilotBatch:
         """Reset environment ``index``; a seed fixes its terrain, start, pilot noise and lambda."""
         state, _ = self.landers[index].reset(seed=seed)
         self.states[index] = state
-        self.pilot.reset(index, None if seed is None else pilot_rng(seed))
+        if self.pilot is not None:
+            self.pilot.reset(index, None if seed is None else pilot_rng(seed))
         self.rule.reset(index, restart_penalty=seed is not None)
         self.episode_steps[index] = 0
         self.episode_interventions[index] = 0
@@ -144,7 +156,7 @@ class CopilotBatch:
         ``infos`` holds one array per key.
         """
         copilot_actions = np.asarray(copilot_actions, dtype=np.int64)
-        pilot_actions = self.pilot_actions
+        pilot_actions = copilot_actions if self.pilot is None else self.pilot_actions
         positions = self.states[:, :2].copy()
         penalty_in_force = self.rule.penalty.copy()
         decision = self.rule.apply(copilot_actions, pilot_actions)
@@ -180,7 +192,6 @@ class CopilotBatch:
         if self.rule.uses_budget:
             infos["budget_left"] = self.rule.budget_left.copy()
         return reward, terminated, truncated, infos
-
 
 
 def _intervention_from_kwargs(method: str, kwargs: dict[str, Any]) -> InterventionConfig:
@@ -240,7 +251,9 @@ class CopilotLunarLander(gym.Env):
         self.batch.rule.set_penalty(value)
 
     def _scalar_info(self, infos: dict[str, Any]) -> dict[str, Any]:
-        return {k: (v[0].item() if isinstance(v[0], np.generic) else v[0]) for k, v in infos.items()}
+        return {
+            k: (v[0].item() if isinstance(v[0], np.generic) else v[0]) for k, v in infos.items()
+        }
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -257,7 +270,13 @@ class CopilotLunarLander(gym.Env):
         info = self._scalar_info(infos)
         if not (terminated[0] or truncated[0]):
             del info["outcome"], info["interventions"], info["intervention_rate"]
-        return self.batch.observations()[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
+        return (
+            self.batch.observations()[0],
+            float(reward[0]),
+            bool(terminated[0]),
+            bool(truncated[0]),
+            info,
+        )
 
     def render(self) -> Any:
         return self.batch.landers[0].render()
@@ -292,7 +311,9 @@ class CopilotVectorEnv(gym.vector.VectorEnv):
         self.num_envs = num_envs
         self.single_observation_space = self.batch.observation_space
         self.single_action_space = self.batch.action_space
-        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.observation_space = gym.vector.utils.batch_space(
+            self.single_observation_space, num_envs
+        )
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
 
     def reset(

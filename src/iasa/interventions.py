@@ -134,7 +134,9 @@ class InterventionConfig:
 
 
 # -- pure rules over arrays ----------------------------------------------------
-def tolerance_action(q_values: np.ndarray, pilot_actions: np.ndarray, alpha: float | np.ndarray) -> np.ndarray:
+def tolerance_action(
+    q_values: np.ndarray, pilot_actions: np.ndarray, alpha: float | np.ndarray
+) -> np.ndarray:
     """Reddy et al.'s cascade: the first acceptable of four candidate actions.
 
     ``q_values`` is ``[N, 6]``. With ``Q' = Q - min Q``, an action is acceptable
@@ -196,22 +198,31 @@ def decide(
     return Decision(copilot, differs, charged)
 
 
-def penalised_reward(raw_reward: np.ndarray, charged: np.ndarray, penalty: np.ndarray) -> np.ndarray:
+def penalised_reward(
+    raw_reward: np.ndarray, charged: np.ndarray, penalty: np.ndarray
+) -> np.ndarray:
     """``raw_reward - penalty * charged``."""
     return np.asarray(raw_reward) - np.asarray(penalty) * np.asarray(charged, dtype=np.float64)
 
 
 def dual_step(
-    penalty: np.ndarray, target_rate: float | np.ndarray, dual_lr: float | np.ndarray, intervened: np.ndarray
+    penalty: np.ndarray,
+    target_rate: float | np.ndarray,
+    dual_lr: float | np.ndarray,
+    intervened: np.ndarray,
 ) -> np.ndarray:
     """One dual-ascent step: ``max(0, lambda - dual_lr * (target_rate - I))``."""
-    step = np.asarray(dual_lr) * (np.asarray(target_rate) - np.asarray(intervened, dtype=np.float64))
+    step = np.asarray(dual_lr) * (
+        np.asarray(target_rate) - np.asarray(intervened, dtype=np.float64)
+    )
     return np.maximum(0.0, np.asarray(penalty, dtype=np.float64) - step)
 
 
 class InterventionRule:
     """The per-environment state of a method: budgets left and the lambda in force.
 
+    One config for every environment, or one config per environment (same
+    method, different parameters: a population of copilots stepped together).
     ``penalty`` (lambda, one per environment) belongs to the copilot: it
     persists across episodes and can be read and set with :meth:`set_penalty`
     (to save it with a model and load it back). A *seeded* reset restarts it
@@ -219,11 +230,25 @@ class InterventionRule:
     fixes a whole trajectory.
     """
 
-    def __init__(self, config: InterventionConfig, num_envs: int = 1) -> None:
-        self.config = config
+    def __init__(
+        self, config: InterventionConfig | list[InterventionConfig], num_envs: int = 1
+    ) -> None:
+        configs = [config] * num_envs if isinstance(config, InterventionConfig) else list(config)
+        if len(configs) != num_envs:
+            raise ConfigError(f"intervention: {len(configs)} configs for {num_envs} environments")
+        methods = {c.method for c in configs}
+        if len(methods) != 1:
+            raise ConfigError(f"intervention: one method per batch, got {sorted(methods)}")
+        self.configs = configs
+        self.config = configs[0]
+        self.method = self.config.method
         self.num_envs = num_envs
-        self.budget_left = np.full(num_envs, config.budget or 0, dtype=np.int64)
-        self.penalty = np.full(num_envs, self.initial_penalty(config), dtype=np.float64)
+        self.budget = np.array([c.budget or 0 for c in configs], dtype=np.int64)
+        self.alpha = np.array([c.alpha or 0.0 for c in configs])
+        self.target_rate = np.array([c.target_rate or 0.0 for c in configs])
+        self.dual_lr = np.array([c.dual_lr or 0.0 for c in configs])
+        self.budget_left = self.budget.copy()
+        self.penalty = np.array([self.initial_penalty(c) for c in configs], dtype=np.float64)
         self._restart_penalty = self.penalty.copy()
 
     @staticmethod
@@ -238,37 +263,34 @@ class InterventionRule:
 
     @property
     def uses_budget(self) -> bool:
-        return self.config.method == "budget"
+        return self.method == "budget"
 
     def set_penalty(self, values: float | np.ndarray) -> None:
         """Set lambda (all environments, or one value each) and restart seeded resets from it."""
-        self.penalty = np.broadcast_to(np.asarray(values, dtype=np.float64), (self.num_envs,)).copy()
+        self.penalty = np.broadcast_to(
+            np.asarray(values, dtype=np.float64), (self.num_envs,)
+        ).copy()
         self._restart_penalty = self.penalty.copy()
 
     def reset(self, index: int, restart_penalty: bool = False) -> None:
         """A new episode in environment ``index``: the budget is refilled; lambda persists
         unless ``restart_penalty`` (a seeded reset) puts it back to its last set value."""
-        if self.uses_budget:
-            self.budget_left[index] = self.config.budget
+        self.budget_left[index] = self.budget[index]
         if restart_penalty:
             self.penalty[index] = self._restart_penalty[index]
 
     def budget_fraction(self) -> np.ndarray:
         """Remaining budget as a fraction of the budget (0 when the budget is 0)."""
-        if not self.config.budget:
-            return np.zeros(self.num_envs, dtype=np.float32)
-        return (self.budget_left / self.config.budget).astype(np.float32)
+        return (self.budget_left / np.maximum(self.budget, 1)).astype(np.float32)
 
     def apply(self, copilot_actions: np.ndarray, pilot_actions: np.ndarray) -> Decision:
         """Decide one step for every environment and spend budget."""
-        decision = decide(copilot_actions, pilot_actions, self.budget_left, self.config.method)
+        decision = decide(copilot_actions, pilot_actions, self.budget_left, self.method)
         if self.uses_budget:
             self.budget_left -= decision.intervened
         return decision
 
     def adapt(self, intervened: np.ndarray) -> None:
         """One dual step on lambda (adaptive method only; others are unchanged)."""
-        if self.config.method == "adaptive":
-            self.penalty = dual_step(
-                self.penalty, self.config.target_rate, self.config.dual_lr, intervened
-            )
+        if self.method == "adaptive":
+            self.penalty = dual_step(self.penalty, self.target_rate, self.dual_lr, intervened)

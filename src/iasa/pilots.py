@@ -238,10 +238,8 @@ _PARAMS: dict[str, tuple[str, ...]] = {
 _BASES = ("optimal", "heuristic")
 
 
-def make_pilot(
-    name: str, num_envs: int = 1, pad: str = "center", **params: Any
-) -> Pilot:
-    """Build a named pilot; ``base`` picks the policy under laggy/noisy ("optimal" or "heuristic")."""
+def make_pilot(name: str, num_envs: int = 1, pad: str = "center", **params: Any) -> Pilot:
+    """Build a named pilot; ``base`` picks the policy under laggy/noisy (optimal or heuristic)."""
     check_choice("pilot", name, PILOT_NAMES)
     for key in params:
         if key not in _PARAMS[name]:

@@ -1,0 +1,436 @@
+"""The ``iasa`` command line."""
+
+from __future__ import annotations
+
+import sys
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from iasa import __version__
+from iasa.errors import ConfigError, check_choice
+from iasa.interventions import InterventionConfig
+
+app = typer.Typer(
+    help="Intervention-Aware Shared Autonomy: copilots that assist a pilot on Lunar Lander.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+console = Console(width=None if sys.stdout.isatty() else 160)
+
+PilotOpt = Annotated[str, typer.Option(help="optimal, heuristic, noop, laggy, noisy or sensor.")]
+PadOpt = Annotated[str, typer.Option(help="Landing pad: center or random.")]
+MethodOpt = Annotated[str, typer.Option(help="tolerance, budget, penalty or adaptive.")]
+AlphaOpt = Annotated[float | None, typer.Option(help="Tolerance in [0, 1] (tolerance method).")]
+BudgetOpt = Annotated[int | None, typer.Option(help="Interventions per episode (budget method).")]
+PenaltyOpt = Annotated[float | None, typer.Option(help="Cost per intervention (penalty method).")]
+TargetOpt = Annotated[float | None, typer.Option(help="Target intervention rate (adaptive).")]
+DualLrOpt = Annotated[float | None, typer.Option(help="Dual step size (adaptive, default 0.01).")]
+InitialOpt = Annotated[float | None, typer.Option(help="Starting lambda (adaptive, default 1).")]
+ExhaustedOpt = Annotated[
+    float | None, typer.Option(help="Cost of an attempt once the budget is spent (default 1).")
+]
+
+
+def intervention_config(
+    method: str,
+    alpha: float | None = None,
+    budget: int | None = None,
+    penalty: float | None = None,
+    target_rate: float | None = None,
+    dual_lr: float | None = None,
+    initial_penalty: float | None = None,
+    exhausted_penalty: float | None = None,
+) -> InterventionConfig:
+    """The validated method configuration from command-line options."""
+    return InterventionConfig(
+        method=method,
+        alpha=alpha,
+        budget=budget,
+        penalty=penalty,
+        target_rate=target_rate,
+        dual_lr=dual_lr,
+        initial_penalty=initial_penalty,
+        exhausted_penalty=exhausted_penalty,
+    )
+
+
+def print_summary(title: str, rows: list[tuple[str, dict[str, float]]]) -> None:
+    """A table of episode summaries, one row per run."""
+    table = Table(title=title)
+    for column in ("run", "episodes", "return", "interventions", "success", "crash", "timeout"):
+        table.add_column(column, justify="left" if column == "run" else "right")
+    for name, s in rows:
+        table.add_row(
+            name,
+            f"{s['episodes']:.0f}",
+            f"{s['return']:.1f}",
+            f"{s['intervention_rate']:.1%}",
+            f"{s['success']:.0%}",
+            f"{s['crash']:.0%}",
+            f"{s['timeout']:.0%}",
+        )
+    console.print(table)
+
+
+@app.command()
+def rollout(
+    pilot: PilotOpt = "sensor",
+    copilot: Annotated[
+        str, typer.Option(help="none (the pilot alone) or heuristic (a scripted copilot).")
+    ] = "none",
+    method: MethodOpt = "penalty",
+    alpha: AlphaOpt = None,
+    budget: BudgetOpt = None,
+    penalty: PenaltyOpt = None,
+    target_rate: TargetOpt = None,
+    dual_lr: DualLrOpt = None,
+    initial_penalty: InitialOpt = None,
+    exhausted_penalty: ExhaustedOpt = None,
+    pad: PadOpt = "center",
+    episodes: Annotated[int, typer.Option(help="Number of episodes.", min=1)] = 20,
+    seed: Annotated[int, typer.Option(help="Episode k is reset with seed + k.")] = 0,
+    envs: Annotated[int, typer.Option(help="Environments stepped side by side.", min=1)] = 8,
+) -> None:
+    """Fly a pilot alone or with a scripted copilot and print return, interventions, outcomes."""
+    from iasa.copilot_env import CopilotBatch
+    from iasa.lander import observation_size
+    from iasa.pilots import heuristic_policy
+    from iasa.rollout import pilot_alone, run_episodes, scripted_copilot, summarize
+
+    check_choice("copilot", copilot, ("none", "heuristic"))
+    if copilot == "none":
+        config = InterventionConfig(method="penalty", penalty=0.0)
+        policy = pilot_alone
+    else:
+        if method == "penalty" and penalty is None:
+            penalty = 0.0
+        config = intervention_config(
+            method, alpha, budget, penalty, target_rate, dual_lr, initial_penalty, exhausted_penalty
+        )
+        policy = scripted_copilot(
+            heuristic_policy, observation_size(pad), config.alpha if method == "tolerance" else None
+        )
+    batch = CopilotBatch(min(envs, episodes), pilot, config, pad=pad)
+    result = run_episodes(batch, policy, episodes, seed)
+    name = f"{pilot} alone" if copilot == "none" else f"{pilot} + {copilot} ({config.method})"
+    print_summary(
+        f"rollout, pad={pad}, seeds {seed}..{seed + episodes - 1}",
+        [(name, summarize(result.episodes))],
+    )
+
+
+def parse_ints(name: str, text: str) -> list[int]:
+    """``"0-3"`` -> [0, 1, 2, 3]; ``"1,5,7"`` -> [1, 5, 7]; both may mix."""
+    values: list[int] = []
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if "-" in part:
+                low, high = (int(x) for x in part.split("-", 1))
+                if high < low:
+                    raise ValueError
+                values += range(low, high + 1)
+            else:
+                values.append(int(part))
+    except ValueError:
+        raise ConfigError(
+            f"{name}: {text!r} is not allowed; give whole numbers like 0-9 or 1,3,5"
+        ) from None
+    if any(v < 0 for v in values):
+        raise ConfigError(f"{name}: {text!r} is not allowed; seeds must be >= 0")
+    return values
+
+
+def parse_floats(name: str, text: str | None) -> list[float | None]:
+    """``"0.05,0.1"`` -> [0.05, 0.1]; ``None`` -> [None]."""
+    if text is None:
+        return [None]
+    try:
+        return [float(part) for part in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"{name}: {text!r} is not allowed; give numbers like 0.05,0.1") from None
+
+
+class TrainingProgress:
+    """A rich progress bar over all work units: aggregate steps/s, return, interventions, lambda."""
+
+    def __init__(self, total: int, description: str) -> None:
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self.progress = Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[rate]:>7.0f} steps/s"),
+            TextColumn("{task.fields[stats]}"),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=console,
+            disable=not console.is_terminal,
+        )
+        self.task = self.progress.add_task(description, total=total, rate=0.0, stats="")
+        self.done: dict[int, int] = {}
+        self.latest: dict[int, dict] = {}
+        self.started = __import__("time").perf_counter()
+
+    def __enter__(self) -> TrainingProgress:
+        self.progress.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.progress.__exit__(*exc)
+
+    def update(self, unit: int, info: dict) -> None:
+        import time
+
+        self.done[unit] = info["step"] * info["members"]
+        self.latest[unit] = info
+        completed = sum(self.done.values())
+        rate = completed / max(1e-9, time.perf_counter() - self.started)
+        infos = list(self.latest.values())
+        mean = lambda key: sum(i[key] for i in infos) / len(infos)  # noqa: E731
+        stats = (
+            f"return {mean('return'):7.1f}  interventions {mean('intervention_rate'):5.1%}"
+            f"  lambda {mean('penalty'):.3g}"
+        )
+        self.progress.update(self.task, completed=completed, rate=rate, stats=stats)
+
+
+DDQN_FIELDS = ("batch_size", "buffer_size", "learning_starts", "target_update", "learning_rate")
+
+
+@app.command()
+def train(
+    pilot: PilotOpt = "laggy",
+    method: MethodOpt = "penalty",
+    alpha: Annotated[str | None, typer.Option(help="Tolerance value(s), e.g. 0.3,0.7.")] = None,
+    budget: Annotated[str | None, typer.Option(help="Budget value(s), e.g. 25,50.")] = None,
+    penalty: Annotated[str | None, typer.Option(help="Penalty value(s), e.g. 0.05,0.5.")] = None,
+    target_rate: Annotated[str | None, typer.Option(help="Target rate(s), e.g. 0.1,0.3.")] = None,
+    dual_lr: DualLrOpt = None,
+    initial_penalty: InitialOpt = None,
+    exhausted_penalty: ExhaustedOpt = None,
+    pad: PadOpt = "center",
+    seeds: Annotated[str, typer.Option(help="Seeds, e.g. 0-31 or 0,4,9.")] = "0",
+    steps: Annotated[int, typer.Option(help="Environment steps per copilot.", min=1)] = 500_000,
+    out: Annotated[str, typer.Option(help="Output folder (one subfolder per copilot).")] = "runs",
+    workers: Annotated[int, typer.Option(help="Processes (cores) to use.", min=1)] = 2,
+    batch_size: Annotated[int, typer.Option(help="Transitions per update.")] = 32,
+    buffer_size: Annotated[int, typer.Option(help="Replay capacity per copilot.")] = 50_000,
+    learning_starts: Annotated[int, typer.Option(help="Steps before the first update.")] = 1_000,
+    target_update: Annotated[int, typer.Option(help="Steps between target copies.")] = 1_500,
+    learning_rate: Annotated[float, typer.Option(help="Adam step size.")] = 1e-3,
+    tensorboard: Annotated[bool, typer.Option(help="Write TensorBoard scalars.")] = True,
+) -> None:
+    """Train copilots: every seed x every value of the method's parameter, at once."""
+    from iasa.learning.config import DDQNConfig, RunConfig
+    from iasa.learning.runner import train_runs
+
+    values = {"alpha": alpha, "budget": budget, "penalty": penalty, "target_rate": target_rate}
+    check_choice("method", method, ("tolerance", "budget", "penalty", "adaptive"))
+    from iasa.interventions import MAIN_PARAMETER
+
+    main_name = MAIN_PARAMETER[method]
+    for name, text in values.items():
+        if text is not None and name != main_name:
+            raise ConfigError(
+                f"{name}: {text!r} does not belong to method {method!r}; "
+                f"its parameter is {main_name}"
+            )
+    ddqn = DDQNConfig(
+        batch_size=batch_size,
+        buffer_size=buffer_size,
+        learning_starts=learning_starts,
+        target_update=target_update,
+        learning_rate=learning_rate,
+    )
+    runs = []
+    for value in parse_floats(f"--{main_name.replace('_', '-')}", values[main_name]):
+        if method == "budget" and value is not None:
+            value = int(value) if float(value).is_integer() else value
+        config = intervention_config(
+            method,
+            **{main_name: value},
+            dual_lr=dual_lr,
+            initial_penalty=initial_penalty,
+            exhausted_penalty=exhausted_penalty,
+        )
+        runs += [
+            RunConfig(pilot=pilot, intervention=config, seed=seed, steps=steps, pad=pad, ddqn=ddqn)
+            for seed in parse_ints("--seeds", seeds)
+        ]
+    console.print(f"training {len(runs)} copilot(s) x {steps} steps -> {out}")
+    with TrainingProgress(len(runs) * steps, f"{pilot}/{method}") as bar:
+        results = train_runs(runs, out, workers, bar.update, tensorboard)
+    seconds = max(r.seconds for r in results)
+    console.print(
+        f"done: {len(runs) * steps / seconds:,.0f} aggregate steps/s over the slowest unit"
+    )
+    rows = []
+    for result in results:
+        curve = result.curve.tail(100)
+        rows.append(
+            (
+                result.run.name,
+                {
+                    "episodes": float(len(result.curve)),
+                    "return": float(curve["return"].mean()),
+                    "intervention_rate": float(curve["intervention_rate"].mean()),
+                    "success": float((curve["outcome"] == "success").mean()),
+                    "crash": float((curve["outcome"] == "crash").mean()),
+                    "timeout": float((curve["outcome"] == "timeout").mean()),
+                },
+            )
+        )
+    print_summary("training: last 100 episodes per copilot", rows)
+
+
+@app.command()
+def evaluate(
+    models: Annotated[
+        list[str], typer.Argument(help="Model folders, or 'none' for the pilot alone.")
+    ],
+    episodes: Annotated[int, typer.Option(help="Greedy episodes per copilot.", min=1)] = 100,
+    pilot: Annotated[
+        str | None, typer.Option(help="Fly with this pilot instead of each model's.")
+    ] = None,
+    pad: PadOpt = "center",
+    seed: Annotated[int | None, typer.Option(help="First episode seed (default 1000000).")] = None,
+    out: Annotated[
+        str | None, typer.Option(help="Write the episode table here (.csv or .parquet).")
+    ] = None,
+) -> None:
+    """Evaluate copilots greedily and print a summary over seeds with 95% bootstrap CIs."""
+    import pandas as pd
+
+    from iasa.evaluation import (
+        EVAL_SEED,
+        evaluate_models,
+        evaluate_pilot_alone,
+        summarize_over_seeds,
+    )
+    from iasa.models import load_model
+
+    seed = EVAL_SEED if seed is None else seed
+    tables = []
+    paths = [m for m in models if m != "none"]
+    if "none" in models:
+        if pilot is None:
+            raise ConfigError("pilot: missing; 'none' (the pilot alone) needs --pilot")
+        tables.append(evaluate_pilot_alone(pilot, pad, episodes, seed).episodes)
+    if paths:
+        loaded = [load_model(path) for path in paths]
+        tables.append(evaluate_models(loaded, episodes, seed, pilot).episodes)
+    table = pd.concat(tables, ignore_index=True)
+    if out is not None:
+        write_table(table, out)
+        console.print(f"wrote {len(table)} episodes to {out}")
+    show_summary(summarize_over_seeds(table))
+
+
+def write_table(table, path: str) -> None:
+    """Write a table atomically as CSV or Parquet, by the file's suffix."""
+    from iasa.io import write_atomic
+
+    if path.endswith(".parquet"):
+        write_atomic(path, lambda tmp: table.to_parquet(tmp, index=False))
+    elif path.endswith(".csv"):
+        write_atomic(path, lambda tmp: table.to_csv(tmp, index=False))
+    else:
+        raise ConfigError(f"out: {path!r} is not allowed; end it in .csv or .parquet")
+
+
+def show_summary(summary) -> None:
+    """Print a summary over seeds with CIs."""
+    table = Table(title="evaluation: mean over seeds [95% bootstrap CI]")
+    for column in (
+        "pilot",
+        "copilot",
+        "seeds",
+        "return",
+        "interventions",
+        "success",
+        "crash",
+        "timeout",
+    ):
+        table.add_column(column)
+    for _, row in summary.iterrows():
+        copilot = (
+            "none"
+            if row["method"] == "none"
+            else (f"{row['trained_pilot']}/{row['method']} {row['parameter']}={row['value']:g}")
+        )
+
+        def ci(m: str, fmt: str, row=row) -> str:
+            return f"{row[m]:{fmt}} [{row[m + '_low']:{fmt}}, {row[m + '_high']:{fmt}}]"
+
+        table.add_row(
+            row["pilot"],
+            copilot,
+            str(row["seeds"]),
+            ci("return", ".1f"),
+            ci("intervention_rate", ".1%"),
+            ci("success", ".0%"),
+            f"{row['crash']:.0%}",
+            f"{row['timeout']:.0%}",
+        )
+    console.print(table)
+
+
+@app.command("train-pilot")
+def train_pilot(
+    pad: PadOpt = "center",
+    seeds: Annotated[str, typer.Option(help="Seeds to train; the best is kept.")] = "0-7",
+    steps: Annotated[int, typer.Option(help="Environment steps per pilot.", min=1)] = 500_000,
+    eval_every: Annotated[int, typer.Option(help="Steps between checkpoint evaluations.")] = 25_000,
+    eval_episodes: Annotated[int, typer.Option(help="Episodes per checkpoint evaluation.")] = 20,
+    out: Annotated[str, typer.Option(help="Output folder; the best pilot goes to OUT/best.")] = (
+        "runs/pilot"
+    ),
+    workers: Annotated[int, typer.Option(help="Processes (cores) to use.", min=1)] = 2,
+) -> None:
+    """Train the optimal pilot (Double DQN on the full state) and keep the best checkpoint."""
+    from iasa.learning.pilot_training import train_pilots
+
+    seed_list = parse_ints("--seeds", seeds)
+    command = "iasa " + " ".join(sys.argv[1:])
+    console.print(f"training {len(seed_list)} pilot(s), pad={pad}, {steps} steps -> {out}")
+    with TrainingProgress(len(seed_list) * steps, f"pilot/{pad}") as bar:
+        best, score = train_pilots(
+            pad, seed_list, steps, out, eval_every, eval_episodes, workers, bar.update, command
+        )
+    console.print(
+        f"best pilot: seed {best.run.seed}, step {score['checkpoint_step']}: mean return "
+        f"{score['mean_return']:.1f}, success {score['success_rate']:.0%}, crash "
+        f"{score['crash_rate']:.0%} over {score['episodes']} fresh episodes -> {out}/best"
+    )
+
+
+@app.command()
+def version() -> None:
+    """Print the package version."""
+    console.print(__version__)
+
+
+def main() -> None:
+    """Entry point: user mistakes are reported in one line with a non-zero exit."""
+    try:
+        app()
+    except ConfigError as error:
+        Console(stderr=True).print(f"[bold red]error:[/] {error}")
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,181 @@
+"""Greedy evaluation of saved copilots (many at once) and of pilots alone.
+
+One row per episode: return, raw return, steps, interventions, intervention
+rate, outcome, plus the run's config columns. Episode ``k`` is seeded
+``EVAL_SEED + k`` for every model, so all copilots face the same episodes.
+Lambda is frozen at the value saved with the model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from iasa.copilot_env import CopilotBatch
+from iasa.interventions import InterventionConfig
+from iasa.learning.network import StackedMLP
+from iasa.learning.policy import PopulationPolicy
+from iasa.models import Model, observation_layout
+from iasa.rollout import pilot_alone, run_episodes
+from iasa.stats import bootstrap_ci
+
+EVAL_SEED = 1_000_000
+SUMMARY_METRICS = ("return", "intervention_rate", "success", "crash", "timeout")
+GROUP_COLUMNS = ("pilot", "trained_pilot", "pad", "method", "parameter", "value")
+
+
+@dataclass
+class Evaluation:
+    """Per-episode rows (and per-step rows when recorded)."""
+
+    episodes: pd.DataFrame
+    steps: pd.DataFrame | None = None
+
+
+def _config_columns(model: Model | None, pilot: str, pad: str) -> dict[str, Any]:
+    if model is None:
+        return {
+            "pilot": pilot,
+            "trained_pilot": "none",
+            "pad": pad,
+            "method": "none",
+            "parameter": "none",
+            "value": np.nan,
+            "seed": -1,
+            "train_steps": 0,
+            "penalty": 0.0,
+            "model": "none",
+        }
+    run = model.run
+    return {
+        "pilot": pilot,
+        "trained_pilot": run.pilot,
+        "pad": run.pad,
+        "method": run.method,
+        "parameter": run.intervention.parameter_name,
+        "value": run.intervention.parameter,
+        "seed": run.seed,
+        "train_steps": run.steps,
+        "penalty": model.penalty,
+        "model": str(model.path),
+    }
+
+
+def _concat(parts: list[pd.DataFrame | None]) -> pd.DataFrame | None:
+    parts = [p for p in parts if p is not None]
+    return pd.concat(parts, ignore_index=True) if parts else None
+
+
+def evaluate_models(
+    models: list[Model],
+    episodes: int = 100,
+    seed: int = EVAL_SEED,
+    pilot: str | None = None,
+    pilot_params: dict[str, Any] | None = None,
+    envs_per_model: int = 4,
+    record_steps: bool = False,
+) -> Evaluation:
+    """Evaluate copilots with their own pilot, or all with ``pilot`` (cross-evaluation)."""
+    groups: dict[tuple, list[Model]] = {}
+    for model in models:
+        run = model.run
+        if run.intervention is None:
+            from iasa.errors import ConfigError
+
+            raise ConfigError(f"model {model.path}: a pilot, not a copilot; evaluate copilots")
+        flown_by = pilot or run.pilot
+        params = pilot_params if pilot is not None else dict(run.pilot_params)
+        model.check_fits(observation_layout(run.pad, run.method))
+        key = (
+            flown_by,
+            tuple(sorted((params or {}).items())),
+            run.pad,
+            run.method,
+            tuple(model.meta["network"]["sizes"]),
+        )
+        groups.setdefault(key, []).append(model)
+    k = max(1, min(envs_per_model, episodes))
+    tables, step_tables = [], []
+    for (flown_by, params, pad, method, _), members in groups.items():
+        configs = [m.run.intervention for m in members for _ in range(k)]
+        batch = CopilotBatch(
+            len(configs),
+            flown_by,
+            configs,
+            pad=pad,
+            pilot_params=dict(params) or None,
+            adapt_penalty=False,
+        )
+        batch.rule.set_penalty(np.repeat([m.penalty for m in members], k))
+        network = StackedMLP.from_states([m.state for m in members])
+        alpha = (
+            np.array([m.run.intervention.alpha for m in members]) if method == "tolerance" else None
+        )
+        result = run_episodes(
+            batch,
+            PopulationPolicy(network, k, alpha),
+            episodes,
+            seed,
+            record_steps,
+            groups=len(members),
+        )
+        columns = pd.DataFrame([_config_columns(m, flown_by, pad) for m in members])
+        tables.append(result.episodes.merge(columns, left_on="member", right_index=True))
+        if result.steps is not None:
+            step_tables.append(result.steps.merge(columns, left_on="member", right_index=True))
+    return Evaluation(_concat(tables).drop(columns="member"), _concat(step_tables))
+
+
+def evaluate_pilot_alone(
+    pilot: str,
+    pad: str = "center",
+    episodes: int = 100,
+    seed: int = EVAL_SEED,
+    pilot_params: dict[str, Any] | None = None,
+    envs: int = 8,
+    record_steps: bool = False,
+) -> Evaluation:
+    """The ``none`` copilot: the pilot flies alone, through the same episode code."""
+    batch = CopilotBatch(
+        max(1, min(envs, episodes)),
+        pilot,
+        InterventionConfig("penalty", penalty=0.0),
+        pad=pad,
+        pilot_params=pilot_params,
+        adapt_penalty=False,
+    )
+    result = run_episodes(batch, pilot_alone, episodes, seed, record_steps)
+    columns = _config_columns(None, pilot, pad)
+    episodes_table = result.episodes.drop(columns="member").assign(**columns)
+    steps = None if result.steps is None else result.steps.drop(columns="member").assign(**columns)
+    return Evaluation(episodes_table, steps)
+
+
+def per_seed(episodes: pd.DataFrame) -> pd.DataFrame:
+    """One row per copilot (group columns + seed): mean metrics over its episodes."""
+    table = episodes.assign(
+        success=episodes["outcome"] == "success",
+        crash=episodes["outcome"] == "crash",
+        timeout=episodes["outcome"] == "timeout",
+    )
+    keys = [*GROUP_COLUMNS, "seed"]
+    return table.groupby(keys, dropna=False)[list(SUMMARY_METRICS)].mean().reset_index()
+
+
+def summarize_over_seeds(episodes: pd.DataFrame, confidence: float = 0.95) -> pd.DataFrame:
+    """Per setting: mean over seeds of each metric, with a bootstrap CI over seeds."""
+    seeds = per_seed(episodes)
+    rows = []
+    for key, group in seeds.groupby(list(GROUP_COLUMNS), dropna=False, sort=True):
+        row = dict(zip(GROUP_COLUMNS, key, strict=True))
+        row["seeds"] = len(group)
+        for metric in SUMMARY_METRICS:
+            values = group[metric].to_numpy(dtype=float)
+            low, high = bootstrap_ci(values, confidence)
+            row[metric] = float(values.mean())
+            row[f"{metric}_low"], row[f"{metric}_high"] = low, high
+        rows.append(row)
+    return pd.DataFrame(rows)

@@ -1,0 +1,1 @@
+"""Double DQN for pilots and copilots, trained as populations in one batched computation."""

@@ -1,0 +1,74 @@
+"""Double DQN over a population: targets, loss, per-member clipping, and the learner."""
+
+from __future__ import annotations
+
+import torch
+
+from iasa.learning.config import DDQNConfig
+from iasa.learning.network import StackedMLP
+from iasa.learning.replay import Batch
+
+
+def double_dqn_targets(
+    online: StackedMLP,
+    target: StackedMLP,
+    batch: Batch,
+    penalty: torch.Tensor,
+    gamma: float,
+) -> torch.Tensor:
+    """``r + gamma * (1 - terminated) * Q_target(s', argmax_a Q_online(s', a))``, ``[P, B]``.
+
+    ``r = raw_reward - penalty * charged`` with ``penalty`` ``[P]`` the lambda
+    in force now (learning time), not when the transition was collected.
+    """
+    with torch.no_grad():
+        next_actions = online(batch.next_obs).argmax(dim=2, keepdim=True)
+        next_values = target(batch.next_obs).gather(2, next_actions).squeeze(2)
+        rewards = batch.raw_rewards - penalty[:, None] * batch.charged
+        return rewards + gamma * (1.0 - batch.terminated) * next_values
+
+
+def clip_grad_norm_per_member(params: list[torch.Tensor], max_norm: float) -> torch.Tensor:
+    """Scale each member's gradient (slice 0 of every parameter) to norm <= ``max_norm``."""
+    squares = sum(p.grad.pow(2).flatten(1).sum(1) for p in params)
+    norms = squares.sqrt()
+    scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
+    for p in params:
+        p.grad.mul_(scale.view(-1, *([1] * (p.grad.dim() - 1))))
+    return norms
+
+
+class PopulationLearner:
+    """Online and target networks of ``P`` members with one Adam over the stacked weights.
+
+    Adam is elementwise, so one optimizer over stacked weights equals one per member.
+    """
+
+    def __init__(self, sizes: list[int], seeds: list[int], config: DDQNConfig) -> None:
+        self.config = config
+        self.online = StackedMLP(sizes, seeds)
+        self.target = StackedMLP(sizes, seeds)
+        self.target.load_state_dict(self.online.state_dict())
+        self.params = list(self.online.parameters())
+        # The fused kernel is one pass over the stacked weights (fastest on CPU).
+        self.optimizer = torch.optim.Adam(self.params, lr=config.learning_rate, fused=True)
+
+    def q_values(self, obs: torch.Tensor) -> torch.Tensor:
+        """Greedy-network Q-values for ``[P, B, obs]`` observations."""
+        with torch.no_grad():
+            return self.online(obs)
+
+    def update(self, batch: Batch, penalty: torch.Tensor) -> torch.Tensor:
+        """One gradient step for every member; returns each member's TD loss ``[P]``."""
+        targets = double_dqn_targets(self.online, self.target, batch, penalty, self.config.gamma)
+        q = self.online(batch.obs).gather(2, batch.actions.unsqueeze(2)).squeeze(2)
+        losses = torch.nn.functional.huber_loss(q, targets, reduction="none").mean(dim=1)
+        self.optimizer.zero_grad(set_to_none=False)
+        losses.sum().backward()
+        clip_grad_norm_per_member(self.params, self.config.max_grad_norm)
+        self.optimizer.step()
+        return losses.detach()
+
+    def sync_target(self) -> None:
+        """Copy the online weights into the target network."""
+        self.target.load_state_dict(self.online.state_dict())

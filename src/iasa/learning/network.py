@@ -1,0 +1,76 @@
+"""A population of MLP Q-networks with stacked weights: one batched matmul for all members."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from iasa.seeding import member_seed
+
+
+class StackedMLP(torch.nn.Module):
+    """``P`` independent ReLU MLPs whose layer ``k`` weights are one ``[P, in, out]`` tensor.
+
+    Member ``i`` is initialised from ``seeds[i]`` alone (PyTorch's ``nn.Linear``
+    initialisation: uniform in +-1/sqrt(fan_in)), so a member's weights do not
+    depend on the other members.
+    """
+
+    def __init__(self, sizes: list[int], seeds: list[int]) -> None:
+        super().__init__()
+        self.sizes = list(sizes)
+        self.members = len(seeds)
+        self.weights = torch.nn.ParameterList()
+        self.biases = torch.nn.ParameterList()
+        per_member = [self._init_member(seed) for seed in seeds]
+        for layer in range(len(sizes) - 1):
+            self.weights.append(torch.nn.Parameter(torch.stack([m[layer][0] for m in per_member])))
+            self.biases.append(torch.nn.Parameter(torch.stack([m[layer][1] for m in per_member])))
+
+    def _init_member(self, seed: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        generator = torch.Generator().manual_seed(member_seed(seed, "init"))
+        layers = []
+        for fan_in, fan_out in zip(self.sizes[:-1], self.sizes[1:], strict=True):
+            bound = 1.0 / math.sqrt(fan_in)
+            w = (torch.rand(fan_in, fan_out, generator=generator) * 2 - 1) * bound
+            b = (torch.rand(1, fan_out, generator=generator) * 2 - 1) * bound
+            layers.append((w, b))
+        return layers
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x``: ``[P, B, in]`` -> Q-values ``[P, B, out]``."""
+        last = len(self.weights) - 1
+        for k, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            x = torch.baddbmm(b, x, w)
+            if k < last:
+                x = torch.relu(x)
+        return x
+
+    def member_state(self, index: int) -> dict[str, np.ndarray]:
+        """Member ``index``'s weights as named arrays (``layers.{k}.weight/bias``)."""
+        state = {}
+        for k, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            state[f"layers.{k}.weight"] = w[index].detach().numpy().copy()
+            state[f"layers.{k}.bias"] = b[index, 0].detach().numpy().copy()
+        return state
+
+    def load_member_state(self, index: int, state: dict[str, np.ndarray]) -> None:
+        """Overwrite member ``index`` with weights from :meth:`member_state`."""
+        with torch.no_grad():
+            for k, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+                w[index] = torch.as_tensor(state[f"layers.{k}.weight"])
+                b[index, 0] = torch.as_tensor(state[f"layers.{k}.bias"])
+
+    @classmethod
+    def from_states(cls, states: list[dict[str, np.ndarray]]) -> StackedMLP:
+        """A population holding the given members' weights."""
+        layers = len(states[0]) // 2
+        sizes = [states[0]["layers.0.weight"].shape[0]] + [
+            states[0][f"layers.{k}.weight"].shape[1] for k in range(layers)
+        ]
+        net = cls(sizes, [0] * len(states))
+        for index, state in enumerate(states):
+            net.load_member_state(index, state)
+        return net

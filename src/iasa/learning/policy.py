@@ -1,0 +1,44 @@
+"""Greedy action choice from Q-values: one place for training, evaluation and play."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from iasa.interventions import tolerance_action
+from iasa.learning.network import StackedMLP
+
+
+def greedy_actions(
+    q_values: np.ndarray, pilot_actions: np.ndarray, alpha: np.ndarray | None = None
+) -> np.ndarray:
+    """Best actions of ``[N, 6]`` Q-values; with ``alpha`` (tolerance method) the cascade's."""
+    if alpha is None:
+        return q_values.argmax(axis=1)
+    return tolerance_action(q_values, pilot_actions, alpha)
+
+
+class PopulationPolicy:
+    """The greedy copilot policy of every member of a population.
+
+    The batch it acts on holds ``envs_per_member`` consecutive environments per
+    member (member ``i`` owns rows ``i*k .. i*k + k - 1``).
+    """
+
+    def __init__(
+        self, network: StackedMLP, envs_per_member: int = 1, alpha: np.ndarray | None = None
+    ) -> None:
+        self.network = network
+        self.envs_per_member = envs_per_member
+        self.alpha = None if alpha is None else np.repeat(np.asarray(alpha), envs_per_member)
+
+    def q_values(self, observations: np.ndarray) -> np.ndarray:
+        """``[P * k, 6]`` Q-values, each row from its own member's network."""
+        members = self.network.members
+        obs = torch.from_numpy(np.ascontiguousarray(observations, dtype=np.float32))
+        with torch.no_grad():
+            q = self.network(obs.view(members, self.envs_per_member, -1))
+        return q.reshape(members * self.envs_per_member, -1).numpy()
+
+    def __call__(self, observations: np.ndarray, pilot_actions: np.ndarray) -> np.ndarray:
+        return greedy_actions(self.q_values(observations), pilot_actions, self.alpha)

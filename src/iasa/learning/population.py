@@ -1,0 +1,292 @@
+"""Train a population of Double DQN copilots (or pilots) in one batched computation.
+
+``train_population(runs)`` steps one environment per member side by side,
+calls the pilot once per step for all members, acts with one forward pass for
+all members and updates all members with one forward/backward. Each member's
+random streams (weights, exploration, replay sampling, environment, pilot)
+derive from its own seed alone, so a member trains the same whatever else
+trains beside it. ``train(run)`` is the population of one.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+
+from iasa.actions import NUM_ACTIONS
+from iasa.copilot_env import CopilotBatch
+from iasa.errors import ConfigError
+from iasa.learning.config import RunConfig
+from iasa.learning.ddqn import PopulationLearner
+from iasa.learning.policy import PopulationPolicy, greedy_actions
+from iasa.learning.replay import PopulationReplay
+from iasa.rollout import run_episodes
+from iasa.seeding import member_rng, member_seed
+
+CURVE_COLUMNS = (
+    "step",
+    "episode",
+    "return",
+    "raw_return",
+    "steps",
+    "interventions",
+    "intervention_rate",
+    "outcome",
+    "penalty",
+)
+TRAINING_EVAL_SEED = 2_000_000  # episodes used to pick the best checkpoint
+_EXPLORE_CHUNK = 1024
+
+
+@dataclass
+class TrainResult:
+    """What one member's training produced."""
+
+    run: RunConfig
+    state: dict[str, np.ndarray]  # network weights (best checkpoint if evaluated, else final)
+    penalty: float  # lambda in force at the end (adaptive: learned)
+    curve: pd.DataFrame  # one row per training episode
+    evaluations: pd.DataFrame  # one row per periodic evaluation (may be empty)
+    seconds: float
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def best_eval_return(self) -> float | None:
+        if self.evaluations.empty:
+            return None
+        return float(self.evaluations["return"].max())
+
+
+def env_seed(seed: int) -> int:
+    """The seed of a member's first training episode (later ones continue its stream)."""
+    return member_seed(seed, "env") % (2**31)
+
+
+def check_population(runs: list[RunConfig]) -> None:
+    """Raise unless all runs can share one batched population."""
+    if not runs:
+        raise ConfigError("runs: an empty population cannot be trained")
+    keys = {run.population_key() for run in runs}
+    if len(keys) > 1:
+        raise ConfigError(
+            "runs: a population needs the same pilot, pad, method, steps and DDQN settings"
+        )
+
+
+def make_batch(
+    runs: list[RunConfig], envs_per_member: int = 1, adapt: bool = False
+) -> CopilotBatch:
+    """The environments of a population: ``envs_per_member`` consecutive envs per member."""
+    first = runs[0]
+    configs = None
+    if first.intervention is not None:
+        configs = [run.intervention for run in runs for _ in range(envs_per_member)]
+    else:
+        from iasa.interventions import InterventionConfig
+
+        configs = InterventionConfig(method="tolerance", alpha=0.0)
+    return CopilotBatch(
+        len(runs) * envs_per_member,
+        first.pilot,
+        configs,
+        pad=first.pad,
+        pilot_params=dict(first.pilot_params) or None,
+        adapt_penalty=adapt,
+    )
+
+
+def tolerance_alphas(runs: list[RunConfig]) -> np.ndarray | None:
+    """Each member's alpha when the method is tolerance, else ``None``."""
+    if runs[0].method != "tolerance":
+        return None
+    return np.array([run.intervention.alpha for run in runs])
+
+
+class _Exploration:
+    """Per-member epsilon-greedy draws, made in chunks from each member's own stream."""
+
+    def __init__(self, seeds: list[int]) -> None:
+        self.rngs = [member_rng(seed, "explore") for seed in seeds]
+        self.buffer = np.empty((len(seeds), 0, 2))
+
+    def draws(self) -> tuple[np.ndarray, np.ndarray]:
+        if self.buffer.shape[1] == 0:
+            self.buffer = np.stack([rng.random((_EXPLORE_CHUNK, 2)) for rng in self.rngs])
+        step, self.buffer = self.buffer[:, 0], self.buffer[:, 1:]
+        return step[:, 0], (step[:, 1] * NUM_ACTIONS).astype(np.int64)
+
+
+def evaluate_members(
+    network: torch.nn.Module,
+    runs: list[RunConfig],
+    penalty: np.ndarray,
+    episodes: int,
+    seed: int,
+    envs_per_member: int = 4,
+) -> pd.DataFrame:
+    """Greedy episodes of every member (lambda frozen at ``penalty``); rows carry ``member``."""
+    envs_per_member = max(1, min(envs_per_member, episodes))
+    batch = make_batch(runs, envs_per_member, adapt=False)
+    batch.rule.set_penalty(np.repeat(penalty, envs_per_member))
+    policy = PopulationPolicy(network, envs_per_member, tolerance_alphas(runs))
+    return run_episodes(batch, policy, episodes, seed, groups=len(runs)).episodes
+
+
+ProgressFn = Callable[[dict[str, Any]], None]
+EpisodeFn = Callable[[int, dict[str, Any]], None]
+
+
+def train_population(
+    runs: list[RunConfig],
+    progress: ProgressFn | None = None,
+    on_episode: EpisodeFn | None = None,
+    progress_every: int = 1000,
+) -> list[TrainResult]:
+    """Train every run of a compatible population at once; one result per run, in order.
+
+    ``progress`` receives a summary every ``progress_every`` steps;
+    ``on_episode(member, row)`` each finished training episode.
+    """
+    check_population(runs)
+    torch.set_num_threads(1)
+    started = time.perf_counter()
+    first = runs[0]
+    config, steps = first.ddqn, first.steps
+    seeds = [run.seed for run in runs]
+    members = len(runs)
+
+    batch = make_batch(runs)
+    obs_size = batch.observation_space.shape[0]
+    learner = PopulationLearner([obs_size, *config.hidden, NUM_ACTIONS], seeds, config)
+    replay = PopulationReplay(config.buffer_size, obs_size, seeds, config.batch_size)
+    exploration = _Exploration(seeds)
+    alpha = tolerance_alphas(runs)
+    explores = np.ones(members, dtype=bool)
+    if alpha is not None and not config.tolerance_exploration:
+        explores = alpha == 0.0
+
+    obs = batch.reset([env_seed(seed) for seed in seeds])
+    returns = np.zeros(members)
+    raw_returns = np.zeros(members)
+    episode_counts = np.zeros(members, dtype=np.int64)
+    curves: list[list[dict[str, Any]]] = [[] for _ in runs]
+    evaluations: list[list[dict[str, Any]]] = [[] for _ in runs]
+    best_states = [None] * members
+    best_returns = np.full(members, -np.inf)
+    recent: list[dict[str, Any]] = []
+
+    for step in range(steps):
+        epsilon = config.epsilon(step, steps)
+        q = learner.q_values(torch.from_numpy(obs).unsqueeze(1)).squeeze(1).numpy()
+        actions = greedy_actions(q, batch.pilot_actions, alpha)
+        explore_u, random_actions = exploration.draws()
+        actions = np.where(explores & (explore_u < epsilon), random_actions, actions)
+        reward, terminated, truncated, info = batch.step(actions)
+        next_obs = batch.observations()
+        replay.add(obs, actions, info["raw_reward"], info["charged"], next_obs, terminated)
+        returns += reward
+        raw_returns += info["raw_reward"]
+        done = np.flatnonzero(terminated | truncated)
+        for index in done:
+            row = {
+                "step": step + 1,
+                "episode": int(episode_counts[index]),
+                "return": float(returns[index]),
+                "raw_return": float(raw_returns[index]),
+                "steps": int(batch.episode_steps[index]),
+                "interventions": int(info["interventions"][index]),
+                "intervention_rate": float(info["intervention_rate"][index]),
+                "outcome": str(info["outcome"][index]),
+                "penalty": float(batch.rule.penalty[index]),
+            }
+            curves[index].append(row)
+            recent.append(row)
+            if on_episode is not None:
+                on_episode(int(index), row)
+            episode_counts[index] += 1
+            returns[index] = raw_returns[index] = 0.0
+            batch.reset_one(int(index))
+        if len(done):
+            batch.observe_pilot(done)
+            next_obs = batch.observations()
+        obs = next_obs
+
+        if step >= config.learning_starts and step % config.train_freq == 0:
+            penalty = torch.from_numpy(batch.rule.penalty.astype(np.float32))
+            learner.update(replay.sample(), penalty)
+        batch.rule.adapt(info["intervened"])  # the dual step follows the policy update
+        if (step + 1) % config.target_update == 0:
+            learner.sync_target()
+
+        if first.eval_every and (step + 1) % first.eval_every == 0:
+            table = evaluate_members(
+                learner.online, runs, batch.rule.penalty, first.eval_episodes, TRAINING_EVAL_SEED
+            )
+            means = table.groupby("member")[["return", "intervention_rate"]].mean()
+            success = table.assign(s=table["outcome"] == "success").groupby("member")["s"].mean()
+            for index in range(members):
+                mean_return = float(means.loc[index, "return"])
+                evaluations[index].append(
+                    {
+                        "step": step + 1,
+                        "return": mean_return,
+                        "intervention_rate": float(means.loc[index, "intervention_rate"]),
+                        "success": float(success.loc[index]),
+                    }
+                )
+                if mean_return > best_returns[index]:
+                    best_returns[index] = mean_return
+                    best_states[index] = learner.online.member_state(index)
+
+        if progress is not None and ((step + 1) % progress_every == 0 or step + 1 == steps):
+            window = recent[-max(20, members) :]
+            progress(
+                {
+                    "step": step + 1,
+                    "steps": steps,
+                    "members": members,
+                    "return": np.mean([r["return"] for r in window]) if window else float("nan"),
+                    "intervention_rate": (
+                        np.mean([r["intervention_rate"] for r in window])
+                        if window
+                        else float("nan")
+                    ),
+                    "penalty": float(batch.rule.penalty.mean()),
+                    "epsilon": epsilon,
+                }
+            )
+            recent = window
+
+    seconds = time.perf_counter() - started
+    results = []
+    for index, run in enumerate(runs):
+        state = best_states[index] or learner.online.member_state(index)
+        results.append(
+            TrainResult(
+                run=run,
+                state=state,
+                penalty=float(batch.rule.penalty[index]),
+                curve=pd.DataFrame(curves[index], columns=list(CURVE_COLUMNS)),
+                evaluations=pd.DataFrame(evaluations[index]),
+                seconds=seconds,
+                extra={"best_step": _best_step(evaluations[index])},
+            )
+        )
+    return results
+
+
+def _best_step(evaluations: list[dict[str, Any]]) -> int | None:
+    if not evaluations:
+        return None
+    return int(max(evaluations, key=lambda row: row["return"])["step"])
+
+
+def train(run: RunConfig, **kwargs: Any) -> TrainResult:
+    """Train one copilot (the population of one)."""
+    return train_population([run], **kwargs)[0]

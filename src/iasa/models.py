@@ -1,0 +1,169 @@
+"""Model files: weights in safetensors with a JSON sidecar that says what they are.
+
+A model is a folder (or a path to its ``model.json`` / ``model.safetensors``)
+holding ``model.safetensors`` and ``model.json``. The sidecar records the run
+config, the observation layout, the method and its parameters, lambda, the
+pilot, the package version, training steps and score. Loading checks both
+files and that the model fits the environment it is used with; problems are
+reported as :class:`~iasa.errors.ConfigError` naming the file.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from safetensors import SafetensorError
+from safetensors.numpy import load_file, save_file
+
+from iasa import __version__
+from iasa.actions import ACTION_NAMES
+from iasa.errors import ConfigError
+from iasa.io import write_atomic, write_json_atomic
+from iasa.learning.config import RunConfig
+
+FORMAT = "iasa-model"
+FORMAT_VERSION = 1
+WEIGHTS_FILE = "model.safetensors"
+SIDECAR_FILE = "model.json"
+STATE_NAMES = ("x", "y", "vx", "vy", "angle", "angular_velocity", "left_leg", "right_leg")
+
+
+def observation_layout(pad: str, method: str | None) -> list[str]:
+    """Names of the observation entries a model of this kind reads."""
+    names = list(STATE_NAMES) + (["pad_x"] if pad == "random" else [])
+    if method is None or method == "pilot":
+        return names
+    names += [f"pilot_{name}" for name in ACTION_NAMES]
+    return names + (["budget_fraction"] if method == "budget" else [])
+
+
+@dataclass
+class Model:
+    """A loaded copilot or pilot."""
+
+    path: Path
+    meta: dict[str, Any]
+    state: dict[str, np.ndarray]
+
+    @property
+    def run(self) -> RunConfig:
+        return RunConfig.from_dict(self.meta["run"])
+
+    @property
+    def penalty(self) -> float:
+        return float(self.meta["penalty"])
+
+    @property
+    def layout(self) -> list[str]:
+        return list(self.meta["observation"])
+
+    @property
+    def name(self) -> str:
+        return self.run.name
+
+    def check_fits(self, layout: list[str]) -> None:
+        """Raise unless the model reads exactly the observation ``layout``."""
+        if self.layout != layout:
+            raise ConfigError(
+                f"model {self.path}: it reads observations {self.layout}, "
+                f"but the environment gives {layout}"
+            )
+
+
+def model_dir(path: str | Path) -> Path:
+    """The folder of a model given as a folder or one of its two files."""
+    path = Path(path)
+    return path.parent if path.name in (WEIGHTS_FILE, SIDECAR_FILE) else path
+
+
+def save_model(
+    folder: str | Path,
+    run: RunConfig,
+    state: dict[str, np.ndarray],
+    penalty: float,
+    score: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """Write weights then sidecar atomically (the sidecar marks a complete model)."""
+    folder = Path(folder)
+    tensors = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in state.items()}
+    write_atomic(folder / WEIGHTS_FILE, lambda tmp: save_file(tensors, str(tmp)))
+    sizes = [int(tensors["layers.0.weight"].shape[0])] + [
+        int(tensors[f"layers.{k}.weight"].shape[1]) for k in range(len(tensors) // 2)
+    ]
+    meta = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "package_version": __version__,
+        "kind": "pilot" if run.intervention is None else "copilot",
+        "run": run.to_dict(),
+        "pilot": run.pilot,
+        "pad": run.pad,
+        "method": run.method,
+        "parameters": {} if run.intervention is None else run.intervention.to_dict(),
+        "penalty": float(penalty),
+        "observation": observation_layout(run.pad, run.method),
+        "network": {"sizes": sizes, "activation": "relu"},
+        "training_steps": run.steps,
+        "score": score or {},
+        **(extra or {}),
+    }
+    write_json_atomic(folder / SIDECAR_FILE, meta)
+    return folder
+
+
+def load_model(path: str | Path) -> Model:
+    """Load and check a model; every problem is a :class:`ConfigError` naming the file."""
+    folder = model_dir(path)
+    sidecar, weights = folder / SIDECAR_FILE, folder / WEIGHTS_FILE
+    if not folder.exists():
+        raise ConfigError(f"model {folder}: no such file or folder")
+    for file in (sidecar, weights):
+        if not file.is_file():
+            raise ConfigError(f"model {folder}: {file.name} is missing (not a finished model?)")
+    try:
+        meta = json.loads(sidecar.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ConfigError(f"model {sidecar}: not valid JSON ({error})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise ConfigError(f"model {sidecar}: not an iasa model file")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise ConfigError(
+            f"model {sidecar}: format version {meta.get('format_version')!r}, "
+            f"this iasa reads {FORMAT_VERSION}"
+        )
+    try:
+        state = load_file(str(weights))
+    except (SafetensorError, OSError, ValueError) as error:
+        raise ConfigError(f"model {weights}: cannot read the weights ({error})") from None
+    model = Model(folder, meta, state)
+    _check_consistent(model)
+    return model
+
+
+def _check_consistent(model: Model) -> None:
+    try:
+        model.run  # noqa: B018 - validates the recorded config
+        sizes = model.meta["network"]["sizes"]
+        layout = model.meta["observation"]
+    except (KeyError, TypeError) as error:
+        raise ConfigError(f"model {model.path}: sidecar lacks {error}") from None
+    expected = {}
+    for k in range(len(sizes) - 1):
+        expected[f"layers.{k}.weight"] = (sizes[k], sizes[k + 1])
+        expected[f"layers.{k}.bias"] = (sizes[k + 1],)
+    found = {k: tuple(v.shape) for k, v in model.state.items()}
+    if found != expected:
+        raise ConfigError(
+            f"model {model.path}: weights {found} do not match the network {sizes} in the sidecar"
+        )
+    if sizes[0] != len(layout) or sizes[-1] != len(ACTION_NAMES):
+        raise ConfigError(
+            f"model {model.path}: network {sizes} does not fit {len(layout)} inputs and 6 actions"
+        )
+    if layout != observation_layout(model.meta["pad"], model.meta["method"]):
+        raise ConfigError(f"model {model.path}: observation layout does not match its pad/method")

@@ -1,0 +1,179 @@
+"""Run whole episodes of a copilot with its pilot, many environments side by side.
+
+A *copilot policy* is a batched callable ``(observations, pilot_actions) ->
+actions``. Episode ``k`` of a run with seed ``s`` is always reset with seed
+``s + k``, whatever the number of environments stepped together, so results
+do not depend on the batch size.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from iasa.copilot_env import CopilotBatch
+from iasa.interventions import tolerance_action
+
+CopilotPolicy = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+EPISODE_COLUMNS = (
+    "episode",
+    "episode_seed",
+    "return",
+    "raw_return",
+    "steps",
+    "interventions",
+    "intervention_rate",
+    "outcome",
+)
+STEP_COLUMNS = (
+    "episode",
+    "step",
+    "x",
+    "y",
+    "pilot_action",
+    "copilot_action",
+    "executed_action",
+    "intervened",
+    "raw_reward",
+)
+
+
+def pilot_alone(observations: np.ndarray, pilot_actions: np.ndarray) -> np.ndarray:
+    """The copilot that always agrees: the pilot flies alone."""
+    return pilot_actions
+
+
+def scripted_copilot(
+    policy: Callable[[np.ndarray], np.ndarray], state_size: int, alpha: float | None = None
+) -> CopilotPolicy:
+    """A copilot proposing a scripted policy's action (the pad x it sees is zeroed).
+
+    With ``alpha`` (tolerance method) it goes through the same cascade as a
+    learned copilot, on Q-values that are 1 for the policy's action and 0 elsewhere.
+    """
+
+    def act(observations: np.ndarray, pilot_actions: np.ndarray) -> np.ndarray:
+        proposed = np.asarray(policy(observations[:, :state_size]), dtype=np.int64)
+        if alpha is None:
+            return proposed
+        q = np.zeros((len(proposed), 6))
+        q[np.arange(len(proposed)), proposed] = 1.0
+        return tolerance_action(q, pilot_actions, alpha)
+
+    return act
+
+
+@dataclass
+class RolloutResult:
+    """Per-episode rows, and per-step rows when asked for."""
+
+    episodes: pd.DataFrame
+    steps: pd.DataFrame | None = field(default=None)
+
+
+def run_episodes(
+    batch: CopilotBatch,
+    copilot: CopilotPolicy,
+    episodes: int,
+    seed: int = 0,
+    record_steps: bool = False,
+    groups: int = 1,
+) -> RolloutResult:
+    """Run ``episodes`` episodes per group on ``batch`` (its envs side by side) and tabulate them.
+
+    With ``groups = G`` the batch's envs are split into ``G`` consecutive
+    blocks (for example one per copilot of a population); each block runs its
+    own ``episodes`` episodes, numbered and seeded alike, and rows carry a
+    ``member`` column with the block's index.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes: {episodes!r} must be >= 1")
+    n = batch.num_envs
+    if groups < 1 or n % groups:
+        raise ValueError(f"groups: {groups!r} must divide the number of environments {n}")
+    per_group = n // groups
+    member = np.arange(n) // per_group
+    running = np.full(n, -1, dtype=np.int64)  # episode index per env, -1 idle
+    next_episode = np.zeros(groups, dtype=np.int64)
+
+    def start(index: int) -> bool:
+        group = member[index]
+        if next_episode[group] >= episodes:
+            running[index] = -1
+            return False
+        batch.reset_one(index, seed + int(next_episode[group]))
+        running[index] = next_episode[group]
+        next_episode[group] += 1
+        return True
+
+    for index in range(n):
+        start(index)
+    batch.observe_pilot()
+    returns = np.zeros(n)
+    raw_returns = np.zeros(n)
+    rows: list[dict] = []
+    step_rows: list[dict[str, np.ndarray]] = []
+    while (running >= 0).any():
+        active = running >= 0
+        obs = batch.observations()
+        actions = np.where(active, copilot(obs, batch.pilot_actions), batch.pilot_actions)
+        reward, terminated, truncated, info = batch.step(actions)
+        returns += reward
+        raw_returns += info["raw_reward"]
+        if record_steps:
+            step_rows.append(
+                {
+                    "member": member[active],
+                    "episode": running[active].copy(),
+                    "step": batch.episode_steps[active] - 1,
+                    **{k: np.asarray(info[k])[active] for k in STEP_COLUMNS[2:]},
+                }
+            )
+        done = np.flatnonzero(active & (terminated | truncated))
+        for index in done:
+            episode = int(running[index])
+            rows.append(
+                {
+                    "member": int(member[index]),
+                    "episode": episode,
+                    "episode_seed": seed + episode,
+                    "return": float(returns[index]),
+                    "raw_return": float(raw_returns[index]),
+                    "steps": int(batch.episode_steps[index]),
+                    "interventions": int(info["interventions"][index]),
+                    "intervention_rate": float(info["intervention_rate"][index]),
+                    "outcome": str(info["outcome"][index]),
+                }
+            )
+            returns[index] = raw_returns[index] = 0.0
+        restarted = [int(i) for i in done if start(int(i))]
+        if restarted:
+            batch.observe_pilot(np.array(restarted))
+    columns = ["member", *EPISODE_COLUMNS]
+    table = pd.DataFrame(rows, columns=columns).sort_values(["member", "episode"])
+    steps = None
+    if record_steps:
+        keys = ["member", *STEP_COLUMNS]
+        steps = pd.DataFrame({k: np.concatenate([r[k] for r in step_rows]) for k in keys})
+        steps = steps.sort_values(["member", "episode", "step"], kind="stable")
+        steps = steps.reset_index(drop=True)
+    return RolloutResult(table.reset_index(drop=True), steps)
+
+
+def summarize(episodes: pd.DataFrame) -> dict[str, float]:
+    """Mean return, raw return, intervention rate and outcome rates of an episode table."""
+    outcome = episodes["outcome"]
+    return {
+        "episodes": float(len(episodes)),
+        "return": float(episodes["return"].mean()),
+        "raw_return": float(episodes["raw_return"].mean()),
+        "intervention_rate": float(episodes["intervention_rate"].mean()),
+        "success": float((outcome == "success").mean()),
+        "crash": float((outcome == "crash").mean()),
+        "timeout": float((outcome == "timeout").mean()),
+        "steps": float(episodes["steps"].mean()),
+    }
