@@ -182,7 +182,8 @@ class TrainingProgress:
         self.task = self.progress.add_task(description, total=total, rate=0.0, stats="")
         self.done: dict[int, int] = {}
         self.latest: dict[int, dict] = {}
-        self.started = __import__("time").perf_counter()
+        self.total = total
+        self.started = self.last_line = __import__("time").perf_counter()
 
     def __enter__(self) -> TrainingProgress:
         self.progress.__enter__()
@@ -205,6 +206,10 @@ class TrainingProgress:
             f"  lambda {mean('penalty'):.3g}"
         )
         self.progress.update(self.task, completed=completed, rate=rate, stats=stats)
+        now = time.perf_counter()
+        if not console.is_terminal and now - self.last_line >= 30:  # logs get a line now and then
+            self.last_line = now
+            console.print(f"{completed:,}/{self.total:,} steps  {rate:,.0f} steps/s  {stats}")
 
 
 DDQN_FIELDS = ("batch_size", "buffer_size", "learning_starts", "target_update", "learning_rate")
@@ -415,6 +420,60 @@ def train_pilot(
         f"{score['mean_return']:.1f}, success {score['success_rate']:.0%}, crash "
         f"{score['crash_rate']:.0%} over {score['episodes']} fresh episodes -> {out}/best"
     )
+
+
+def load_sweep_config(preset: str | None, config: str | None):
+    """The sweep from ``--preset`` or ``--config`` (exactly one)."""
+    from iasa.experiments.presets import preset as named_preset
+    from iasa.experiments.sweep_config import SweepConfig
+
+    if (preset is None) == (config is None):
+        raise ConfigError("sweep: give exactly one of --preset NAME or --config FILE.toml")
+    return named_preset(preset) if preset is not None else SweepConfig.from_toml(config)
+
+
+SweepPresetOpt = Annotated[str | None, typer.Option(help="paper, quick or tiny.")]
+SweepFileOpt = Annotated[str | None, typer.Option(help="A sweep TOML file instead of a preset.")]
+ExecutorOpt = Annotated[str, typer.Option(help="local (process pool) or ray.")]
+AddressOpt = Annotated[str | None, typer.Option(help="Address of an existing Ray cluster.")]
+
+
+@app.command()
+def sweep(
+    preset: SweepPresetOpt = None,
+    config: SweepFileOpt = None,
+    out: Annotated[str, typer.Option(help="Sweep folder (resumes if it holds this sweep).")] = (
+        "results/sweep"
+    ),
+    workers: Annotated[int, typer.Option(help="Local processes.", min=1)] = 2,
+    executor: ExecutorOpt = "local",
+    address: AddressOpt = None,
+) -> None:
+    """Train and evaluate pilots x methods x settings x seeds; killed, it resumes where it was."""
+    from iasa.experiments.sweep import run_sweep
+
+    sweep_config = load_sweep_config(preset, config)
+    tables = run_sweep(sweep_config, out, workers, executor, address, console.print)
+    copilots = tables["copilots"]
+    console.print(f"{len(copilots)} copilot/baseline rows -> {out}/copilots.parquet")
+
+
+@app.command()
+def reproduce(
+    out: Annotated[str, typer.Option(help="Results folder.")] = "results/quick",
+    preset: Annotated[str, typer.Option(help="Sweep preset.")] = "quick",
+    workers: Annotated[int, typer.Option(help="Local processes.", min=1)] = 2,
+    executor: ExecutorOpt = "local",
+    address: AddressOpt = None,
+) -> None:
+    """The main job: the quick sweep (resumable), then its figures and report."""
+    from iasa.experiments.sweep import run_sweep
+
+    run_sweep(load_sweep_config(preset, None), out, workers, executor, address, console.print)
+    from iasa.reporting.report import build_report
+
+    paths = build_report(out)
+    console.print(f"report: {paths}")
 
 
 @app.command()

@@ -17,12 +17,12 @@ from typing import Any
 
 import numpy as np
 from safetensors import SafetensorError
-from safetensors.numpy import load_file, save_file
+from safetensors.numpy import load_file, save
 
 from iasa import __version__
 from iasa.actions import ACTION_NAMES
 from iasa.errors import ConfigError
-from iasa.io import write_atomic, write_json_atomic
+from iasa.io import write_atomic
 from iasa.learning.config import RunConfig
 
 FORMAT = "iasa-model"
@@ -80,22 +80,19 @@ def model_dir(path: str | Path) -> Path:
     return path.parent if path.name in (WEIGHTS_FILE, SIDECAR_FILE) else path
 
 
-def save_model(
-    folder: str | Path,
+def model_meta(
     run: RunConfig,
     state: dict[str, np.ndarray],
     penalty: float,
     score: dict[str, Any] | None = None,
     extra: dict[str, Any] | None = None,
-) -> Path:
-    """Write weights then sidecar atomically (the sidecar marks a complete model)."""
-    folder = Path(folder)
-    tensors = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in state.items()}
-    write_atomic(folder / WEIGHTS_FILE, lambda tmp: save_file(tensors, str(tmp)))
-    sizes = [int(tensors["layers.0.weight"].shape[0])] + [
-        int(tensors[f"layers.{k}.weight"].shape[1]) for k in range(len(tensors) // 2)
+) -> dict[str, Any]:
+    """The sidecar of a model with these weights."""
+    layers = len(state) // 2
+    sizes = [int(state["layers.0.weight"].shape[0])] + [
+        int(state[f"layers.{k}.weight"].shape[1]) for k in range(layers)
     ]
-    meta = {
+    return {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "package_version": __version__,
@@ -112,7 +109,27 @@ def save_model(
         "score": score or {},
         **(extra or {}),
     }
-    write_json_atomic(folder / SIDECAR_FILE, meta)
+
+
+def model_files(meta: dict[str, Any], state: dict[str, np.ndarray]) -> dict[str, bytes]:
+    """The two files of a model, as bytes (weights first: the sidecar marks completion)."""
+    tensors = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in state.items()}
+    text = json.dumps(meta, indent=2, sort_keys=True) + "\n"
+    return {WEIGHTS_FILE: save(tensors), SIDECAR_FILE: text.encode()}
+
+
+def save_model(
+    folder: str | Path,
+    run: RunConfig,
+    state: dict[str, np.ndarray],
+    penalty: float,
+    score: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """Write weights then sidecar atomically (the sidecar marks a complete model)."""
+    folder = Path(folder)
+    for name, data in model_files(model_meta(run, state, penalty, score, extra), state).items():
+        write_atomic(folder / name, lambda tmp, data=data: tmp.write_bytes(data))
     return folder
 
 

@@ -219,12 +219,28 @@ class NoisyPilot(Pilot):
         return {"mode": "independent", "p": self.p}
 
 
-def optimal_policy(pad: str = "center") -> Policy:
-    """The policy behind ``pilot="optimal"`` for a pad mode.
+_OPTIMAL_CACHE: dict[str, Policy] = {}
 
-    Until a trained network ships with the package this is the scripted heuristic.
+
+def optimal_policy(pad: str = "center") -> Policy:
+    """The policy behind ``pilot="optimal"``: the Double DQN pilot shipped for ``pad``.
+
+    Its weights live in ``iasa/pilot_models/{pad}/`` (see the ``PROVENANCE.md``
+    there for the command that trained them and their measured score).
     """
-    return heuristic_policy
+    check_choice("pad", pad, ("center", "random"))
+    if pad not in _OPTIMAL_CACHE:
+        from importlib.resources import files
+
+        from iasa.learning.policy import NetworkPolicy
+        from iasa.models import load_model
+
+        folder = files("iasa") / "pilot_models" / pad
+        model = load_model(str(folder))
+        if model.meta.get("kind") != "pilot" or model.meta.get("pad") != pad:
+            raise ConfigError(f"optimal pilot {folder}: not a {pad}-pad pilot model")
+        _OPTIMAL_CACHE[pad] = NetworkPolicy(model.state)
+    return _OPTIMAL_CACHE[pad]
 
 
 _PARAMS: dict[str, tuple[str, ...]] = {

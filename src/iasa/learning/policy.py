@@ -42,3 +42,19 @@ class PopulationPolicy:
 
     def __call__(self, observations: np.ndarray, pilot_actions: np.ndarray) -> np.ndarray:
         return greedy_actions(self.q_values(observations), pilot_actions, self.alpha)
+
+
+class NetworkPolicy:
+    """A single Q-network as a batched policy (observations -> greedy actions).
+
+    This is how a trained optimal pilot acts: one forward pass for the whole batch.
+    """
+
+    def __init__(self, state: dict[str, np.ndarray]) -> None:
+        self.network = StackedMLP.from_states([state])
+
+    def __call__(self, observations: np.ndarray) -> np.ndarray:
+        obs = torch.from_numpy(np.ascontiguousarray(observations, dtype=np.float32))
+        with torch.no_grad():
+            q = self.network(obs.unsqueeze(0))[0]
+        return q.argmax(dim=1).numpy()

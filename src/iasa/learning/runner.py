@@ -22,7 +22,7 @@ from iasa.errors import ConfigError
 from iasa.io import write_atomic
 from iasa.learning.config import RunConfig
 from iasa.learning.population import TrainResult, train_population
-from iasa.models import save_model
+from iasa.models import model_files, model_meta
 
 
 def plan_units(
@@ -70,13 +70,8 @@ class _RunLogger:
             writer.close()
 
 
-def save_result(out: Path, result: TrainResult) -> Path:
-    """Write one run's model, training curve and evaluations under ``out/{run.name}``."""
-    folder = out / result.run.name
-    write_atomic(folder / "training.csv", lambda tmp: result.curve.to_csv(tmp, index=False))
-    write_atomic(
-        folder / "evaluations.csv", lambda tmp: result.evaluations.to_csv(tmp, index=False)
-    )
+def result_files(result: TrainResult) -> dict[str, bytes]:
+    """One run's files: training curve, periodic evaluations, then the model."""
     curve = result.curve.tail(100)
     score = {
         "training_mean_return_last100": float(curve["return"].mean()) if len(curve) else None,
@@ -87,7 +82,24 @@ def save_result(out: Path, result: TrainResult) -> Path:
         "best_eval_step": result.extra.get("best_step"),
         "train_seconds": result.seconds,
     }
-    return save_model(folder, result.run, result.state, result.penalty, score)
+    meta = model_meta(result.run, result.state, result.penalty, score)
+    return {
+        "training.csv": result.curve.to_csv(index=False).encode(),
+        "evaluations.csv": result.evaluations.to_csv(index=False).encode(),
+        **model_files(meta, result.state),
+    }
+
+
+def write_files(folder: Path, files: dict[str, bytes]) -> Path:
+    """Write each file atomically, in order (the last one marks the folder complete)."""
+    for name, data in files.items():
+        write_atomic(folder / name, lambda tmp, data=data: tmp.write_bytes(data))
+    return folder
+
+
+def save_result(out: Path, result: TrainResult) -> Path:
+    """Write one run's model, training curve and evaluations under ``out/{run.name}``."""
+    return write_files(out / result.run.name, result_files(result))
 
 
 def _train_unit(

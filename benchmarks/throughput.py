@@ -1,0 +1,156 @@
+"""Throughput benchmark: the bare environment, our copilot env, our trainer and SB3's DQN.
+
+Everything is measured in this one run on this machine, and the figures that
+matter are printed as ratios against references measured in the same run.
+
+    python benchmarks/throughput.py            # about 4 minutes on 2 cores
+    python benchmarks/throughput.py --quick    # a smaller, noisier version
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import time
+
+import numpy as np
+
+SEED = 0
+
+
+def bare_env_steps_per_second(steps: int, _: int = 0) -> float:
+    """Gymnasium's continuous LunarLander-v3, one env, pre-drawn six-action commands."""
+    import gymnasium as gym
+
+    from iasa.actions import CONTINUOUS_COMMANDS
+
+    env = gym.make("LunarLander-v3", continuous=True).unwrapped
+    env.reset(seed=SEED)
+    commands = CONTINUOUS_COMMANDS[np.random.default_rng(SEED).integers(0, 6, steps)]
+    start = time.perf_counter()
+    for command in commands:
+        _, _, terminated, truncated, _ = env.step(command)
+        if terminated or truncated:
+            env.reset()
+    return steps / (time.perf_counter() - start)
+
+
+def copilot_batch_steps_per_second(steps: int, num_envs: int) -> float:
+    """Our copilot env stepped as a batch (laggy pilot, penalty method), random copilot actions."""
+    from iasa.copilot_env import CopilotBatch
+    from iasa.interventions import InterventionConfig
+
+    batch = CopilotBatch(num_envs, "laggy", InterventionConfig("penalty", penalty=0.1))
+    batch.reset(list(range(num_envs)))
+    rng = np.random.default_rng(SEED)
+    rounds = max(1, steps // num_envs)
+    start = time.perf_counter()
+    for _ in range(rounds):
+        _, terminated, truncated, _ = batch.step(rng.integers(0, 6, num_envs))
+        done = np.flatnonzero(terminated | truncated)
+        for index in done:
+            batch.reset_one(int(index))
+        if len(done):
+            batch.observe_pilot(done)
+        batch.observations()
+    return rounds * num_envs / (time.perf_counter() - start)
+
+
+def trainer_steps_per_second(steps: int, members: int, first_seed: int = 0) -> float:
+    """Our population trainer: ``members`` laggy-pilot penalty copilots, one update per step."""
+    from iasa.interventions import InterventionConfig
+    from iasa.learning.config import DDQNConfig, RunConfig
+    from iasa.learning.population import train_population
+
+    runs = [
+        RunConfig(pilot="laggy", intervention=InterventionConfig("penalty", penalty=0.1),
+                  seed=first_seed + i, steps=steps, ddqn=DDQNConfig(learning_starts=100))
+        for i in range(members)
+    ]
+    start = time.perf_counter()
+    train_population(runs)
+    return members * steps / (time.perf_counter() - start)
+
+
+def sb3_steps_per_second(steps: int, _: int = 0) -> float:
+    """Stable-Baselines3 DQN, same network, batch and update schedule, on the copilot env."""
+    import torch
+    from stable_baselines3 import DQN
+
+    from iasa.copilot_env import CopilotLunarLander
+
+    torch.set_num_threads(1)
+    env = CopilotLunarLander(pilot="laggy", method="penalty", penalty=0.1)
+    model = DQN("MlpPolicy", env, learning_rate=1e-3, buffer_size=50_000, learning_starts=100,
+                batch_size=32, gamma=0.99, train_freq=1, gradient_steps=1,
+                target_update_interval=1500, exploration_fraction=0.1,
+                exploration_final_eps=0.02, max_grad_norm=10,
+                policy_kwargs={"net_arch": [64, 64]}, seed=SEED, device="cpu")
+    start = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    return steps / (time.perf_counter() - start)
+
+
+def in_processes(function, processes: int, steps: int, size: int) -> float:  # noqa: ANN001
+    """Aggregate rate of ``function`` run in ``processes`` processes side by side."""
+    if processes == 1:
+        return function(steps, size)
+    context = mp.get_context("spawn")
+    with context.Pool(processes) as pool:
+        start = time.perf_counter()
+        pool.starmap(_timed, [(function, steps, size, i) for i in range(processes)])
+        elapsed = time.perf_counter() - start
+    return processes * _work(function, steps, size) / elapsed
+
+
+def _work(function, steps: int, size: int) -> int:  # noqa: ANN001
+    return steps * size if function is trainer_steps_per_second else steps
+
+
+def _timed(function, steps: int, size: int, index: int) -> float:  # noqa: ANN001
+    import torch
+
+    torch.set_num_threads(1)
+    if function is trainer_steps_per_second:
+        return function(steps, size, first_seed=index * size)
+    return function(steps, size)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="smaller budgets")
+    parser.add_argument("--members", type=int, default=32, help="copilots per process")
+    args = parser.parse_args()
+    env_steps = 20_000 if args.quick else 60_000
+    train_steps = 3_000 if args.quick else 6_000
+    sb3_steps = 3_000 if args.quick else 6_000
+
+    import torch
+
+    torch.set_num_threads(1)
+    print(f"# throughput on this machine ({mp.cpu_count()} cores), steps per second")
+    bare = bare_env_steps_per_second(env_steps)
+    bare2 = in_processes(bare_env_steps_per_second, 2, env_steps, 0)
+    single = copilot_batch_steps_per_second(env_steps // 4, 1)
+    batch = copilot_batch_steps_per_second(env_steps, 64)
+    print(f"bare LunarLander-v3, one env, one process     {bare:10,.0f}")
+    print(f"bare LunarLander-v3, two processes            {bare2:10,.0f}")
+    print(f"copilot env (laggy pilot), one env            {single:10,.0f}"
+          f"   cost x{bare / single:.2f} of bare per step")
+    print(f"copilot env (laggy pilot), batch of 64        {batch:10,.0f}"
+          f"   cost x{bare / batch:.2f} of bare per step")
+    sb3 = sb3_steps_per_second(sb3_steps)
+    print(f"SB3 DQN on the copilot env, one process       {sb3:10,.0f}")
+    ours1 = trainer_steps_per_second(train_steps, args.members)
+    print(f"ours, population of {args.members}, one process       {ours1:10,.0f}")
+    ours2 = in_processes(trainer_steps_per_second, 2, train_steps, args.members)
+    print(f"ours, 2 processes x {args.members} copilots             {ours2:10,.0f}")
+    print()
+    print(f"ours (2 cores) / SB3 DQN (1 core):      x{ours2 / sb3:.1f}")
+    print(f"ours (2 cores) / bare env (2 cores):    {ours2 / bare2:.0%} of the environment's limit")
+    print(f"ours (1 core)  / SB3 DQN (1 core):      x{ours1 / sb3:.1f}")
+    print("(ours and SB3 both start updating after 100 steps, then update once per step)")
+
+
+if __name__ == "__main__":
+    main()
