@@ -9,6 +9,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from fake_lander import RAW_REWARD, FakeLander, cycling_pilot, pilot_action_in
+from gymnasium.envs.box2d.lunar_lander import SCALE, VIEWPORT_W
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
@@ -24,6 +25,7 @@ METHODS = {
     "penalty": {"penalty": 0.1},
     "adaptive": {"target_rate": 0.3},
 }
+HALF_WIDTH = VIEWPORT_W / SCALE / 2
 BENIGN_WARNINGS = (
     "is different from the unwrapped version",  # gym.make adds its own wrappers
     "Not able to test alternative render modes",  # direct construction has no spec
@@ -91,6 +93,8 @@ def test_observation_is_state_then_one_hot_pilot_action_then_budget(
         assert obs in env.observation_space
         state = env.batch.states[0]
         np.testing.assert_array_equal(obs[:8], state[:8])
+        body = env.batch.landers[0].unwrapped.lander  # the state is the real lander's
+        assert obs[0] == pytest.approx((body.position.x - HALF_WIDTH) / HALF_WIDTH, abs=1e-5)
         if pad == "random":
             assert obs[8] == 0.0
             assert state[8] == pytest.approx(env.batch.landers[0].unwrapped.pad_x)
@@ -190,7 +194,7 @@ def test_pilot_noise_is_drawn_from_the_stream_of_the_reset_seed(pilot: str) -> N
         twin = make_pilot(pilot)  # the same pilot, seeded as the docs say
         twin.reset(0, pilot_rng(seed))
         for _ in range(40):
-            assert twin.act(env.batch.states.copy())[0] == info.get("pilot_action")
+            assert twin.act(env.batch.states.copy())[0] == info["pilot_action"]
             obs, _, terminated, truncated, info = env.step(pilot_action_in(obs))
             info["pilot_action"] = info["next_pilot_action"]
             if terminated or truncated:
@@ -233,13 +237,13 @@ def copy_pilot_episode(env: CopilotLunarLander, seed: int) -> tuple[list[dict], 
 
 
 @pytest.mark.parametrize(
-    ("pilot", "max_steps", "expected"),
-    [("heuristic", 1000, "success"), ("noop", 1000, "crash"), ("laggy", 1000, None)],
+    ("pilot", "expected"),
+    [("heuristic", "success"), ("noop", "crash"), ("laggy", None)],
 )
 def test_only_the_episode_end_carries_outcome_and_intervention_counts(
-    pilot: str, max_steps: int, expected: str | None
+    pilot: str, expected: str | None
 ) -> None:
-    env = CopilotLunarLander(pilot=pilot, method="budget", budget=3, max_episode_steps=max_steps)
+    env = CopilotLunarLander(pilot=pilot, method="budget", budget=3)
     outcomes = []
     for seed in range(3):
         infos, _, _ = copy_pilot_episode(env, seed)
@@ -474,12 +478,12 @@ def test_batch_rejects_a_pilot_built_for_another_batch_size() -> None:
 def test_vector_env_matches_single_envs_across_autoresets(
     pilot: str, pad: str, method: str
 ) -> None:
-    num_envs, seed, steps = 4, 20, 90
+    num_envs, seed, steps = 4, 20, 130
     kwargs = {
         "pilot": pilot,
         "pad": pad,
         "method": method,
-        "max_episode_steps": 30,
+        "max_episode_steps": 60,
         **METHODS[method],
     }
     vector = CopilotVectorEnv(num_envs, **kwargs)
@@ -487,23 +491,28 @@ def test_vector_env_matches_single_envs_across_autoresets(
     vector_obs, _ = vector.reset(seed=seed)
     single_obs = [env.reset(seed=seed + i)[0] for i, env in enumerate(singles)]
     np.testing.assert_array_equal(vector_obs, np.array(single_obs))
-    actions = np.random.default_rng(0).integers(0, 6, size=(steps, num_envs))
-    episodes_ended = 0
+    random_actions = np.random.default_rng(0).integers(0, 6, size=steps)
+    ends: list[tuple[int, int]] = []
     for t in range(steps):
-        vector_obs, rewards, terminated, truncated, infos = vector.step(actions[t])
+        # Copilots that end their episodes at different times: one falls and
+        # crashes, one hovers into the time limit, one acts at random, one drifts.
+        hover = 4 if vector_obs[1, 3] < 0 else 1
+        actions = np.array([1, hover, random_actions[t], 0])
+        vector_obs, rewards, terminated, truncated, infos = vector.step(actions)
         for i, env in enumerate(singles):
-            obs, reward, term, trunc, info = env.step(int(actions[t, i]))
+            obs, reward, term, trunc, info = env.step(int(actions[i]))
             assert rewards[i] == reward
             assert (terminated[i], truncated[i]) == (term, trunc)
             for key in ("pilot_action", "executed_action", "intervened", "penalty", "raw_reward"):
                 assert infos[key][i] == info[key], (t, i, key)
             if term or trunc:
-                episodes_ended += 1
+                ends.append((t, i))
                 np.testing.assert_array_equal(infos["final_obs"][i], obs)
                 assert infos["outcome"][i] == info["outcome"]
                 obs, _ = env.reset()
             np.testing.assert_array_equal(vector_obs[i], obs, err_msg=f"step {t} env {i}")
-    assert episodes_ended >= num_envs * 2
+    assert len(ends) >= 2 * num_envs
+    assert len({t for t, _ in ends}) > 2  # some episodes end while others go on
 
 
 def test_vector_env_spaces_are_batched() -> None:

@@ -161,6 +161,28 @@ def test_noop_crashes() -> None:
         assert infos[-1]["outcome"] == "crash"
 
 
+def test_coming_to_rest_off_the_pad_is_a_crash() -> None:
+    def aim_beside_the_pad(obs: np.ndarray) -> int:
+        shifted = obs.copy()
+        shifted[0] -= 0.5  # the heuristic then aims at x = 0.5, right of the flags
+        return heuristic(shifted)
+
+    rested_off_pad = 0
+    for seed in range(3):
+        env = make_lander("center")
+        obs, _ = env.reset(seed=seed)
+        while True:
+            obs, _, terminated, truncated, info = env.step(aim_beside_the_pad(obs))
+            if terminated or truncated:
+                break
+        lander = env.unwrapped
+        if terminated and not lander.lander.awake and not lander.game_over:
+            on_pad = lander.helipad_x1 <= lander.lander.position.x <= lander.helipad_x2
+            assert info["outcome"] == ("success" if on_pad else "crash")
+            rested_off_pad += not on_pad
+    assert rested_off_pad >= 1
+
+
 def test_hovering_past_the_step_limit_is_a_timeout() -> None:
     for seed in range(3):
         infos, terminated, truncated = run_episode(hover, seed, max_steps=60)

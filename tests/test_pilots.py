@@ -312,7 +312,7 @@ def test_batched_pilot_matches_pilots_called_one_by_one(name: str, params: dict)
         for row, index in enumerate(acting):
             single = singles[index].act(obs[index : index + 1])[0]
             assert actions[row] == single, (t, index)
-        noise_seen |= bool((actions != heuristic_policy(obs[acting])).any())
+        noise_seen |= bool((actions != batch.policy(obs[acting])).any())
         for index in np.flatnonzero(schedule.random(num_envs) < 0.05):  # some episodes end
             batch.reset(index)
             singles[index].reset(0)

@@ -472,8 +472,8 @@ def reproduce(
     run_sweep(load_sweep_config(preset, None), out, workers, executor, address, console.print)
     from iasa.reporting.report import build_report
 
-    paths = build_report(out)
-    console.print(f"report: {paths}")
+    written = build_report(out)
+    console.print(f"wrote {written.html}\nwrote {written.markdown}")
 
 
 @app.command()
@@ -482,12 +482,21 @@ def version() -> None:
     console.print(__version__)
 
 
+def _register_subcommands() -> None:
+    from iasa.reporting.commands import register as register_reporting
+
+    register_reporting(app)
+
+
+_register_subcommands()
+
+
 def main() -> None:
     """Entry point: user mistakes are reported in one line with a non-zero exit."""
     try:
         app()
     except ConfigError as error:
-        Console(stderr=True).print(f"[bold red]error:[/] {error}")
+        Console(stderr=True, soft_wrap=True).print(f"error: {error}", markup=False, highlight=False)
         sys.exit(2)
 
 

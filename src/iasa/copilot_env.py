@@ -24,7 +24,7 @@ from iasa.actions import NUM_ACTIONS, one_hot
 from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig, InterventionRule, penalised_reward
 from iasa.lander import MAX_EPISODE_STEPS, make_lander, observation_size
-from iasa.pilots import Pilot, make_pilot, pilot_rng
+from iasa.pilots import Pilot, make_pilot, make_pilots, pilot_rng
 
 _INTERVENTION_KEYS = (
     "alpha",
@@ -53,6 +53,7 @@ def copilot_observation_space(pad: str, method: str, base: spaces.Box) -> spaces
 class CopilotBatch:
     """``num_envs`` assisted landers stepped together (no autoreset).
 
+    ``pilot`` is a name, one name per environment, a built pilot, or ``None``;
     ``intervention`` is one config, or one per environment (same method).
     ``adapt_penalty``: whether :meth:`step` itself takes the adaptive method's
     dual step (standalone use); a trainer that steps lambda after its update
@@ -64,7 +65,7 @@ class CopilotBatch:
     def __init__(
         self,
         num_envs: int,
-        pilot: str | Pilot | None,
+        pilot: str | list[str] | Pilot | None,
         intervention: InterventionConfig | list[InterventionConfig],
         pad: str = "center",
         pilot_params: dict[str, Any] | None = None,
@@ -83,6 +84,10 @@ class CopilotBatch:
                     f"pilot: built for {pilot.num_envs} environments, the batch has {num_envs}"
                 )
             self.pilot = pilot
+        elif isinstance(pilot, list):
+            if len(pilot) != num_envs:
+                raise ConfigError(f"pilot: {len(pilot)} names for {num_envs} environments")
+            self.pilot = make_pilots(pilot, pad=pad, **(pilot_params or {}))
         else:
             self.pilot = make_pilot(pilot, num_envs, pad=pad, **(pilot_params or {}))
         self.num_envs = num_envs
@@ -319,8 +324,8 @@ class CopilotVectorEnv(gym.vector.VectorEnv):
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        if isinstance(seed, int):
-            seeds: list[int | None] = [seed + i for i in range(self.num_envs)]
+        if isinstance(seed, (int, np.integer)):
+            seeds: list[int | None] = [int(seed) + i for i in range(self.num_envs)]
         else:
             seeds = list(seed) if seed is not None else [None] * self.num_envs
         return self.batch.reset(seeds), {}

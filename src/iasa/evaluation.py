@@ -126,7 +126,9 @@ def evaluate_models(
         tables.append(result.episodes.merge(columns, left_on="member", right_index=True))
         if result.steps is not None:
             step_tables.append(result.steps.merge(columns, left_on="member", right_index=True))
-    return Evaluation(_concat(tables).drop(columns="member"), _concat(step_tables))
+    steps = _concat(step_tables)
+    steps = None if steps is None else steps.drop(columns="member")
+    return Evaluation(_concat(tables).drop(columns="member"), steps)
 
 
 def evaluate_pilot_alone(
@@ -165,17 +167,32 @@ def per_seed(episodes: pd.DataFrame) -> pd.DataFrame:
     return table.groupby(keys, dropna=False)[list(SUMMARY_METRICS)].mean().reset_index()
 
 
-def summarize_over_seeds(episodes: pd.DataFrame, confidence: float = 0.95) -> pd.DataFrame:
-    """Per setting: mean over seeds of each metric, with a bootstrap CI over seeds."""
-    seeds = per_seed(episodes)
+def summarize_settings(copilots: pd.DataFrame, confidence: float = 0.95) -> pd.DataFrame:
+    """One row per setting (group columns): ``seeds``, and per metric its mean over seeds
+    with a percentile-bootstrap CI over seeds (``{metric}_low``, ``{metric}_high``).
+
+    ``final_penalty`` (lambda at the end of training), when present, is averaged too.
+    """
+    metrics = [m for m in SUMMARY_METRICS if m in copilots.columns]
     rows = []
-    for key, group in seeds.groupby(list(GROUP_COLUMNS), dropna=False, sort=True):
+    for key, group in copilots.groupby(list(GROUP_COLUMNS), dropna=False, sort=True):
         row = dict(zip(GROUP_COLUMNS, key, strict=True))
         row["seeds"] = len(group)
-        for metric in SUMMARY_METRICS:
+        for metric in metrics:
             values = group[metric].to_numpy(dtype=float)
-            low, high = bootstrap_ci(values, confidence)
             row[metric] = float(values.mean())
-            row[f"{metric}_low"], row[f"{metric}_high"] = low, high
+            row[f"{metric}_low"], row[f"{metric}_high"] = bootstrap_ci(values, confidence)
+        if "final_penalty" in group:
+            row["final_penalty"] = float(group["final_penalty"].astype(float).mean())
         rows.append(row)
-    return pd.DataFrame(rows)
+    columns = [*GROUP_COLUMNS, "seeds"]
+    for metric in metrics:
+        columns += [metric, f"{metric}_low", f"{metric}_high"]
+    if "final_penalty" in copilots.columns:
+        columns.append("final_penalty")
+    return pd.DataFrame(rows, columns=columns)
+
+
+def summarize_over_seeds(episodes: pd.DataFrame, confidence: float = 0.95) -> pd.DataFrame:
+    """Per setting: mean over seeds of each metric, with a bootstrap CI over seeds."""
+    return summarize_settings(per_seed(episodes), confidence)

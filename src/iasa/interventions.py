@@ -91,8 +91,11 @@ class InterventionConfig:
                 object.__setattr__(self, name, default)
         for name in allowed:
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
+            if isinstance(value, (bool, np.bool_)) or not isinstance(
+                value, (int, float, np.number)
+            ):
                 raise ConfigError(f"{name}: {value!r} is not allowed; it must be a number")
+            object.__setattr__(self, name, value.item() if isinstance(value, np.number) else value)
             if not math.isfinite(value):
                 raise ConfigError(f"{name}: {value!r} is not allowed; it must be finite")
         if self.method in ("tolerance",):

@@ -163,12 +163,17 @@ def load_model(path: str | Path) -> Model:
 
 
 def _check_consistent(model: Model) -> None:
+    where = f"model {model.path}"
     try:
         model.run  # noqa: B018 - validates the recorded config
-        sizes = model.meta["network"]["sizes"]
-        layout = model.meta["observation"]
-    except (KeyError, TypeError) as error:
-        raise ConfigError(f"model {model.path}: sidecar lacks {error}") from None
+        sizes = [int(size) for size in model.meta["network"]["sizes"]]
+        layout = list(model.meta["observation"])
+        pad, method = model.meta["pad"], model.meta["method"]
+        float(model.meta["penalty"])
+    except ConfigError as error:
+        raise ConfigError(f"{where}: the recorded run is not valid ({error})") from None
+    except (KeyError, TypeError, ValueError) as error:
+        raise ConfigError(f"{where}: sidecar lacks or garbles {error}") from None
     expected = {}
     for k in range(len(sizes) - 1):
         expected[f"layers.{k}.weight"] = (sizes[k], sizes[k + 1])
@@ -176,11 +181,11 @@ def _check_consistent(model: Model) -> None:
     found = {k: tuple(v.shape) for k, v in model.state.items()}
     if found != expected:
         raise ConfigError(
-            f"model {model.path}: weights {found} do not match the network {sizes} in the sidecar"
+            f"{where}: weights {found} do not match the network {sizes} in the sidecar"
         )
-    if sizes[0] != len(layout) or sizes[-1] != len(ACTION_NAMES):
+    if len(sizes) < 2 or sizes[0] != len(layout) or sizes[-1] != len(ACTION_NAMES):
         raise ConfigError(
-            f"model {model.path}: network {sizes} does not fit {len(layout)} inputs and 6 actions"
+            f"{where}: network {sizes} does not fit {len(layout)} inputs and 6 actions"
         )
-    if layout != observation_layout(model.meta["pad"], model.meta["method"]):
-        raise ConfigError(f"model {model.path}: observation layout does not match its pad/method")
+    if layout != observation_layout(pad, method):
+        raise ConfigError(f"{where}: observation layout does not match its pad/method")

@@ -219,6 +219,48 @@ class NoisyPilot(Pilot):
         return {"mode": "independent", "p": self.p}
 
 
+class PilotGroup(Pilot):
+    """Several batched pilots side by side: their environments are concatenated in order.
+
+    Each member pilot keeps its own generators and state, so a group acts
+    exactly like its members acting on their own.
+    """
+
+    def __init__(self, pilots: list[Pilot]) -> None:
+        super().__init__(sum(p.num_envs for p in pilots))
+        self.members = pilots
+        self.name = "+".join(dict.fromkeys(p.name for p in pilots))
+        self.owner = np.repeat(np.arange(len(pilots)), [p.num_envs for p in pilots])
+        self.local = np.concatenate([np.arange(p.num_envs) for p in pilots])
+
+    def reset(self, index: int, rng: np.random.Generator | None = None) -> None:
+        self.members[self.owner[index]].reset(int(self.local[index]), rng)
+
+    def act(self, observations: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
+        rows = self._indices(indices)
+        actions = np.empty(len(rows), dtype=np.int64)
+        for k, pilot in enumerate(self.members):
+            selected = self.owner[rows] == k
+            if not selected.any():
+                continue
+            whole = indices is None  # the member's environments, all of them, in order
+            local = None if whole else self.local[rows[selected]]
+            actions[selected] = pilot.act(observations[selected], local)
+        return actions
+
+
+def make_pilots(names: list[str], pad: str = "center", **params: Any) -> Pilot:
+    """One pilot per environment, by name: a single batched pilot, or a group of them."""
+    blocks: list[tuple[str, int]] = []
+    for name in names:
+        if blocks and blocks[-1][0] == name:
+            blocks[-1] = (name, blocks[-1][1] + 1)
+        else:
+            blocks.append((name, 1))
+    pilots = [make_pilot(name, count, pad=pad, **params) for name, count in blocks]
+    return pilots[0] if len(pilots) == 1 else PilotGroup(pilots)
+
+
 _OPTIMAL_CACHE: dict[str, Policy] = {}
 
 

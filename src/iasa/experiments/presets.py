@@ -28,8 +28,12 @@ def paper() -> SweepConfig:
         seeds=tuple(range(10)),
         steps=500_000,
         eval_episodes=100,
-        cross_eval=CrossEvalConfig(pilots=("sensor", "laggy", "noisy"), method="penalty",
-                                   value=0.5, seeds=tuple(range(10))),
+        cross_eval=CrossEvalConfig(
+            pilots=("noop", "sensor", "laggy", "noisy"),
+            method="penalty",
+            value=0.5,
+            seeds=tuple(range(10)),
+        ),
     )
 
 
@@ -48,8 +52,12 @@ def quick() -> SweepConfig:
         steps=60_000,
         eval_episodes=30,
         ddqn=DDQNConfig(),
-        cross_eval=CrossEvalConfig(pilots=("sensor", "laggy", "noisy"), method="penalty",
-                                   value=0.5, seeds=(0, 1, 2)),
+        cross_eval=CrossEvalConfig(
+            pilots=("noop", "sensor", "laggy", "noisy"),
+            method="penalty",
+            value=0.5,
+            seeds=(0, 1, 2),
+        ),
     )
 
 

@@ -36,7 +36,8 @@ from iasa.models import SIDECAR_FILE, Model
 
 EVALUATION_FILE = "evaluation.parquet"
 POSITIONS_FILE = "positions.parquet"
-CONFIG_COLUMNS = ("pilot", "pad", "method", "parameter", "value", "seed")
+#: Figure 3's reference settings: evaluation positions are recorded for these.
+FIGURE3_SETTINGS = {"tolerance": 0.7, "penalty": 5.0, "budget": 50.0, "adaptive": 0.7}
 
 
 def _write_parquet(path: Path, table: pd.DataFrame) -> None:
@@ -75,6 +76,9 @@ def train_and_evaluate_unit(
         models.append(Model(Path(folder), meta, result.state))
     record = runs[0].pilot in positions_for and runs[0].pad == "center"
     evaluation = evaluate_models(models, eval_episodes, EVAL_SEED, record_steps=record)
+    if evaluation.steps is not None:  # positions only at Figure 3's reference settings
+        reference = evaluation.steps["value"] == evaluation.steps["method"].map(FIGURE3_SETTINGS)
+        evaluation.steps = evaluation.steps[reference]
     tables = [evaluation.episodes]
     if runs[0].pad == "random":  # cross-evaluation: the same copilots with every other pilot
         for pilot in cross_pilots:
@@ -85,7 +89,8 @@ def train_and_evaluate_unit(
         folder = str(model.path)
         if evaluation.steps is not None:
             steps = evaluation.steps[evaluation.steps["model"] == folder]
-            files[folder][POSITIONS_FILE] = _parquet_bytes(steps)
+            if len(steps):
+                files[folder][POSITIONS_FILE] = _parquet_bytes(steps)
         files[folder][EVALUATION_FILE] = _parquet_bytes(episodes[episodes["model"] == folder])
     return files
 
@@ -117,7 +122,10 @@ def check_or_write_config(out: Path, config: SweepConfig) -> None:
         return
     if out.exists() and any(out.iterdir()):
         raise ConfigError(f"sweep folder {out}: exists, is not empty and holds no sweep.json")
-    write_json_atomic(path, {"config": wanted, "package_version": __version__, "timings": {}})
+    write_json_atomic(
+        path,
+        {"preset": config.name, "config": wanted, "package_version": __version__, "timings": {}},
+    )
 
 
 def run_sweep(
@@ -155,14 +163,18 @@ def run_sweep(
     for name, table in tables.items():
         _write_parquet(out / f"{name}.parquet", table)
     meta = json.loads((out / "sweep.json").read_text())
+    seconds = time.perf_counter() - started
+    timings = meta.get("timings", {})
     meta["timings"] = {
-        **meta.get("timings", {}),
-        "last_invocation_seconds": time.perf_counter() - started,
-        "trained_this_invocation": len(pending),
+        # wall time summed over invocations (a killed invocation's time is not counted)
+        "wall_seconds": timings.get("wall_seconds", 0.0) + seconds,
+        "invocations": timings.get("invocations", 0) + 1,
+        "last_invocation_seconds": seconds,
+        "trained_last_invocation": len(pending),
         "copilots": len(runs),
+        "workers": workers,
+        "executor": executor,
     }
-    if not pending or "wall_seconds" not in meta["timings"]:
-        meta["timings"].setdefault("wall_seconds", time.perf_counter() - started)
     write_json_atomic(out / "sweep.json", meta)
     return tables
 

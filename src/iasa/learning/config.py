@@ -93,9 +93,13 @@ class RunConfig:
         return f"{self.pilot}__{self.method}-{value}__{self.pad}__s{self.seed}"
 
     def population_key(self) -> tuple:
-        """Runs with equal keys can train together in one batched population."""
+        """Runs with equal keys can train together in one batched population.
+
+        Members may have different pilots (each environment has its own),
+        unless pilot parameters are set, which belong to one kind of pilot.
+        """
         return (
-            self.pilot,
+            self.pilot if self.pilot_params else self.pilot is None,
             tuple(sorted(self.pilot_params.items())),
             self.pad,
             self.method,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from iasa.learning.config import DDQNConfig
@@ -38,11 +40,58 @@ def clip_grad_norm_per_member(params: list[torch.Tensor], max_norm: float) -> to
     return norms
 
 
-class PopulationLearner:
-    """Online and target networks of ``P`` members with one Adam over the stacked weights.
+class FlatAdam:
+    """Adam over parameters that are views of one flat buffer: seven elementwise ops per step.
 
-    Adam is elementwise, so one optimizer over stacked weights equals one per member.
+    Same update as ``torch.optim.Adam`` (no weight decay, no amsgrad). Adam is
+    elementwise, so one optimizer over stacked weights equals one per member;
+    the ops are elementwise in a fixed order, so a member's weights come out
+    bit-identical alone or in a population (tested), which PyTorch's fused
+    kernel does not guarantee. One flat buffer instead of six tensors removes
+    most of the per-op overhead at these small sizes.
     """
+
+    def __init__(
+        self,
+        params: list[torch.nn.Parameter],
+        lr: float,
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
+    ) -> None:
+        total = sum(p.numel() for p in params)
+        self.values = torch.empty(total)
+        self.grads = torch.zeros(total)
+        offset = 0
+        for p in params:
+            n = p.numel()
+            self.values[offset : offset + n].copy_(p.detach().reshape(-1))
+            p.data = self.values[offset : offset + n].view_as(p)
+            p.grad = self.grads[offset : offset + n].view_as(p)
+            offset += n
+        self.params = params
+        self.lr, (self.beta1, self.beta2), self.eps = lr, betas, eps
+        self.exp_avg = torch.zeros(total)
+        self.exp_avg_sq = torch.zeros(total)
+        self.steps = 0
+
+    def zero_grad(self) -> None:
+        self.grads.zero_()
+
+    def step(self) -> None:
+        for p in self.params:  # autograd must have accumulated into the flat buffer
+            assert p.grad is not None and p.grad.data_ptr() >= self.grads.data_ptr()
+        self.steps += 1
+        g = self.grads
+        self.exp_avg.lerp_(g, 1 - self.beta1)
+        self.exp_avg_sq.mul_(self.beta2).addcmul_(g, g, value=1 - self.beta2)
+        bias1 = 1 - self.beta1**self.steps
+        bias2_sqrt = math.sqrt(1 - self.beta2**self.steps)
+        denom = (self.exp_avg_sq.sqrt() / bias2_sqrt).add_(self.eps)
+        self.values.addcdiv_(self.exp_avg, denom, value=-self.lr / bias1)
+
+
+class PopulationLearner:
+    """Online and target networks of ``P`` members with one Adam over the stacked weights."""
 
     def __init__(self, sizes: list[int], seeds: list[int], config: DDQNConfig) -> None:
         self.config = config
@@ -50,8 +99,7 @@ class PopulationLearner:
         self.target = StackedMLP(sizes, seeds)
         self.target.load_state_dict(self.online.state_dict())
         self.params = list(self.online.parameters())
-        # The fused kernel is one pass over the stacked weights (fastest on CPU).
-        self.optimizer = torch.optim.Adam(self.params, lr=config.learning_rate, fused=True)
+        self.optimizer = FlatAdam(self.params, lr=config.learning_rate)
 
     def q_values(self, obs: torch.Tensor) -> torch.Tensor:
         """Greedy-network Q-values for ``[P, B, obs]`` observations."""
@@ -63,7 +111,7 @@ class PopulationLearner:
         targets = double_dqn_targets(self.online, self.target, batch, penalty, self.config.gamma)
         q = self.online(batch.obs).gather(2, batch.actions.unsqueeze(2)).squeeze(2)
         losses = torch.nn.functional.huber_loss(q, targets, reduction="none").mean(dim=1)
-        self.optimizer.zero_grad(set_to_none=False)
+        self.optimizer.zero_grad()
         losses.sum().backward()
         clip_grad_norm_per_member(self.params, self.config.max_grad_norm)
         self.optimizer.step()

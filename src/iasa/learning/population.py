@@ -74,9 +74,7 @@ def check_population(runs: list[RunConfig]) -> None:
         raise ConfigError("runs: an empty population cannot be trained")
     keys = {run.population_key() for run in runs}
     if len(keys) > 1:
-        raise ConfigError(
-            "runs: a population needs the same pilot, pad, method, steps and DDQN settings"
-        )
+        raise ConfigError("runs: a population needs the same pad, method, steps and DDQN settings")
 
 
 def make_batch(
@@ -91,9 +89,10 @@ def make_batch(
         from iasa.interventions import InterventionConfig
 
         configs = InterventionConfig(method="tolerance", alpha=0.0)
+    pilots = [run.pilot for run in runs for _ in range(envs_per_member)]
     return CopilotBatch(
         len(runs) * envs_per_member,
-        first.pilot,
+        pilots if first.pilot is not None else None,
         configs,
         pad=first.pad,
         pilot_params=dict(first.pilot_params) or None,

@@ -1,0 +1,407 @@
+"""The game loop: a person flies the six-action lander, a copilot assists, everything is recorded.
+
+The copilot acts through exactly the code used in training and evaluation: a
+:class:`~iasa.copilot_env.CopilotBatch` of one lander whose pilot is the
+:class:`~iasa.play.keyboard.HumanPilot`, the model's own intervention rule
+(lambda frozen at its trained value) and the greedy
+:class:`~iasa.learning.policy.PopulationPolicy`. Solo flight is the penalty
+method with penalty 0 and the pilot-alone policy, as in
+:func:`iasa.evaluation.evaluate_pilot_alone`.
+
+Each frame: read the controls (pygame events, a gamepad, and an optional
+*control script* for tests), let the human pilot act on them
+(``observe_pilot``), ask the copilot, step, record the step, draw the
+lander's ``rgb_array`` picture scaled into the window with the HUD on top.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pygame
+
+from iasa import __version__
+from iasa.copilot_env import CopilotBatch
+from iasa.errors import ConfigError, check_choice, check_range
+from iasa.evaluation import _config_columns
+from iasa.interventions import InterventionConfig
+from iasa.lander import MAX_EPISODE_STEPS, PAD_MODES
+from iasa.learning.network import StackedMLP
+from iasa.learning.policy import PopulationPolicy
+from iasa.models import load_model, observation_layout
+from iasa.play.hud import Hud, HudState
+from iasa.play.keyboard import COMMANDS, GamepadControls, HumanPilot, KeyboardControls
+from iasa.play.protocol import PlannedEpisode, plain_plan, protocol_plan
+from iasa.play.session import SESSION_FILE, SessionWriter, state_fields
+from iasa.play.window import open_window
+from iasa.rollout import CopilotPolicy, pilot_alone
+
+VIEW_SIZE = (600, 400)  # Gymnasium's Lunar Lander viewport
+DEFAULT_FPS = 50  # the environment's own render_fps
+
+
+@dataclass
+class PlayConfig:
+    """What to fly, validated at construction."""
+
+    copilot: str = "none"  # a model folder (or file), or "none" for solo flight
+    pad: str | None = None  # None: the copilot's own pad ("center" when solo)
+    episodes: int | None = None  # None: 5 (or the protocol's 2 x N)
+    seed: int = 0  # episode k is reset with seed + k
+    fps: float = DEFAULT_FPS  # frames (= steps) per second; 0 runs as fast as possible
+    scale: float = 1.5  # window size = 600x400 x scale
+    out: str | None = None  # session folder; None: sessions/play-{time}
+    protocol: int | None = None  # episodes per block of the study protocol
+    end_pause: float = 1.5  # seconds the outcome banner stays up
+    max_episode_steps: int = MAX_EPISODE_STEPS
+    title: str = "iasa play"
+
+    def __post_init__(self) -> None:
+        if self.pad is not None:
+            check_choice("pad", self.pad, PAD_MODES)
+        if self.episodes is not None:
+            check_range("episodes", self.episodes, 1)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"seed: {self.seed!r} is not allowed; it must be a whole number >= 0")
+        check_range("fps", self.fps, 0.0, 1000.0)
+        check_range("scale", self.scale, 0.25, 6.0)
+        check_range("end_pause", self.end_pause, 0.0, 60.0)
+        check_range("max_episode_steps", self.max_episode_steps, 1)
+        if self.protocol is not None:
+            check_range("protocol", self.protocol, 1)
+            if self.copilot == "none":
+                raise ConfigError("protocol: needs a copilot (--copilot MODEL), not 'none'")
+            if self.episodes is not None:
+                raise ConfigError("episodes: not with --protocol (it flies 2 x N episodes)")
+
+    def plan(self) -> list[PlannedEpisode]:
+        if self.protocol is not None:
+            return protocol_plan(self.protocol, self.seed)
+        return plain_plan(self.episodes or 5, self.seed, assisted=self.copilot != "none")
+
+    def window_size(self) -> tuple[int, int]:
+        return round(VIEW_SIZE[0] * self.scale), round(VIEW_SIZE[1] * self.scale)
+
+
+@dataclass
+class Flight:
+    """One condition: the batch of one lander, the copilot's policy and how to show it."""
+
+    condition: str  # "solo" or "assisted"
+    batch: CopilotBatch
+    policy: CopilotPolicy
+    title: str
+    columns: dict[str, Any]  # the evaluation's config columns for its rows
+
+    @property
+    def budget(self) -> int | None:
+        return int(self.batch.rule.budget[0]) if self.batch.rule.uses_budget else None
+
+
+def solo_flight(pilot: HumanPilot, pad: str, max_episode_steps: int) -> Flight:
+    """The person alone: penalty method with penalty 0, the pilot-alone policy."""
+    batch = CopilotBatch(
+        1,
+        pilot=pilot,
+        intervention=InterventionConfig("penalty", penalty=0.0),
+        pad=pad,
+        adapt_penalty=False,
+        max_episode_steps=max_episode_steps,
+        render_mode="rgb_array",
+    )
+    return Flight("solo", batch, pilot_alone, "SOLO FLIGHT", _config_columns(None, "human", pad))
+
+
+def copilot_title(model_run: Any, penalty: float) -> str:
+    """E.g. ``COPILOT budget 50 (trained with laggy)``, ``COPILOT tolerance alpha=0.7``."""
+    intervention = model_run.intervention
+    name, value = intervention.parameter_name, intervention.parameter
+    setting = f"{value:g}" if name == model_run.method else f"{name}={value:g}"
+    if model_run.method == "adaptive":
+        setting += f", lambda {penalty:.3g}"
+    return f"COPILOT {model_run.method} {setting} (trained with {model_run.pilot})"
+
+
+def copilot_flight(path: str, pilot: HumanPilot, pad: str | None, max_episode_steps: int) -> Flight:
+    """A saved copilot of any method, acting through the training/evaluation code."""
+    model = load_model(path)
+    run = model.run
+    if run.intervention is None:
+        raise ConfigError(f"copilot: {path} is a pilot model, not a copilot")
+    pad = pad or run.pad
+    model.check_fits(observation_layout(pad, run.method))
+    batch = CopilotBatch(
+        1,
+        pilot=pilot,
+        intervention=run.intervention,
+        pad=pad,
+        adapt_penalty=False,
+        max_episode_steps=max_episode_steps,
+        render_mode="rgb_array",
+    )
+    batch.rule.set_penalty(model.penalty)  # adaptive lambda frozen at its trained value
+    alpha = np.array([run.intervention.alpha]) if run.method == "tolerance" else None
+    policy = PopulationPolicy(StackedMLP.from_states([model.state]), 1, alpha)
+    title = copilot_title(run, model.penalty)
+    return Flight("assisted", batch, policy, title, _config_columns(model, "human", pad))
+
+
+# -- the loop ------------------------------------------------------------------------
+@dataclass
+class Frame:
+    """What a control script is told about the frame it is asked controls for."""
+
+    number: int  # frames since the session started (paused and banner frames included)
+    episode: int  # index of the episode being flown
+    step: int  # steps already taken in it
+    condition: str
+    phase: str = "flying"  # "flying", "paused" or "ended" (outcome banner)
+
+
+#: A control script: the controls held (and commands given) on a frame.
+ControlScript = Callable[[Frame], Iterable[str]]
+
+
+@dataclass
+class _Episode:
+    """The running episode's numbers for the HUD."""
+
+    number: int
+    planned: PlannedEpisode
+    flight: Flight
+    step: int = 0
+    score: float = 0.0
+    interventions: int = 0
+    last: dict[str, Any] = field(default_factory=dict)
+
+
+class PlayApp:
+    """A play session: ``PlayApp(config).run()`` flies the planned episodes and records them.
+
+    ``script`` (tests, demos) is called every frame; the engine controls it
+    returns are held on that frame together with the keyboard's and gamepad's,
+    and the commands it returns (pause, restart, quit) are given once.
+    """
+
+    def __init__(self, config: PlayConfig, script: ControlScript | None = None) -> None:
+        self.config = config
+        self.script = script
+        self.pilot = HumanPilot()
+        self.plan = config.plan()
+        self.flights: dict[str, Flight] = {}
+        if config.copilot != "none":
+            flight = copilot_flight(
+                config.copilot, self.pilot, config.pad, config.max_episode_steps
+            )
+            self.flights["assisted"] = flight
+            self.pad = flight.batch.pad
+        else:
+            self.pad = config.pad or "center"
+        if any(p.condition == "solo" for p in self.plan):
+            self.flights["solo"] = solo_flight(self.pilot, self.pad, config.max_episode_steps)
+        self.keyboard: KeyboardControls | None = None
+        self.gamepads: GamepadControls | None = None
+        self.frame_number = 0
+        self.quit_requested = False
+        self.folder = Path(config.out or f"sessions/play-{datetime.now():%Y%m%d-%H%M%S}")
+        if (self.folder / SESSION_FILE).exists():
+            raise ConfigError(
+                f"out: {str(self.folder)!r} already holds a session; choose another folder"
+            )
+
+    # -- input -----------------------------------------------------------------------
+    def poll(self, episode: _Episode, phase: str) -> tuple[set[str], set[str]]:
+        """This frame's held engine controls and given commands."""
+        held: set[str] = set()
+        commands: set[str] = set()
+        if self.script is not None:
+            frame = Frame(
+                self.frame_number, episode.number, episode.step, episode.flight.condition, phase
+            )
+            for name in self.script(frame):
+                (commands if name in COMMANDS else held).add(name)
+        for event in pygame.event.get():
+            if event.type == pygame.QUIT:
+                commands.add("quit")
+                continue
+            for source in (self.keyboard, self.gamepads):
+                command = source.handle(event)
+                if command is not None:
+                    commands.add(command)
+        held |= self.keyboard.controls() | self.gamepads.controls()
+        self.frame_number += 1
+        return held, commands
+
+    # -- drawing -------------------------------------------------------------------
+    def _picture(self, flight: Flight) -> pygame.Surface:
+        frame = flight.batch.landers[0].render()  # [height, width, 3] RGB
+        height, width, _ = frame.shape
+        surface = pygame.image.frombuffer(frame.tobytes(), (width, height), "RGB").convert()
+        return pygame.transform.smoothscale(surface, self.screen.get_size())
+
+    def _hud_state(self, episode: _Episode, **overrides: Any) -> HudState:
+        flight, last = episode.flight, episode.last
+        note = ""
+        if self.config.protocol is not None:
+            block = episode.planned.block
+            note = f"protocol block {block + 1}/2: {flight.condition}"
+        state = HudState(
+            title=flight.title,
+            episode=sum(1 for _ in self._finished) + 1,
+            episodes=len(self.plan),
+            step=episode.step,
+            score=episode.score,
+            assisted=flight.condition == "assisted",
+            interventions=episode.interventions,
+            intervention_rate=episode.interventions / max(1, episode.step),
+            budget=flight.budget,
+            budget_left=last.get("budget_left", flight.budget),
+            pilot_action=last.get("pilot_action", self.pilot.action),
+            executed_action=last.get("executed_action"),
+            intervened=bool(last.get("intervened", False)),
+            note=note,
+        )
+        for name, value in overrides.items():
+            setattr(state, name, value)
+        return state
+
+    def _show(self, picture: pygame.Surface, state: HudState) -> None:
+        self.screen.blit(picture, (0, 0))
+        self.hud.draw(self.screen, state)
+        pygame.display.flip()
+
+    # -- one episode -------------------------------------------------------------------
+    def _step(self, episode: _Episode, held: set[str]) -> tuple[bool, dict[str, Any]]:
+        """One step of the running episode; returns whether it ended and the recorded row."""
+        batch = episode.flight.batch
+        self.pilot.hold(held)
+        batch.observe_pilot()  # the copilot sees this frame's keys
+        observations = batch.observations()
+        state = batch.states[0].copy()
+        copilot_action = episode.flight.policy(observations, batch.pilot_actions)
+        reward, terminated, truncated, infos = batch.step(np.asarray(copilot_action))
+        row: dict[str, Any] = {
+            "time": round(time.perf_counter() - self.started, 4),
+            "episode": episode.number,
+            "episode_seed": episode.planned.seed,
+            "condition": episode.flight.condition,
+            "step": episode.step,
+            **dict(zip(state_fields(batch.pad), state.tolist(), strict=True)),
+            "pilot_action": int(infos["pilot_action"][0]),
+            "copilot_action": int(infos["copilot_action"][0]),
+            "executed_action": int(infos["executed_action"][0]),
+            "intervened": int(infos["intervened"][0]),
+            "charged": int(infos["charged"][0]),
+            "reward": float(reward[0]),
+            "raw_reward": float(infos["raw_reward"][0]),
+            "penalty": float(infos["penalty"][0]),
+            "budget_left": int(infos["budget_left"][0]) if "budget_left" in infos else -1,
+            "outcome": str(infos["outcome"][0]),
+        }
+        self.writer.record(row)
+        episode.step += 1
+        episode.score += row["raw_reward"]
+        episode.interventions = int(infos["interventions"][0])
+        episode.last = row
+        return bool(terminated[0] or truncated[0]), row
+
+    def _fly(self, planned: PlannedEpisode, number: int) -> str:
+        """Fly one episode: ``"finished"``, ``"restarted"`` or ``"quit"``."""
+        flight = self.flights[planned.condition]
+        episode = _Episode(number, planned, flight)
+        flight.batch.reset_one(0, planned.seed)
+        self.writer.start_episode(number)
+        picture = self._picture(flight)
+        paused = False
+        while True:
+            held, commands = self.poll(episode, "paused" if paused else "flying")
+            if "quit" in commands:
+                self.writer.end_episode("quit")
+                return "quit"
+            if "restart" in commands:
+                self.writer.end_episode("restarted")
+                return "restarted"
+            if "pause" in commands:
+                paused = not paused
+            if paused:
+                self._show(picture, self._hud_state(episode, paused=True))
+                self.clock.tick(min(self.config.fps or 30, 30))
+                continue
+            ended, row = self._step(episode, held)
+            picture = self._picture(flight)
+            self._show(picture, self._hud_state(episode))
+            self.clock.tick(self.config.fps)
+            if ended:
+                self.writer.end_episode("finished")
+                self._finished.append(row["outcome"])
+                return self._banner(episode, picture, row["outcome"])
+
+    def _banner(self, episode: _Episode, picture: pygame.Surface, outcome: str) -> str:
+        """Show the outcome for ``end_pause`` seconds (quit still works)."""
+        state = self._hud_state(episode, outcome=outcome, intervened=False)
+        state.episode -= 1  # the counter already moved on
+        until = time.perf_counter() + self.config.end_pause
+        while True:
+            _, commands = self.poll(episode, "ended")
+            self._show(picture, state)
+            if "quit" in commands:
+                self.quit_requested = True
+                return "finished"
+            if time.perf_counter() >= until:
+                return "finished"
+            self.clock.tick(min(self.config.fps or 30, 30))
+
+    # -- the session -------------------------------------------------------------------
+    def session_meta(self) -> dict[str, Any]:
+        config = self.config
+        return {
+            "package_version": __version__,
+            "started": datetime.now(UTC).isoformat(timespec="seconds"),
+            "pilot": "human",
+            "pad": self.pad,
+            "seed": config.seed,
+            "fps": config.fps,
+            "copilot": config.copilot,
+            "protocol": config.protocol,
+            "max_episode_steps": config.max_episode_steps,
+            "plan": [
+                {"condition": p.condition, "seed": p.seed, "block": p.block} for p in self.plan
+            ],
+            "columns": {name: flight.columns for name, flight in self.flights.items()},
+            "titles": {name: flight.title for name, flight in self.flights.items()},
+        }
+
+    def run(self) -> Path:
+        """Open the window, fly the plan, record it; returns the session folder."""
+        self.screen = open_window(self.config.window_size(), self.config.title)
+        try:
+            self.hud = Hud(self.screen.get_size())
+            self.keyboard = KeyboardControls()
+            self.gamepads = GamepadControls()
+            self.clock = pygame.time.Clock()
+            self.writer = SessionWriter(self.folder, self.session_meta())
+            self.started = time.perf_counter()
+            self._finished: list[str] = []
+            position = number = 0
+            try:
+                while position < len(self.plan) and not self.quit_requested:
+                    result = self._fly(self.plan[position], number)
+                    number += 1
+                    if result == "quit":
+                        break
+                    if result == "finished":
+                        position += 1
+            finally:
+                self.writer.close("quit")
+        finally:
+            for flight in self.flights.values():
+                flight.batch.landers[0].close()
+            pygame.joystick.quit()
+            pygame.display.quit()
+        return self.folder

@@ -1,0 +1,144 @@
+"""The ``iasa play`` and ``iasa session-summary`` commands (added with :func:`register`)."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from functools import wraps
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from iasa.errors import ConfigError
+
+
+def _console() -> Console:
+    """Standard output; wide enough for the summary table when it is not a terminal."""
+    return Console(width=None if sys.stdout.isatty() else 160)
+
+
+def _reported(command: Callable[..., Any]) -> Callable[..., Any]:
+    """User mistakes and a missing display: one line on stderr and exit status 2."""
+
+    @wraps(command)
+    def run(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return command(*args, **kwargs)
+        except ConfigError as error:
+            message = f"[bold red]error:[/] {error}"
+            Console(stderr=True).print(message, highlight=False, soft_wrap=True)
+            raise typer.Exit(2) from None
+
+    return run
+
+
+def play(
+    copilot: Annotated[
+        str, typer.Option(help="A saved copilot (model folder) of any method, or none (solo).")
+    ] = "none",
+    pad: Annotated[
+        str | None, typer.Option(help="center or random (default: the copilot's own pad).")
+    ] = None,
+    episodes: Annotated[
+        int | None, typer.Option(help="Episodes to fly (default 5).", min=1)
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Episode k is reset with seed + k.", min=0)] = 0,
+    fps: Annotated[
+        float, typer.Option(help="Steps per second (the environment's 50; 0 = no limit).")
+    ] = 50.0,
+    scale: Annotated[float, typer.Option(help="Window size: 600x400 times this.")] = 1.5,
+    out: Annotated[
+        str | None, typer.Option(help="Session folder (default sessions/play-TIME).")
+    ] = None,
+    protocol: Annotated[
+        int | None,
+        typer.Option(
+            help="Study protocol: N solo and N assisted episodes, block order by seed parity."
+        ),
+    ] = None,
+    end_pause: Annotated[
+        float, typer.Option(help="Seconds the outcome stays on screen after an episode.")
+    ] = 1.5,
+) -> None:
+    """Fly the lander yourself (W/Up main engine, A/Left D/Right side engines), recorded."""
+    from iasa.play.window import probe_display
+
+    probe_display()  # before the slow imports: no display fails at once
+    from iasa.play.app import PlayApp, PlayConfig
+    from iasa.play.session import load_session, summarize_session
+
+    config = PlayConfig(
+        copilot=copilot,
+        pad=pad,
+        episodes=episodes,
+        seed=seed,
+        fps=fps,
+        scale=scale,
+        out=out,
+        protocol=protocol,
+        end_pause=end_pause,
+    )
+    folder = PlayApp(config).run()
+    console = _console()
+    console.print(f"session recorded in {folder}")
+    episodes_table, _ = load_session(folder)
+    if not episodes_table.empty:
+        show_session_summary(summarize_session(episodes_table), f"session {folder}", console)
+
+
+def session_summary(
+    folders: Annotated[list[str], typer.Argument(help="Session folder(s) written by iasa play.")],
+) -> None:
+    """Print solo vs assisted mean return, outcome rates and intervention rate of sessions."""
+    import pandas as pd
+
+    from iasa.play.session import load_session, summarize_session
+
+    tables = [load_session(folder)[0] for folder in folders]
+    episodes = pd.concat(tables, ignore_index=True)
+    if episodes.empty:
+        raise ConfigError(f"session {', '.join(folders)}: no recorded episode")
+    title = f"session {folders[0]}" if len(folders) == 1 else f"{len(folders)} sessions"
+    show_session_summary(summarize_session(episodes), title)
+
+
+def show_session_summary(summary, title: str, console: Console | None = None) -> None:
+    """A table: one row per condition (finished episodes), partial ones counted aside."""
+    table = Table(title=f"{title}: finished episodes per condition")
+    columns = (
+        "condition",
+        "episodes",
+        "partial",
+        "return",
+        "raw return",
+        "interventions",
+        "success",
+        "crash",
+        "timeout",
+    )
+    for column in columns:
+        table.add_column(column, justify="left" if column == "condition" else "right")
+    for _, row in summary.iterrows():
+        if row["episodes"] == 0:
+            table.add_row(row["condition"], "0", str(row["partial"]), *["-"] * 6)
+            continue
+        table.add_row(
+            row["condition"],
+            f"{row['episodes']:.0f}",
+            str(row["partial"]),
+            f"{row['return']:.1f}",
+            f"{row['raw_return']:.1f}",
+            f"{row['intervention_rate']:.1%}",
+            f"{row['success']:.0%}",
+            f"{row['crash']:.0%}",
+            f"{row['timeout']:.0%}",
+        )
+    (console or _console()).print(table)
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``play`` and ``session-summary`` to the ``iasa`` command line."""
+    app.command("play")(_reported(play))
+    app.command("session-summary")(_reported(session_summary))

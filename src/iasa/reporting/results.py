@@ -1,0 +1,161 @@
+"""A sweep's results folder, loaded and checked: the tables every figure and table reads.
+
+Required: ``episodes.parquet``, ``copilots.parquet`` and ``sweep.json``.
+Optional: ``positions.parquet`` (per-step positions, for Figure 3) and
+``training.parquet`` (training curves); when absent or empty they load as
+``None`` and the figures that need them are skipped, not failed.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from iasa.errors import ConfigError
+from iasa.evaluation import GROUP_COLUMNS, SUMMARY_METRICS
+
+EPISODES_FILE = "episodes.parquet"
+COPILOTS_FILE = "copilots.parquet"
+POSITIONS_FILE = "positions.parquet"
+TRAINING_FILE = "training.parquet"
+SWEEP_FILE = "sweep.json"
+REQUIRED_FILES = (EPISODES_FILE, COPILOTS_FILE, SWEEP_FILE)
+
+#: Methods in the order they are drawn and tabulated; "none" is the pilot alone.
+METHODS = ("tolerance", "budget", "penalty", "adaptive")
+#: Pilots in display order; any other pilot follows, alphabetically.
+PILOT_ORDER = ("optimal", "laggy", "noisy", "sensor", "noop", "human")
+
+SETTING_COLUMNS = ("method", "parameter", "value")
+EPISODE_COLUMNS = ("episode", "return", "intervention_rate", "outcome", *GROUP_COLUMNS, "seed")
+COPILOT_COLUMNS = (*GROUP_COLUMNS, "seed", *SUMMARY_METRICS)
+POSITION_COLUMNS = ("episode", "x", "y", "intervened", "pilot", "pad", *SETTING_COLUMNS, "seed")
+TRAINING_COLUMNS = (
+    "step",
+    "return",
+    "intervention_rate",
+    "penalty",
+    "pilot",
+    "pad",
+    *SETTING_COLUMNS,
+    "seed",
+)
+
+
+@dataclass
+class Results:
+    """The tables of one results folder (optional ones are ``None`` when absent or empty)."""
+
+    folder: Path
+    episodes: pd.DataFrame
+    copilots: pd.DataFrame
+    sweep: dict[str, Any]
+    positions: pd.DataFrame | None = None
+    training: pd.DataFrame | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def preset(self) -> str:
+        """The sweep's preset (or its config's name, or the folder's name)."""
+        return str(self.sweep.get("preset") or self.config.get("name") or self.folder.name)
+
+    @property
+    def config(self) -> dict[str, Any]:
+        return dict(self.sweep.get("config") or {})
+
+    @property
+    def timings(self) -> dict[str, Any]:
+        return dict(self.sweep.get("timings") or {})
+
+
+def order_pilots(pilots: Any) -> list[str]:
+    """Distinct pilot names in display order (known pilots first, then alphabetically)."""
+    names = {str(p) for p in pilots}
+    known = [p for p in PILOT_ORDER if p in names]
+    return known + sorted(names - set(known))
+
+
+def order_methods(methods: Any) -> list[str]:
+    """Distinct method names in display order (the four methods first)."""
+    names = {str(m) for m in methods}
+    known = [m for m in METHODS if m in names]
+    return known + sorted(names - set(known) - {"none"})
+
+
+def _check_columns(table: pd.DataFrame, required: tuple[str, ...], path: Path) -> None:
+    missing = [c for c in required if c not in table.columns]
+    if missing:
+        raise ConfigError(
+            f"{path}: missing column(s) {', '.join(missing)}; "
+            f"a results table needs {', '.join(required)}"
+        )
+
+
+def _read_parquet(path: Path) -> pd.DataFrame:
+    try:
+        return pd.read_parquet(path)
+    except Exception as error:  # pyarrow raises several types for a bad file
+        raise ConfigError(f"{path}: not a readable Parquet table ({error})") from None
+
+
+def _read_table(path: Path, required: tuple[str, ...]) -> pd.DataFrame:
+    table = _read_parquet(path)
+    _check_columns(table, required, path)
+    return table
+
+
+def _read_optional(path: Path, required: tuple[str, ...]) -> pd.DataFrame | None:
+    """An optional table, or ``None`` when absent or empty (a sweep writes an empty,
+    column-less table when it recorded nothing)."""
+    if not path.exists():
+        return None
+    table = _read_parquet(path)
+    if table.empty:
+        return None
+    _check_columns(table, required, path)
+    return table
+
+
+def _read_sweep(path: Path) -> dict[str, Any]:
+    try:
+        sweep = json.loads(path.read_text())
+    except (OSError, ValueError) as error:
+        raise ConfigError(f"{path}: not a readable JSON file ({error})") from None
+    if not isinstance(sweep, dict):
+        raise ConfigError(f"{path}: must hold a JSON object with preset, config, timings")
+    return sweep
+
+
+def load_results(folder: str | Path) -> Results:
+    """Read and check a results folder; a folder that is not one raises :class:`ConfigError`."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ConfigError(
+            f"results: {str(folder)!r} is not a folder; give a sweep's results folder"
+        )
+    for name in REQUIRED_FILES:
+        if not (folder / name).is_file():
+            raise ConfigError(
+                f"results: {str(folder)!r} is not a results folder: {name} is missing "
+                f"(a results folder holds {', '.join(REQUIRED_FILES)})"
+            )
+    episodes = _read_table(folder / EPISODES_FILE, EPISODE_COLUMNS)
+    if episodes.empty:
+        raise ConfigError(f"{folder / EPISODES_FILE}: holds no episodes")
+    copilots = _read_table(folder / COPILOTS_FILE, COPILOT_COLUMNS)
+    results = Results(
+        folder=folder,
+        episodes=episodes,
+        copilots=copilots,
+        sweep=_read_sweep(folder / SWEEP_FILE),
+        positions=_read_optional(folder / POSITIONS_FILE, POSITION_COLUMNS),
+        training=_read_optional(folder / TRAINING_FILE, TRAINING_COLUMNS),
+    )
+    for name, table in ((POSITIONS_FILE, results.positions), (TRAINING_FILE, results.training)):
+        if table is None:
+            results.notes.append(f"{name}: not in these results")
+    return results

@@ -1,0 +1,93 @@
+"""Helpers for the play tests: quick copilot models, scripted sessions, an Xvfb screen reader.
+
+Run as a script (``python tests/play_helpers.py fly OUT``) it flies a scripted
+solo session that slows down in its second episode, so a test can kill it
+mid-episode.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def save_random_copilot(
+    folder: str | Path, method: str = "budget", seed: int = 0, pad: str = "center", **params
+) -> Path:
+    """A copilot with untrained (seeded random) weights, saved as a real model folder.
+
+    Untrained, it still proposes actions that differ from the pilot's, which is
+    all the intervention tests need.
+    """
+    from iasa.copilot_env import copilot_observation_size
+    from iasa.interventions import InterventionConfig
+    from iasa.learning.config import RunConfig
+    from iasa.learning.network import StackedMLP
+    from iasa.models import save_model
+
+    defaults = {"budget": {"budget": 5}, "penalty": {"penalty": 0.5}, "tolerance": {"alpha": 0.3}}
+    config = InterventionConfig(method, **(params or defaults.get(method, {})))
+    run = RunConfig(pilot="sensor", intervention=config, seed=seed, steps=1, pad=pad)
+    network = StackedMLP([copilot_observation_size(pad, method), 64, 64, 6], [seed])
+    penalty = {"penalty": config.penalty, "budget": config.exhausted_penalty}.get(method, 0.0)
+    return save_model(folder, run, network.member_state(0), penalty or 0.0)
+
+
+def read_xvfb_screen(path: str | Path) -> np.ndarray:
+    """The ``[height, width, 3]`` RGB picture of an Xvfb screen written with ``-fbdir``.
+
+    The file is an XWD dump: a big-endian header (its size first), the window
+    name, the colour map (12 bytes per entry), then the pixels.
+    """
+    data = Path(path).read_bytes()
+    header = struct.unpack(">25I", data[:100])
+    header_size, width, height = header[0], header[4], header[5]
+    byte_order, bits_per_pixel, bytes_per_line = header[7], header[11], header[12]
+    red_mask, green_mask, blue_mask = header[14], header[15], header[16]
+    colours = header[19]
+    if bits_per_pixel != 32:
+        raise ValueError(f"{path}: {bits_per_pixel} bits per pixel, expected 32")
+    start = header_size + 12 * colours
+    dtype = "<u4" if byte_order == 0 else ">u4"
+    rows = np.frombuffer(data, dtype=dtype, count=height * bytes_per_line // 4, offset=start)
+    pixels = rows.reshape(height, bytes_per_line // 4)[:, :width]
+
+    def channel(mask: int) -> np.ndarray:
+        shift = (mask & -mask).bit_length() - 1
+        return ((pixels & mask) >> shift).astype(np.uint8)
+
+    return np.stack([channel(red_mask), channel(green_mask), channel(blue_mask)], axis=-1)
+
+
+def count_colour(picture: np.ndarray, colour: tuple[int, int, int], tolerance: int = 8) -> int:
+    """Pixels within ``tolerance`` of ``colour`` on every channel."""
+    difference = np.abs(picture.astype(np.int16) - np.array(colour, dtype=np.int16))
+    return int((difference.max(axis=-1) <= tolerance).sum())
+
+
+def fly_slowing_session(out: str) -> None:
+    """A solo session: episode 0 at full speed, then ~100 steps per second (to be killed)."""
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    from iasa.play.app import PlayApp, PlayConfig
+
+    def script(frame):
+        if frame.episode >= 1:
+            time.sleep(0.01)
+        return {"main"} if frame.step % 20 < 8 else set()
+
+    config = PlayConfig(
+        copilot="none", episodes=3, fps=0, out=out, end_pause=0, max_episode_steps=60, scale=0.5
+    )
+    PlayApp(config, script).run()
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] == ["fly"]:
+        fly_slowing_session(sys.argv[2])
+    else:
+        raise SystemExit("usage: play_helpers.py fly OUT")

@@ -1,0 +1,306 @@
+"""Double DQN pieces on hand-made inputs: targets, per-member clipping, replay, stacked MLPs."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+import torch
+
+from iasa.errors import ConfigError
+from iasa.interventions import InterventionConfig
+from iasa.learning.config import DDQNConfig, RunConfig
+from iasa.learning.ddqn import PopulationLearner, clip_grad_norm_per_member, double_dqn_targets
+from iasa.learning.network import StackedMLP
+from iasa.learning.replay import Batch, PopulationReplay
+
+
+# -- Double DQN targets ----------------------------------------------------------
+def linear_q(tables: list[list[list[float]]]) -> StackedMLP:
+    """A one-layer StackedMLP: member ``i`` maps one-hot state ``e_s`` to ``tables[i][s]``."""
+    tables_t = torch.tensor(tables, dtype=torch.float32)
+    members, states, actions = tables_t.shape
+    net = StackedMLP([states, actions], list(range(members)))
+    with torch.no_grad():
+        net.weights[0].copy_(tables_t)
+        net.biases[0].zero_()
+    return net
+
+
+def one_hot_states(indices: list[list[int]], size: int = 3) -> torch.Tensor:
+    return torch.nn.functional.one_hot(torch.tensor(indices), size).float()
+
+
+# Two members, three next-states, three actions. In every next-state the online
+# and target networks disagree on the best action, so Double DQN (online picks,
+# target values) differs from both max_a Q_target and max_a Q_online.
+ONLINE = [
+    [[1.0, 5.0, 2.0], [8.0, 0.0, 1.0], [0.0, 1.0, 9.0]],
+    [[3.0, 0.0, 1.0], [0.0, 2.0, 6.0], [7.0, 4.0, 0.0]],
+]
+TARGET = [
+    [[10.0, 3.0, 7.0], [1.0, 4.0, 16.0], [20.0, 6.0, 2.0]],
+    [[0.5, 6.0, 4.0], [12.0, 1.0, 8.0], [2.0, 30.0, 1.0]],
+]
+
+
+def hand_made_batch() -> Batch:
+    # Each row: next-state index, raw reward, charged, terminated.
+    next_states = [[0, 1, 2], [2, 0, 1]]
+    return Batch(
+        obs=one_hot_states([[2, 2, 2], [1, 1, 1]]),  # Q(s) must not enter the target
+        actions=torch.zeros(2, 3, dtype=torch.int64),
+        raw_rewards=torch.tensor([[1.0, -2.0, 4.0], [0.5, 3.0, -1.0]]),
+        charged=torch.tensor([[1.0, 0.0, 1.0], [1.0, 1.0, 0.0]]),
+        next_obs=one_hot_states(next_states),
+        terminated=torch.tensor([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0]]),
+    )
+
+
+def test_double_dqn_target_uses_online_argmax_valued_by_target_network() -> None:
+    penalty = torch.tensor([0.5, 2.0])  # lambda in force, one per member
+    gamma = 0.5
+    targets = double_dqn_targets(
+        linear_q(ONLINE), linear_q(TARGET), hand_made_batch(), penalty, gamma
+    )
+    # member 0 (penalty 0.5):
+    #   s'=0: online argmax 1, target Q=3  -> (1 - 0.5) + 0.5 * 3 = 2.0
+    #   s'=1: online argmax 0, target Q=1  -> -2 + 0.5 * 1 = -1.5
+    #   s'=2: terminated                  -> 4 - 0.5 = 3.5
+    # member 1 (penalty 2.0):
+    #   s'=2: online argmax 0, target Q=2  -> (0.5 - 2) + 0.5 * 2 = -0.5
+    #   s'=0: terminated                  -> 3 - 2 = 1.0
+    #   s'=1: online argmax 2, target Q=8  -> -1 + 0.5 * 8 = 3.0
+    expected = torch.tensor([[2.0, -1.5, 3.5], [-0.5, 1.0, 3.0]])
+    torch.testing.assert_close(targets, expected, rtol=0, atol=0)
+
+
+def test_double_dqn_target_is_neither_max_target_nor_max_online() -> None:
+    batch = hand_made_batch()
+    penalty = torch.tensor([0.5, 2.0])
+    targets = double_dqn_targets(linear_q(ONLINE), linear_q(TARGET), batch, penalty, 0.5)
+    rewards = batch.raw_rewards - penalty[:, None] * batch.charged
+    live = batch.terminated == 0
+    for q in (linear_q(TARGET), linear_q(ONLINE)):
+        with torch.no_grad():
+            plain = rewards + 0.5 * (1 - batch.terminated) * q(batch.next_obs).max(dim=2).values
+        assert not torch.any(plain[live] == targets[live])
+
+
+def test_terminated_rows_do_not_bootstrap_whatever_the_next_values() -> None:
+    batch = hand_made_batch()
+    penalty = torch.tensor([0.5, 2.0])
+    huge = [[[1e6] * 3] * 3] * 2
+    targets = double_dqn_targets(linear_q(huge), linear_q(huge), batch, penalty, 0.99)
+    rewards = batch.raw_rewards - penalty[:, None] * batch.charged
+    terminated = batch.terminated == 1
+    torch.testing.assert_close(targets[terminated], rewards[terminated], rtol=0, atol=0)
+    assert torch.all(targets[~terminated] > 1e5)
+
+
+def test_penalty_is_applied_per_member_at_learning_time() -> None:
+    batch = hand_made_batch()
+    zeros = [[[0.0] * 3] * 3] * 2
+    net = linear_q(zeros)
+    low = double_dqn_targets(net, net, batch, torch.tensor([0.0, 0.0]), 0.9)
+    high = double_dqn_targets(net, net, batch, torch.tensor([0.0, 3.0]), 0.9)
+    torch.testing.assert_close(low[0], high[0], rtol=0, atol=0)  # member 0's lambda unchanged
+    torch.testing.assert_close(low[1] - high[1], 3.0 * batch.charged[1], rtol=0, atol=0)
+
+
+# -- per-member gradient clipping ------------------------------------------------
+def test_clipping_scales_only_the_member_whose_norm_is_too_big() -> None:
+    generator = torch.Generator().manual_seed(0)
+    weight = torch.zeros(2, 3, 4, requires_grad=True)
+    bias = torch.zeros(2, 1, 4, requires_grad=True)
+    weight.grad = torch.randn(2, 3, 4, generator=generator)
+    bias.grad = torch.randn(2, 1, 4, generator=generator)
+    # member 0 gets norm 50, member 1 norm 0.5
+    norms = torch.sqrt(weight.grad.pow(2).flatten(1).sum(1) + bias.grad.pow(2).flatten(1).sum(1))
+    for member, wanted in ((0, 50.0), (1, 0.5)):
+        weight.grad[member] *= wanted / norms[member]
+        bias.grad[member] *= wanted / norms[member]
+    before_w, before_b = weight.grad.clone(), bias.grad.clone()
+
+    returned = clip_grad_norm_per_member([weight, bias], max_norm=10.0)
+
+    torch.testing.assert_close(returned, torch.tensor([50.0, 0.5]))  # norms before clipping
+    after = torch.sqrt(weight.grad[0].pow(2).sum() + bias.grad[0].pow(2).sum())
+    assert after.item() == pytest.approx(10.0, rel=1e-5)
+    torch.testing.assert_close(weight.grad[0], before_w[0] * 0.2)  # same direction
+    torch.testing.assert_close(bias.grad[0], before_b[0] * 0.2)
+    assert torch.equal(weight.grad[1], before_w[1])  # the small member is untouched
+    assert torch.equal(bias.grad[1], before_b[1])
+
+
+# -- replay -----------------------------------------------------------------------
+def fill(replay: PopulationReplay, count: int, member_ids: list[int]) -> None:
+    """Add ``count`` transitions; transition ``t`` of a member is tagged ``id * 1000 + t``
+    in every field, so a sampled row tells which stored transition it came from."""
+    members = len(member_ids)
+    for t in range(count):
+        tag = np.array([i * 1000 + t for i in member_ids], dtype=np.float64)
+        obs = np.repeat(tag[:, None], replay.obs.shape[2], axis=1)
+        replay.add(obs, tag % 6, tag, tag % 2, obs + 0.5, (tag + 1) % 2)
+    assert replay.members == members
+
+
+def sampled_tags(replay: PopulationReplay, draws: int) -> np.ndarray:
+    """``[draws, P, B]`` tags of sampled transitions (checking all fields agree)."""
+    out = []
+    for _ in range(draws):
+        batch = replay.sample()
+        tag = batch.obs[..., 0]
+        assert torch.equal(batch.obs, tag[..., None].expand_as(batch.obs))
+        assert torch.equal(batch.next_obs, batch.obs + 0.5)
+        assert torch.equal(batch.raw_rewards, tag)
+        assert torch.equal(batch.actions, (tag % 6).long())
+        assert torch.equal(batch.charged, tag % 2)
+        assert torch.equal(batch.terminated, (tag + 1) % 2)
+        out.append(tag.numpy())
+    return np.stack(out)
+
+
+def test_member_replay_samples_depend_only_on_its_own_seed() -> None:
+    alone = PopulationReplay(50, 3, seeds=[7], batch_size=8)
+    together = PopulationReplay(50, 3, seeds=[3, 7, 11], batch_size=8)
+    fill(alone, 30, member_ids=[5])
+    fill(together, 30, member_ids=[1, 5, 2])  # member 1 holds the same data as ``alone``
+    # 300 draws cross the sampler's chunk boundary (it pre-draws 256 at a time)
+    tags_alone = sampled_tags(alone, 300)[:, 0]
+    tags_together = sampled_tags(together, 300)
+    np.testing.assert_array_equal(tags_together[:, 1], tags_alone)
+    assert not np.array_equal(tags_together[:, 0] - 1000, tags_alone - 5000)  # seeds 3 != 7
+
+
+def test_replay_samples_only_stored_transitions_and_all_of_them() -> None:
+    replay = PopulationReplay(100, 2, seeds=[0, 1], batch_size=16)
+    fill(replay, 10, member_ids=[0, 1])
+    tags = sampled_tags(replay, 50)
+    for member in (0, 1):
+        stored = set(tags[:, member].ravel().astype(int) - member * 1000)
+        assert stored == set(range(10))
+
+
+def test_replay_ring_buffer_overwrites_oldest_at_capacity() -> None:
+    replay = PopulationReplay(5, 2, seeds=[0], batch_size=16)
+    fill(replay, 7, member_ids=[0])
+    assert replay.size == 5 and replay.position == 2
+    np.testing.assert_array_equal(replay.raw_rewards[0].numpy(), [5, 6, 2, 3, 4])
+    assert set(sampled_tags(replay, 40).ravel().astype(int)) == {2, 3, 4, 5, 6}
+
+
+# -- stacked MLP -------------------------------------------------------------------
+SIZES = [10, 16, 16, 6]
+
+
+def test_member_initialisation_depends_only_on_its_seed() -> None:
+    alone = StackedMLP(SIZES, [5]).member_state(0)
+    together = StackedMLP(SIZES, [1, 5, 9])
+    for name, value in alone.items():
+        np.testing.assert_array_equal(together.member_state(1)[name], value)
+        assert not np.array_equal(together.member_state(0)[name], value)
+
+
+def test_initialisation_is_uniform_within_the_fan_in_bound() -> None:
+    state = StackedMLP(SIZES, [0]).member_state(0)
+    for k, fan_in in enumerate(SIZES[:-1]):
+        for part in ("weight", "bias"):
+            values = state[f"layers.{k}.{part}"]
+            assert np.abs(values).max() <= 1 / np.sqrt(fan_in)
+        weights = state[f"layers.{k}.weight"]
+        assert np.abs(weights).max() > 0.9 / np.sqrt(fan_in)  # spread over the range
+        assert abs(weights.mean()) < 0.2 / np.sqrt(fan_in)  # centred
+
+
+def test_each_member_computes_its_own_network() -> None:
+    net = StackedMLP(SIZES, [1, 2, 3])
+    x = torch.randn(3, 4, 10, generator=torch.Generator().manual_seed(0))
+    out = net(x)
+    for member, seed in enumerate([1, 2, 3]):
+        solo = StackedMLP(SIZES, [seed])
+        assert torch.equal(solo(x[member : member + 1])[0], out[member])
+
+
+def test_member_state_round_trip_gives_identical_outputs() -> None:
+    net = StackedMLP(SIZES, [4, 8, 15])
+    with torch.no_grad():  # weights that are not an initialisation
+        for w in net.weights:
+            w.mul_(3.0).add_(0.1)
+    # the same 7 inputs for every member
+    x = torch.randn(1, 7, 10, generator=torch.Generator().manual_seed(1)).expand(3, 7, 10)
+    rebuilt = StackedMLP.from_states([net.member_state(i) for i in range(3)])
+    assert rebuilt.sizes == SIZES and rebuilt.members == 3
+    assert torch.equal(rebuilt(x), net(x))
+    other = StackedMLP(SIZES, [0, 0, 0])
+    other.load_member_state(2, net.member_state(0))
+    assert torch.equal(other(x)[2], net(x)[0])
+    assert torch.equal(other(x)[0], StackedMLP(SIZES, [0])(x[:1])[0])  # others untouched
+
+
+# -- learner ------------------------------------------------------------------------
+def test_target_network_changes_only_on_sync() -> None:
+    learner = PopulationLearner([3, 4, 6], [0, 1], DDQNConfig(learning_rate=0.1))
+    replay = PopulationReplay(20, 3, [0, 1], batch_size=4)
+    fill(replay, 20, member_ids=[0, 0])
+    before = [p.detach().clone() for p in learner.target.parameters()]
+    learner.update(replay.sample(), torch.zeros(2))
+    assert all(torch.equal(a, b) for a, b in zip(before, learner.target.parameters(), strict=True))
+    assert not all(
+        torch.equal(a, b) for a, b in zip(before, learner.online.parameters(), strict=True)
+    )
+    learner.sync_target()
+    for a, b in zip(learner.online.parameters(), learner.target.parameters(), strict=True):
+        assert torch.equal(a, b)
+
+
+# -- configs ----------------------------------------------------------------------
+def test_reference_defaults() -> None:
+    config = DDQNConfig()
+    assert config.hidden == (64, 64) and config.learning_rate == 1e-3 and config.gamma == 0.99
+    assert (config.buffer_size, config.batch_size, config.learning_starts) == (50_000, 32, 1_000)
+    assert (config.target_update, config.max_grad_norm) == (1_500, 10.0)
+
+
+def test_epsilon_decays_linearly_over_the_exploration_fraction_then_stays() -> None:
+    config = DDQNConfig()  # 1.0 -> 0.02 over the first 10%
+    assert config.epsilon(0, 1000) == 1.0
+    assert config.epsilon(50, 1000) == pytest.approx(0.51)
+    assert config.epsilon(100, 1000) == pytest.approx(0.02)
+    assert config.epsilon(999, 1000) == pytest.approx(0.02)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("gamma", 1.5), ("buffer_size", 0), ("hidden", ()), ("learning_starts", -1)],
+)
+def test_bad_ddqn_settings_name_the_field_and_value(field: str, value: object) -> None:
+    with pytest.raises(ConfigError, match="^" + re.escape(f"{field}: {value!r} is not allowed")):
+        DDQNConfig(**{field: value})
+
+
+def test_bad_run_settings_are_config_errors() -> None:
+    penalty = InterventionConfig("penalty", penalty=0.1)
+    with pytest.raises(ConfigError, match="seed: -1"):
+        RunConfig(pilot="sensor", intervention=penalty, seed=-1)
+    with pytest.raises(ConfigError, match="pilot: 'pilott'"):
+        RunConfig(pilot="pilott", intervention=penalty)
+    with pytest.raises(ConfigError, match="give both"):
+        RunConfig(pilot=None, intervention=penalty)
+    with pytest.raises(ConfigError, match="unknown run setting"):
+        RunConfig.from_dict({"pilot": "sensor", "intervention": None, "color": "red"})
+
+
+def test_run_config_round_trips_through_a_dict() -> None:
+    run = RunConfig(
+        pilot="noisy",
+        intervention=InterventionConfig("adaptive", target_rate=0.3, dual_lr=0.05),
+        seed=4,
+        steps=123,
+        pad="random",
+        pilot_params={"p": 0.2},
+        ddqn=DDQNConfig(hidden=(8,), batch_size=4),
+    )
+    assert RunConfig.from_dict(run.to_dict()) == run
+    assert run.name == "noisy__adaptive-0.3__random__s4"

@@ -1,0 +1,449 @@
+"""Play mode: keys -> actions, the live copilot, the HUD, recording, and a real X server.
+
+Headless tests drive :class:`iasa.play.app.PlayApp` under SDL's dummy video
+driver (set in ``conftest.py``) with a *control script*: a callable returning
+the controls held on each frame. One test runs the real command under Xvfb
+and presses keys with xdotool.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pygame
+import pytest
+import typer
+from play_helpers import count_colour, read_xvfb_screen, save_random_copilot
+from typer.testing import CliRunner
+
+from iasa.actions import NUM_ACTIONS
+from iasa.errors import ConfigError
+from iasa.lander import OUTCOMES, make_lander
+from iasa.play.app import PlayApp, PlayConfig
+from iasa.play.commands import register
+from iasa.play.hud import HUD_COLOUR, OVERRIDE_COLOUR, Hud, HudState, describe_override
+from iasa.play.keyboard import (
+    KEY_CONTROLS,
+    HumanPilot,
+    KeyboardControls,
+    action_from_controls,
+    controls_of_action,
+)
+from iasa.play.protocol import block_order, protocol_plan
+from iasa.play.session import load_session, summarize_session
+from iasa.play.window import DisplayError, open_window
+from iasa.rollout import EPISODE_COLUMNS, STEP_COLUMNS
+
+TESTS = Path(__file__).parent
+SRC = TESTS.parent / "src"
+LANDER_PURPLE = (128, 102, 230)  # Gymnasium's lander body
+ENGINE_SETS = [
+    frozenset(c) for n in range(4) for c in itertools.combinations(("main", "left", "right"), n)
+]
+
+
+@pytest.fixture(scope="module")
+def budget_copilot(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return save_random_copilot(tmp_path_factory.mktemp("models") / "budget", "budget", budget=5)
+
+
+def fly(out: Path, script, **config) -> tuple[pd.DataFrame, pd.DataFrame, PlayApp]:
+    """Run a scripted session as fast as possible; returns its tables and the app."""
+    settings = {"fps": 0, "end_pause": 0, "scale": 0.5, "max_episode_steps": 60, **config}
+    app = PlayApp(PlayConfig(out=str(out), **settings), script)
+    app.run()
+    episodes, steps = load_session(out)
+    return episodes, steps, app
+
+
+def cycling_keys(frame) -> frozenset[str]:
+    """Every combination of engine keys in turn, one per step."""
+    return ENGINE_SETS[frame.step % len(ENGINE_SETS)]
+
+
+def subprocess_env(**extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "SDL_VIDEODRIVER")}
+    env["PYTHONPATH"] = os.pathsep.join([str(SRC), str(TESTS), env.get("PYTHONPATH", "")])
+    return {**env, **extra}
+
+
+# -- keys -> actions -----------------------------------------------------------------
+@pytest.mark.parametrize("controls", ENGINE_SETS, ids=lambda c: "+".join(sorted(c)) or "none")
+def test_every_key_combination_gives_its_action(controls: frozenset[str]) -> None:
+    action = action_from_controls(controls)
+    assert action // 3 == int("main" in controls)
+    left, right = "left" in controls, "right" in controls
+    expected_lateral = 0 if left and not right else 2 if right and not left else 1
+    assert action % 3 == expected_lateral  # 0 pushes toward -x (A/Left), 2 toward +x
+    # Both keys of each engine, pressed as real key events, give the same action.
+    for keys in itertools.product(
+        *[[k for k, name in KEY_CONTROLS.items() if name == c] for c in sorted(controls)]
+    ):
+        keyboard = KeyboardControls()
+        for key in keys:
+            keyboard.handle(pygame.event.Event(pygame.KEYDOWN, key=key))
+        assert action_from_controls(keyboard.controls()) == action
+
+
+def test_key_up_releases_an_engine_and_commands_are_not_engines() -> None:
+    keyboard = KeyboardControls()
+    keyboard.handle(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_UP))
+    keyboard.handle(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_d))
+    assert action_from_controls(keyboard.controls()) == 5  # main + toward +x
+    keyboard.handle(pygame.event.Event(pygame.KEYUP, key=pygame.K_UP))
+    assert action_from_controls(keyboard.controls()) == 2
+    assert keyboard.handle(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_p)) == "pause"
+    assert keyboard.handle(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_ESCAPE)) == "quit"
+    assert keyboard.controls() == {"right"}
+
+
+def test_controls_of_action_inverts_the_mapping() -> None:
+    for action in range(NUM_ACTIONS):
+        assert action_from_controls(controls_of_action(action)) == action
+
+
+def test_human_pilot_acts_with_the_held_controls() -> None:
+    pilot = HumanPilot()
+    pilot.hold({"main", "right", "pause"})
+    assert pilot.act(np.zeros((1, 8))).tolist() == [5]
+
+
+# -- the live copilot -------------------------------------------------------------------
+def test_copilot_sees_the_keys_pressed_on_each_frame(tmp_path: Path, budget_copilot) -> None:
+    seen: list[int] = []
+    app_holder: dict[str, PlayApp] = {}
+
+    def script(frame):
+        if "spy" not in app_holder:  # wrap the copilot once the app exists
+            flight = app_holder["app"].flights["assisted"]
+            policy = flight.policy
+
+            def spy(observations, pilot_actions):
+                one_hot = observations[0, 8:14]
+                assert one_hot.sum() == 1.0
+                seen.append(int(one_hot.argmax()))
+                return policy(observations, pilot_actions)
+
+            flight.policy = spy
+            app_holder["spy"] = True
+        return cycling_keys(frame)
+
+    config = PlayConfig(
+        copilot=str(budget_copilot), out=str(tmp_path / "s"), fps=0, end_pause=0,
+        scale=0.5, episodes=1, max_episode_steps=40,
+    )  # fmt: skip
+    app = app_holder["app"] = PlayApp(config, script)
+    app.run()
+    _, steps = load_session(tmp_path / "s")
+    expected = [action_from_controls(ENGINE_SETS[t % len(ENGINE_SETS)]) for t in steps["step"]]
+    assert seen == expected
+    assert steps["pilot_action"].tolist() == expected
+
+
+def test_posted_key_events_steer_the_lander(tmp_path: Path) -> None:
+    presses = {3: (pygame.KEYDOWN, pygame.K_UP), 6: (pygame.KEYDOWN, pygame.K_a),
+               9: (pygame.KEYUP, pygame.K_UP), 12: (pygame.KEYUP, pygame.K_a)}  # fmt: skip
+
+    def script(frame):
+        if frame.step in presses:
+            kind, key = presses[frame.step]
+            pygame.event.post(pygame.event.Event(kind, key=key))
+        return ()
+
+    _, steps, _ = fly(tmp_path / "s", script, episodes=1, max_episode_steps=15)
+    expected = [1] * 3 + [4] * 3 + [3] * 3 + [0] * 3 + [1] * 3
+    assert steps["pilot_action"].tolist()[:15] == expected[: len(steps)]
+
+
+def test_solo_flight_executes_the_persons_action_every_step(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    keys = [ENGINE_SETS[i] for i in rng.integers(len(ENGINE_SETS), size=500)]
+    episodes, steps, _ = fly(tmp_path / "s", lambda f: keys[f.number % 500], episodes=2)
+    assert len(episodes) == 2 and not episodes["partial"].any()
+    assert (steps["executed_action"] == steps["pilot_action"]).all()
+    assert (steps["copilot_action"] == steps["pilot_action"]).all()
+    assert not steps["intervened"].any()
+    assert steps["pilot_action"].nunique() == NUM_ACTIONS
+    assert set(episodes["method"]) == {"none"} and set(episodes["pilot"]) == {"human"}
+    assert (episodes["return"] == episodes["raw_return"]).all()
+
+
+def test_budget_copilot_stops_intervening_at_the_budget(tmp_path: Path, budget_copilot) -> None:
+    episodes, steps, _ = fly(
+        tmp_path / "s", lambda f: (), copilot=str(budget_copilot), episodes=2,
+        max_episode_steps=80,
+    )  # fmt: skip
+    assert (episodes["interventions"] == 5).all()  # an untrained copilot disagrees often
+    for _, episode in steps.groupby("episode"):
+        spent = episode["intervened"].cumsum()
+        assert (episode["budget_left"] == 5 - spent).all()
+        exhausted = episode[episode["budget_left"].shift(1, fill_value=5) == 0]
+        assert len(exhausted) > 0
+        assert (exhausted["executed_action"] == exhausted["pilot_action"]).all()
+        attempts = exhausted["copilot_action"] != exhausted["pilot_action"]
+        assert (exhausted["charged"] == attempts).all()
+        penalised = exhausted["raw_reward"] - attempts * 1.0  # exhausted_penalty defaults to 1
+        assert np.allclose(exhausted["reward"], penalised, atol=1e-12)
+
+
+def test_recorded_table_matches_what_was_executed(tmp_path: Path, budget_copilot) -> None:
+    received: list[int] = []
+    app_holder: dict[str, PlayApp] = {}
+
+    def script(frame):
+        lander = app_holder["app"].flights["assisted"].batch.landers[0]
+        if not hasattr(lander, "_spied"):
+            step = lander.step
+
+            def spy(action):
+                received.append(int(action))
+                return step(action)
+
+            lander.step, lander._spied = spy, True
+        return cycling_keys(frame)
+
+    config = PlayConfig(
+        copilot=str(budget_copilot), out=str(tmp_path / "s"), fps=0, end_pause=0,
+        scale=0.5, episodes=2, max_episode_steps=60,
+    )  # fmt: skip
+    app_holder["app"] = PlayApp(config, script)
+    app_holder["app"].run()
+    episodes, steps = load_session(tmp_path / "s")
+    assert steps["executed_action"].tolist() == received
+    assert (steps["intervened"] == (steps["executed_action"] != steps["pilot_action"])).all()
+    # Replaying the executed actions from the recorded seeds gives the recorded flight.
+    for _, episode in episodes.iterrows():
+        rows = steps[steps["episode"] == episode["episode"]]
+        lander = make_lander(max_episode_steps=60)
+        state, _ = lander.reset(seed=int(episode["episode_seed"]))
+        for _, row in rows.iterrows():
+            assert np.allclose(state[:2], [row["x"], row["y"]], atol=1e-6)
+            state, raw, terminated, truncated, info = lander.step(int(row["executed_action"]))
+            assert raw == pytest.approx(row["raw_reward"], abs=1e-9)
+        assert terminated or truncated
+        assert info["outcome"] == episode["outcome"] == rows["outcome"].iloc[-1]
+        assert episode["steps"] == len(rows)
+        assert episode["return"] == pytest.approx(rows["reward"].sum())
+
+
+def test_restart_and_quit_are_recorded_as_partial_episodes(tmp_path: Path) -> None:
+    def script(frame):
+        if frame.episode == 0 and frame.step == 5:
+            return {"restart"}
+        if frame.episode == 2 and frame.step == 7:
+            return {"quit"}
+        return {"main"} if frame.step % 10 < 4 else set()
+
+    episodes, _, _ = fly(tmp_path / "s", script, episodes=3)
+    assert episodes["outcome"].tolist()[0] == "restarted"
+    assert episodes["outcome"].tolist()[2] == "quit"
+    assert episodes["partial"].tolist() == [True, False, True]
+    assert episodes["outcome"].iloc[1] in OUTCOMES
+    assert episodes["episode_seed"].tolist() == [0, 0, 1]  # a restart flies the same episode
+    assert episodes["steps"].tolist()[::2] == [5, 7]
+
+
+def test_session_killed_mid_episode_keeps_finished_and_partial_episodes(tmp_path: Path) -> None:
+    out = tmp_path / "killed"
+    process = subprocess.Popen(
+        [sys.executable, str(TESTS / "play_helpers.py"), "fly", str(out)],
+        env=subprocess_env(SDL_VIDEODRIVER="dummy"),
+    )
+    partial = out / "episode-0001.partial.csv"
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline and process.poll() is None:
+            if partial.exists() and len(partial.read_text().splitlines()) > 10:
+                break
+            time.sleep(0.02)
+        assert process.poll() is None, "the session ended before it could be killed"
+        os.kill(process.pid, signal.SIGKILL)
+        process.wait(10)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    episodes, steps = load_session(out)
+    assert episodes["episode"].tolist() == [0, 1]
+    assert episodes["partial"].tolist() == [False, True]
+    assert episodes["outcome"].iloc[0] in OUTCOMES
+    assert episodes["outcome"].iloc[1] == "unfinished"
+    assert episodes["steps"].iloc[1] >= 10
+    assert steps[steps["episode"] == 1]["partial"].all()
+
+
+# -- tables, summary, protocol ---------------------------------------------------------
+def test_session_tables_have_the_evaluation_columns(tmp_path: Path, budget_copilot) -> None:
+    from iasa.evaluation import evaluate_models
+    from iasa.models import load_model
+
+    episodes, steps, _ = fly(tmp_path / "s", cycling_keys, copilot=str(budget_copilot), episodes=1)
+    evaluation = evaluate_models([load_model(budget_copilot)], episodes=1, record_steps=True)
+    assert list(episodes.columns[: len(EPISODE_COLUMNS)]) == list(EPISODE_COLUMNS)
+    assert set(evaluation.episodes.columns) <= set(episodes.columns)
+    assert list(steps.columns[: len(STEP_COLUMNS)]) == list(STEP_COLUMNS)
+    assert set(evaluation.steps.columns) <= set(steps.columns)
+    for column in ("method", "parameter", "value", "seed", "pad", "trained_pilot"):
+        assert episodes[column].iloc[0] == evaluation.episodes[column].iloc[0], column
+    assert episodes["pilot"].iloc[0] == "human"
+
+
+def test_protocol_alternates_block_order_by_seed() -> None:
+    assert block_order(0) == ("solo", "assisted") and block_order(7) == ("assisted", "solo")
+    plan = protocol_plan(3, seed=4)
+    assert [p.condition for p in plan] == ["solo"] * 3 + ["assisted"] * 3
+    assert [p.seed for p in plan] == [4, 5, 6, 4, 5, 6]
+    assert [p.condition for p in protocol_plan(2, seed=5)] == ["assisted"] * 2 + ["solo"] * 2
+
+
+def test_protocol_session_is_summarised_solo_vs_assisted(tmp_path: Path, budget_copilot) -> None:
+    episodes, _, _ = fly(
+        tmp_path / "s", cycling_keys, copilot=str(budget_copilot), protocol=2, seed=1
+    )
+    assert episodes["condition"].tolist() == ["assisted"] * 2 + ["solo"] * 2
+    assert episodes["method"].tolist() == ["budget"] * 2 + ["none"] * 2
+    summary = summarize_session(episodes).set_index("condition")
+    assert summary.loc["solo", "intervention_rate"] == 0.0
+    assert summary.loc["assisted", "episodes"] == 2
+    app = typer.Typer()
+    register(app)
+    result = CliRunner().invoke(app, ["session-summary", str(tmp_path / "s")])
+    assert result.exit_code == 0, result.output
+    assert "solo" in result.output and "assisted" in result.output
+
+
+def test_hud_marks_an_override_with_its_engines() -> None:
+    assert describe_override(4, 3) == "side off->left"
+    assert describe_override(1, 5) == "main engine off->on, side off->right"
+    surface = pygame.Surface((600, 400))
+    state = HudState("COPILOT", 1, 1, step=3, assisted=True, pilot_action=4,
+                     executed_action=3, intervened=True)  # fmt: skip
+    Hud(surface.get_size()).draw(surface, state)
+    picture = pygame.surfarray.array3d(surface).swapaxes(0, 1)
+    assert count_colour(picture, OVERRIDE_COLOUR, 0) > 2000  # the frame around the picture
+    assert count_colour(picture, HUD_COLOUR, 0) > 200
+
+
+# -- bad input and no display --------------------------------------------------------------
+def test_bad_copilot_files_are_reported(tmp_path: Path, budget_copilot) -> None:
+    with pytest.raises(ConfigError, match="no such file"):
+        PlayApp(PlayConfig(copilot=str(tmp_path / "missing")))
+    with pytest.raises(ConfigError, match="reads observations"):
+        PlayApp(PlayConfig(copilot=str(budget_copilot), pad="random"))
+    with pytest.raises(ConfigError, match="protocol"):
+        PlayConfig(protocol=3)
+
+
+def test_play_without_display_says_so(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.delenv("SDL_VIDEODRIVER")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    if sys.platform.startswith("linux"):
+        with pytest.raises(DisplayError, match="no display"):
+            open_window((60, 40), "t")
+    app = typer.Typer()
+    register(app)
+    result = CliRunner().invoke(app, ["play", "--out", str(tmp_path / "s")])
+    assert result.exit_code == 2
+    assert "display" in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "s").exists()
+
+
+def test_play_with_an_unreachable_display_exits_quickly_without_traceback(tmp_path) -> None:
+    started = time.monotonic()
+    result = subprocess.run(
+        [sys.executable, "-m", "iasa.play", "play", "--out", str(tmp_path / "s")],
+        env=subprocess_env(DISPLAY=":987"),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 2
+    assert "cannot open a window on display ':987'" in result.stderr
+    assert "Traceback" not in result.stderr + result.stdout
+    assert time.monotonic() - started < 120
+
+
+# -- a real X server --------------------------------------------------------------------------
+@pytest.fixture
+def xvfb(tmp_path: Path):
+    """A fresh Xvfb server (its screen mirrored to a file); yields (display, screen file)."""
+    if shutil.which("Xvfb") is None:
+        pytest.skip("Xvfb is not installed (apt-get install xvfb xdotool)")
+    read_end, write_end = os.pipe()
+    server = subprocess.Popen(
+        ["Xvfb", "-displayfd", str(write_end), "-screen", "0", "1024x768x24", "-nolisten",
+         "tcp", "-fbdir", str(tmp_path)],
+        pass_fds=(write_end,), stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    os.close(write_end)
+    try:
+        with os.fdopen(read_end) as pipe:
+            number = pipe.readline().strip()  # written once the server accepts clients
+        assert number, "Xvfb did not start"
+        yield f":{number}", tmp_path / "Xvfb_screen0"
+    finally:
+        server.terminate()
+        server.wait(10)
+
+
+def test_play_under_a_real_x_server(tmp_path: Path, xvfb) -> None:
+    display, screen_file = xvfb
+    assert shutil.which("xdotool"), "xdotool is needed to press keys (apt-get install xdotool)"
+    out = tmp_path / "session"
+    env = subprocess_env(DISPLAY=display)
+    game = subprocess.Popen(
+        [sys.executable, "-m", "iasa.play", "play", "--copilot", "none", "--episodes", "3",
+         "--scale", "1", "--out", str(out)],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+
+    def xdotool(*args: str) -> str:
+        done = subprocess.run(
+            ["xdotool", *args], env=env, capture_output=True, text=True, timeout=20
+        )
+        return done.stdout.strip()
+
+    try:
+        deadline = time.monotonic() + 90  # imports are slow on a busy machine
+        window = ""
+        while not window and time.monotonic() < deadline and game.poll() is None:
+            window = xdotool("search", "--pid", str(game.pid))  # --name misses SDL's UTF-8 title
+            time.sleep(0.2)
+        assert window, f"no window appeared: {game.poll()} {game.stderr and game.stderr.read()}"
+        window = window.split()[0]
+        xdotool("windowfocus", "--sync", window)
+        partial = out / "episode-0000.partial.csv"
+        while not partial.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        xdotool("keydown", "Up")
+        time.sleep(1.0)
+        picture = read_xvfb_screen(screen_file)
+        xdotool("keyup", "Up")
+        xdotool("keydown", "a")
+        time.sleep(0.4)
+        xdotool("keyup", "a")
+        xdotool("key", "Escape")
+        game.wait(30)
+    finally:
+        if game.poll() is None:
+            game.kill()
+    assert game.returncode == 0, game.stderr.read()
+    screenshot = tmp_path / "screen.png"  # kept for a look when the test fails
+    pygame.image.save(pygame.surfarray.make_surface(picture.swapaxes(0, 1).copy()), screenshot)
+    assert count_colour(picture, LANDER_PURPLE) > 100, "no lander on screen"
+    assert count_colour(picture, HUD_COLOUR) > 200, "no HUD on screen"
+    episodes, steps = load_session(out)
+    pressed = set(steps["pilot_action"])
+    assert 4 in pressed, "Up (main engine) was not recorded"
+    assert 0 in pressed, "A (toward -x) was not recorded"
+    assert (steps["executed_action"] == steps["pilot_action"]).all()
+    assert episodes["outcome"].iloc[-1] == "quit" or not episodes["partial"].iloc[-1]
