@@ -17,7 +17,12 @@ import numpy as np
 
 
 def save_random_copilot(
-    folder: str | Path, method: str = "budget", seed: int = 0, pad: str = "center", **params
+    folder: str | Path,
+    method: str = "budget",
+    seed: int = 0,
+    pad: str = "center",
+    saved_penalty: float | None = None,
+    **params,
 ) -> Path:
     """A copilot with untrained (seeded random) weights, saved as a real model folder.
 
@@ -30,12 +35,20 @@ def save_random_copilot(
     from iasa.learning.network import StackedMLP
     from iasa.models import save_model
 
-    defaults = {"budget": {"budget": 5}, "penalty": {"penalty": 0.5}, "tolerance": {"alpha": 0.3}}
+    defaults = {
+        "budget": {"budget": 5},
+        "penalty": {"penalty": 0.5},
+        "tolerance": {"alpha": 0.3},
+        "adaptive": {"target_rate": 0.3},
+    }
     config = InterventionConfig(method, **(params or defaults.get(method, {})))
     run = RunConfig(pilot="sensor", intervention=config, seed=seed, steps=1, pad=pad)
     network = StackedMLP([copilot_observation_size(pad, method), 64, 64, 6], [seed])
-    penalty = {"penalty": config.penalty, "budget": config.exhausted_penalty}.get(method, 0.0)
-    return save_model(folder, run, network.member_state(0), penalty or 0.0)
+    if saved_penalty is None:  # the lambda a fresh copilot of this method starts with
+        from iasa.interventions import InterventionRule
+
+        saved_penalty = InterventionRule.initial_penalty(config)
+    return save_model(folder, run, network.member_state(0), saved_penalty)
 
 
 def read_xvfb_screen(path: str | Path) -> np.ndarray:
@@ -77,7 +90,7 @@ def fly_slowing_session(out: str) -> None:
 
     def script(frame):
         if frame.episode >= 1:
-            time.sleep(0.01)
+            time.sleep(0.03)
         return {"main"} if frame.step % 20 < 8 else set()
 
     config = PlayConfig(

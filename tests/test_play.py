@@ -235,6 +235,38 @@ def test_recorded_table_matches_what_was_executed(tmp_path: Path, budget_copilot
         assert episode["return"] == pytest.approx(rows["reward"].sum())
 
 
+@pytest.mark.parametrize(
+    ("method", "params", "penalty"),
+    [("tolerance", {"alpha": 0.4}, None), ("penalty", {"penalty": 0.2}, None),
+     ("adaptive", {"target_rate": 0.3}, 0.37)],
+)  # fmt: skip
+def test_copilot_acts_as_in_evaluation_with_lambda_frozen(
+    tmp_path: Path, method: str, params: dict, penalty: float | None
+) -> None:
+    from iasa.actions import one_hot
+    from iasa.learning.network import StackedMLP
+    from iasa.learning.policy import PopulationPolicy
+    from iasa.models import load_model
+
+    folder = save_random_copilot(tmp_path / method, method, saved_penalty=penalty, **params)
+    model = load_model(folder)
+    _, steps, app = fly(tmp_path / "s", cycling_keys, copilot=str(folder), episodes=1)
+    states = steps[["x", "y", "vx", "vy", "angle", "angular_velocity", "left_leg", "right_leg"]]
+    observations = np.concatenate(
+        [states.to_numpy(np.float32), one_hot(steps["pilot_action"].to_numpy())], axis=1
+    )
+    alpha = np.array([params["alpha"]]) if method == "tolerance" else None
+    policy = PopulationPolicy(StackedMLP.from_states([model.state]), 1, alpha)
+    expected = [int(policy(row[None], np.array([a]))[0])
+                for row, a in zip(observations, steps["pilot_action"], strict=True)]  # fmt: skip
+    assert steps["copilot_action"].tolist() == expected
+    assert steps["intervened"].any()
+    assert (steps["penalty"] == model.penalty).all()  # adaptive lambda does not move in play
+    charged = steps["intervened"] if method != "tolerance" else False
+    assert np.allclose(steps["reward"], steps["raw_reward"] - model.penalty * charged)
+    assert app.flights["assisted"].title.startswith(f"COPILOT {method} ")
+
+
 def test_restart_and_quit_are_recorded_as_partial_episodes(tmp_path: Path) -> None:
     def script(frame):
         if frame.episode == 0 and frame.step == 5:
@@ -294,6 +326,14 @@ def test_session_tables_have_the_evaluation_columns(tmp_path: Path, budget_copil
     for column in ("method", "parameter", "value", "seed", "pad", "trained_pilot"):
         assert episodes[column].iloc[0] == evaluation.episodes[column].iloc[0], column
     assert episodes["pilot"].iloc[0] == "human"
+
+
+def test_session_steps_feed_the_heat_maps(tmp_path: Path, budget_copilot) -> None:
+    from iasa.reporting.figures import HeatmapPanel, heatmap_figure
+
+    _, steps, _ = fly(tmp_path / "s", cycling_keys, copilot=str(budget_copilot), episodes=1)
+    figure = heatmap_figure([HeatmapPanel("human + budget copilot", steps)])
+    assert figure is not None and len(figure.axes) >= 2
 
 
 def test_protocol_alternates_block_order_by_seed() -> None:
@@ -412,6 +452,24 @@ def test_play_under_a_real_x_server(tmp_path: Path, xvfb) -> None:
         )
         return done.stdout.strip()
 
+    def recorded(since: float = 0.0) -> pd.DataFrame:
+        """The steps recorded so far (the partial episode included), from time ``since``."""
+        try:
+            steps = load_session(out)[1]
+        except (ConfigError, FileNotFoundError):
+            return pd.DataFrame(columns=["time", "pilot_action", "y"])
+        return steps[steps["time"] >= since]
+
+    def hold_until(key: str, done, at_least: float = 0.3) -> None:
+        """Hold ``key`` until ``done(steps recorded since the press)`` and ``at_least`` s."""
+        pressed = float(recorded()["time"].max()) if len(recorded()) else 0.0
+        xdotool("keydown", key)
+        started = time.monotonic()
+        while time.monotonic() < deadline and not (
+            time.monotonic() - started >= at_least and done(recorded(pressed))
+        ):
+            time.sleep(0.05)
+
     try:
         deadline = time.monotonic() + 90  # imports are slow on a busy machine
         window = ""
@@ -419,18 +477,17 @@ def test_play_under_a_real_x_server(tmp_path: Path, xvfb) -> None:
             window = xdotool("search", "--pid", str(game.pid))  # --name misses SDL's UTF-8 title
             time.sleep(0.2)
         assert window, f"no window appeared: {game.poll()} {game.stderr and game.stderr.read()}"
-        window = window.split()[0]
-        xdotool("windowfocus", "--sync", window)
-        partial = out / "episode-0000.partial.csv"
-        while not partial.exists() and time.monotonic() < deadline:
+        xdotool("windowfocus", "--sync", window.split()[0])
+        while recorded().empty and time.monotonic() < deadline:
             time.sleep(0.05)
-        xdotool("keydown", "Up")
-        time.sleep(1.0)
+        hold_until("a", lambda steps: (steps["pilot_action"] == 0).any())  # toward -x
+        xdotool("keyup", "a")
+        # Let the lander fall from the top edge into full view, then fire the main engine.
+        while time.monotonic() < deadline and not (recorded()["y"] < 1.2).any():
+            time.sleep(0.05)
+        hold_until("Up", lambda steps: (steps["pilot_action"] == 4).sum() >= 5)
         picture = read_xvfb_screen(screen_file)
         xdotool("keyup", "Up")
-        xdotool("keydown", "a")
-        time.sleep(0.4)
-        xdotool("keyup", "a")
         xdotool("key", "Escape")
         game.wait(30)
     finally:

@@ -41,7 +41,7 @@ FIGURES = (
     "figure2_success",
     "figure3_positions",
     "adaptive_target",
-    "training_return",
+    "training_raw_return",
     "training_intervention_rate",
 )
 

@@ -157,14 +157,23 @@ def evaluate_pilot_alone(
 
 
 def per_seed(episodes: pd.DataFrame) -> pd.DataFrame:
-    """One row per copilot (group columns + seed): mean metrics over its episodes."""
+    """One row per copilot (group columns + seed): mean metrics over its episodes.
+
+    ``return`` here is the task's return, before intervention penalties (what
+    the paper plots, comparable across methods); ``penalised_return`` is what
+    the copilot maximised (return minus lambda per charged step).
+    """
     table = episodes.assign(
+        penalised_return=episodes["return"],
         success=episodes["outcome"] == "success",
         crash=episodes["outcome"] == "crash",
         timeout=episodes["outcome"] == "timeout",
     )
+    if "raw_return" in episodes:
+        table["return"] = episodes["raw_return"]
     keys = [*GROUP_COLUMNS, "seed"]
-    return table.groupby(keys, dropna=False)[list(SUMMARY_METRICS)].mean().reset_index()
+    metrics = [*SUMMARY_METRICS, "penalised_return"]
+    return table.groupby(keys, dropna=False)[metrics].mean().reset_index()
 
 
 def summarize_settings(copilots: pd.DataFrame, confidence: float = 0.95) -> pd.DataFrame:

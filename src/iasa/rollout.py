@@ -19,9 +19,8 @@ from iasa.interventions import tolerance_action
 
 CopilotPolicy = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
-EPISODE_COLUMNS = (
-    "episode",
-    "episode_seed",
+#: What is measured of every finished episode (training curves and evaluations alike).
+EPISODE_METRICS = (
     "return",
     "raw_return",
     "steps",
@@ -29,6 +28,7 @@ EPISODE_COLUMNS = (
     "intervention_rate",
     "outcome",
 )
+EPISODE_COLUMNS = ("episode", "episode_seed", *EPISODE_METRICS)
 STEP_COLUMNS = (
     "episode",
     "step",
@@ -65,6 +65,24 @@ def scripted_copilot(
         return tolerance_action(q, pilot_actions, alpha)
 
     return act
+
+
+def episode_metrics(
+    batch: CopilotBatch,
+    info: dict[str, np.ndarray],
+    index: int,
+    returns: np.ndarray,
+    raw_returns: np.ndarray,
+) -> dict[str, float | int | str]:
+    """The :data:`EPISODE_METRICS` of environment ``index``'s episode that just ended."""
+    return {
+        "return": float(returns[index]),
+        "raw_return": float(raw_returns[index]),
+        "steps": int(batch.episode_steps[index]),
+        "interventions": int(info["interventions"][index]),
+        "intervention_rate": float(info["intervention_rate"][index]),
+        "outcome": str(info["outcome"][index]),
+    }
 
 
 @dataclass
@@ -141,12 +159,7 @@ def run_episodes(
                     "member": int(member[index]),
                     "episode": episode,
                     "episode_seed": seed + episode,
-                    "return": float(returns[index]),
-                    "raw_return": float(raw_returns[index]),
-                    "steps": int(batch.episode_steps[index]),
-                    "interventions": int(info["interventions"][index]),
-                    "intervention_rate": float(info["intervention_rate"][index]),
-                    "outcome": str(info["outcome"][index]),
+                    **episode_metrics(batch, info, index, returns, raw_returns),
                 }
             )
             returns[index] = raw_returns[index] = 0.0

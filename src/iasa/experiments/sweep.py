@@ -74,16 +74,17 @@ def train_and_evaluate_unit(
         folder = f"runs/{result.run.name}"
         meta = json.loads(files[folder][SIDECAR_FILE])
         models.append(Model(Path(folder), meta, result.state))
-    record = runs[0].pilot in positions_for and runs[0].pad == "center"
+    record = runs[0].pad == "center" and any(run.pilot in positions_for for run in runs)
     evaluation = evaluate_models(models, eval_episodes, EVAL_SEED, record_steps=record)
     if evaluation.steps is not None:  # positions only at Figure 3's reference settings
-        reference = evaluation.steps["value"] == evaluation.steps["method"].map(FIGURE3_SETTINGS)
-        evaluation.steps = evaluation.steps[reference]
+        steps = evaluation.steps
+        reference = steps["value"] == steps["method"].map(FIGURE3_SETTINGS)
+        evaluation.steps = steps[reference & steps["pilot"].isin(positions_for)]
     tables = [evaluation.episodes]
     if runs[0].pad == "random":  # cross-evaluation: the same copilots with every other pilot
         for pilot in cross_pilots:
-            if pilot != runs[0].pilot:
-                tables.append(evaluate_models(models, eval_episodes, EVAL_SEED, pilot).episodes)
+            crossed = evaluate_models(models, eval_episodes, EVAL_SEED, pilot).episodes
+            tables.append(crossed[crossed["trained_pilot"] != pilot])  # own pilot: done above
     episodes = pd.concat(tables, ignore_index=True)
     for model in models:
         folder = str(model.path)

@@ -26,20 +26,10 @@ from iasa.learning.config import RunConfig
 from iasa.learning.ddqn import PopulationLearner
 from iasa.learning.policy import PopulationPolicy, greedy_actions
 from iasa.learning.replay import PopulationReplay
-from iasa.rollout import run_episodes
+from iasa.rollout import EPISODE_METRICS, episode_metrics, run_episodes
 from iasa.seeding import member_rng, member_seed
 
-CURVE_COLUMNS = (
-    "step",
-    "episode",
-    "return",
-    "raw_return",
-    "steps",
-    "interventions",
-    "intervention_rate",
-    "outcome",
-    "penalty",
-)
+CURVE_COLUMNS = ("step", "episode", *EPISODE_METRICS, "penalty")
 TRAINING_EVAL_SEED = 2_000_000  # episodes used to pick the best checkpoint
 _EXPLORE_CHUNK = 1024
 
@@ -196,12 +186,7 @@ def train_population(
             row = {
                 "step": step + 1,
                 "episode": int(episode_counts[index]),
-                "return": float(returns[index]),
-                "raw_return": float(raw_returns[index]),
-                "steps": int(batch.episode_steps[index]),
-                "interventions": int(info["interventions"][index]),
-                "intervention_rate": float(info["intervention_rate"][index]),
-                "outcome": str(info["outcome"][index]),
+                **episode_metrics(batch, info, index, returns, raw_returns),
                 "penalty": float(batch.rule.penalty[index]),
             }
             curves[index].append(row)

@@ -118,14 +118,23 @@ def solo_flight(pilot: HumanPilot, pad: str, max_episode_steps: int) -> Flight:
     return Flight("solo", batch, pilot_alone, "SOLO FLIGHT", _config_columns(None, "human", pad))
 
 
+def _count(number: int) -> str:
+    """150000 -> "150k", 2000000 -> "2M"."""
+    for size, suffix in ((1_000_000, "M"), (1_000, "k")):
+        if number >= size:
+            return f"{number / size:.3g}{suffix}"
+    return str(number)
+
+
 def copilot_title(model_run: Any, penalty: float) -> str:
-    """E.g. ``COPILOT budget 50 (trained with laggy)``, ``COPILOT tolerance alpha=0.7``."""
+    """E.g. ``COPILOT budget 50 (laggy, 500k steps)``, ``COPILOT tolerance alpha=0.7 (...)``."""
     intervention = model_run.intervention
     name, value = intervention.parameter_name, intervention.parameter
     setting = f"{value:g}" if name == model_run.method else f"{name}={value:g}"
     if model_run.method == "adaptive":
         setting += f", lambda {penalty:.3g}"
-    return f"COPILOT {model_run.method} {setting} (trained with {model_run.pilot})"
+    trained = f"{model_run.pilot}, {_count(model_run.steps)} steps"
+    return f"COPILOT {model_run.method} {setting} (trained with {trained})"
 
 
 def copilot_flight(path: str, pilot: HumanPilot, pad: str | None, max_episode_steps: int) -> Flight:

@@ -57,6 +57,7 @@ PARAMETER_LABELS = {
 }
 METRIC_LABELS = {
     "return": "mean return",
+    "raw_return": "return (before intervention penalties)",
     "success": "success rate",
     "intervention_rate": "intervention rate",
     "penalty": "\u03bb (penalty in force)",
@@ -589,7 +590,7 @@ def make_figures(results: Results, out: str | Path) -> list[FigureOutcome]:
         else [f"\u03bb over training: training.parquet {NOT_IN_RESULTS}"],
     )
 
-    for metric in ("return", "intervention_rate"):
+    for metric in ("raw_return", "intervention_rate"):
         label = METRIC_LABELS[metric]
         emit(
             f"training_{metric}",

@@ -481,7 +481,7 @@ def build_report(
         ),
         Section(
             "Training curves",
-            figures=[outcomes["training_return"], outcomes["training_intervention_rate"]],
+            figures=[outcomes["training_raw_return"], outcomes["training_intervention_rate"]],
         ),
         Section(
             "Cross-evaluation on the random pad, beside Reddy et al. 2018", cross_tables(copilots)

@@ -1,0 +1,200 @@
+"""Sweeps: tiny end to end, resume after a kill, refusing a different config, Ray."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from iasa.errors import ConfigError
+from iasa.experiments.presets import PRESETS, paper, preset, quick, tiny
+from iasa.experiments.sweep import EVALUATION_FILE, run_sweep
+from iasa.experiments.sweep_config import SweepConfig
+from iasa.learning.config import DDQNConfig
+
+TWO_METHODS = """
+name = "two-methods"
+pilots = ["sensor"]
+seeds = [0, 1]
+steps = 300
+eval_episodes = 2
+
+[settings]
+penalty = [0.1, 1.0]
+budget = [5]
+
+[ddqn]
+learning_starts = 100
+buffer_size = 1000
+"""
+
+
+def quiet(_: str) -> None:
+    """Swallow the sweep's log lines."""
+
+
+def sorted_table(table: pd.DataFrame) -> pd.DataFrame:
+    keys = [c for c in ("pilot", "method", "value", "seed", "episode") if c in table]
+    return table.sort_values(keys, kind="stable").reset_index(drop=True)
+
+
+def test_tiny_sweep_writes_tidy_tables_with_baselines(tmp_path: Path) -> None:
+    config = tiny()
+    tables = run_sweep(config, tmp_path / "s", workers=1, log=quiet)
+    episodes = pd.read_parquet(tmp_path / "s" / "episodes.parquet")
+    trained = episodes[episodes["method"] != "none"]
+    assert len(trained) == len(config.runs()) * config.eval_episodes
+    assert set(trained["value"]) == {0.1, 1.0} and set(trained["seed"]) == {0, 1}
+    alone = episodes[episodes["method"] == "none"]
+    assert set(alone["pilot"]) == {"sensor"} and len(alone) == config.eval_episodes
+    copilots = pd.read_parquet(tmp_path / "s" / "copilots.parquet")
+    assert len(copilots) == len(config.runs()) + 1  # + the pilot alone
+    assert {"return", "intervention_rate", "success", "final_penalty"} <= set(copilots)
+    training = pd.read_parquet(tmp_path / "s" / "training.parquet")
+    assert set(training["seed"]) == {0, 1} and (training["step"] <= config.steps).all()
+    assert tables["episodes"].shape == episodes.shape
+    for run in config.runs():
+        assert (tmp_path / "s" / "runs" / run.name / EVALUATION_FILE).is_file()
+
+
+def test_sweep_with_a_different_config_is_refused(tmp_path: Path) -> None:
+    run_sweep(tiny(), tmp_path, workers=1, log=quiet)
+    other = replace(tiny(), steps=400)
+    with pytest.raises(ConfigError, match=r"different sweep.*steps"):
+        run_sweep(other, tmp_path, workers=1, log=quiet)
+
+
+def test_sweep_into_a_foreign_folder_is_refused(tmp_path: Path) -> None:
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(ConfigError, match="not empty"):
+        run_sweep(tiny(), tmp_path, workers=1, log=quiet)
+
+
+def test_finished_sweep_run_again_repeats_nothing_and_gives_the_same_tables(
+    tmp_path: Path,
+) -> None:
+    first = run_sweep(tiny(), tmp_path, workers=1, log=quiet)
+    lines: list[str] = []
+    second = run_sweep(tiny(), tmp_path, workers=1, log=lines.append)
+    assert "4 already done" in lines[0] and len(lines) == 1
+    pd.testing.assert_frame_equal(first["episodes"], second["episodes"])
+
+
+def _sweep_command(config: Path, out: Path) -> list[str]:
+    code = "from iasa.cli import main; main()"
+    return [sys.executable, "-c", code, "sweep", "--config", str(config), "--out", str(out),
+            "--workers", "1"]
+
+
+def test_sweep_killed_midway_resumes_to_the_uninterrupted_result(tmp_path: Path) -> None:
+    config_file = tmp_path / "two.toml"
+    config_file.write_text(TWO_METHODS)
+    config = SweepConfig.from_toml(config_file)
+    reference = run_sweep(config, tmp_path / "reference", workers=1, log=quiet)
+
+    out = tmp_path / "killed"
+    process = subprocess.Popen(_sweep_command(config_file, out), stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, start_new_session=True)
+    deadline = time.monotonic() + 240
+    finished: list[Path] = []
+    while time.monotonic() < deadline and process.poll() is None:
+        finished = list(out.glob(f"runs/*/{EVALUATION_FILE}"))
+        if finished:
+            break
+        time.sleep(0.05)
+    assert process.poll() is None, "the sweep ended before it could be killed"
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    done_before = {p.parent.name for p in out.glob(f"runs/*/{EVALUATION_FILE}")}
+    assert 0 < len(done_before) < len(config.runs())
+    assert not (out / "episodes.parquet").exists()
+
+    lines: list[str] = []
+    resumed = run_sweep(config, out, workers=1, log=lines.append)
+    assert f"{len(done_before)} already done" in lines[0]
+    for name in ("episodes", "copilots", "training"):
+        ours = sorted_table(resumed[name]).drop(columns="model", errors="ignore")
+        theirs = sorted_table(reference[name]).drop(columns="model", errors="ignore")
+        pd.testing.assert_frame_equal(ours, theirs)
+
+
+def test_ray_executor_gives_the_local_result(tmp_path: Path) -> None:
+    pytest.importorskip("ray", reason="the Ray executor is an optional extra (.ci/run installs it)")
+    config = replace(tiny(), seeds=(0,))
+    local = run_sweep(config, tmp_path / "local", workers=1, log=quiet)
+    remote = run_sweep(config, tmp_path / "ray", executor="ray", log=quiet)
+    pd.testing.assert_frame_equal(sorted_table(local["episodes"]), sorted_table(remote["episodes"]))
+
+
+def test_presets_hold_the_grids_they_promise() -> None:
+    grid = paper()
+    assert grid.settings["tolerance"] == tuple(round(0.1 * i, 1) for i in range(11))
+    assert grid.settings["budget"][-2:] == (500.0, 1000.0) and len(grid.settings["budget"]) == 22
+    assert grid.settings["penalty"][:4] == (0.0, 0.01, 0.02, 0.05)
+    assert grid.settings["penalty"][-1] == pytest.approx(50.0)
+    assert len(grid.seeds) == 10 and grid.eval_episodes == 100
+    small = quick()
+    assert set(small.pilots) == {"noop", "laggy", "noisy", "sensor"}
+    assert set(small.settings) == {"tolerance", "budget", "penalty", "adaptive"}
+    assert len(small.seeds) >= 3 and all(len(v) >= 3 for v in small.settings.values())
+    assert set(PRESETS) == {"paper", "quick", "tiny"}
+    with pytest.raises(ConfigError, match="preset: 'huge'"):
+        preset("huge")
+
+
+def test_sweep_file_errors_name_the_problem(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('pilots = ["sensor"]\nseeds = [0]\nsteps = 10\n[settings]\npenalty = [-1]\n')
+    with pytest.raises(ConfigError, match="penalty: -1"):
+        SweepConfig.from_toml(bad)
+    bad.write_text('pilots = ["pilot-x"]\nseeds = [0]\nsteps = 10\n[settings]\npenalty = [1]\n')
+    with pytest.raises(ConfigError, match="pilot-x"):
+        SweepConfig.from_toml(bad)
+    bad.write_text("pilots = [")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        SweepConfig.from_toml(bad)
+    bad.write_text('pilots = ["sensor"]\nseeds = [0]\nsteps = 10\ncolour = 1\n[settings]\n')
+    with pytest.raises(ConfigError, match="colour"):
+        SweepConfig.from_toml(bad)
+    with pytest.raises(ConfigError, match="no such file"):
+        SweepConfig.from_toml(tmp_path / "missing.toml")
+
+
+def test_sweep_config_round_trips_through_its_dict() -> None:
+    config = replace(quick(), ddqn=DDQNConfig(batch_size=64))
+    assert SweepConfig.from_dict(config.to_dict()) == config
+
+
+def test_positions_are_recorded_for_figure3_settings_even_in_mixed_pilot_populations(
+    tmp_path: Path,
+) -> None:
+    config = replace(tiny(), pilots=("noop", "sensor"), settings={"penalty": (1.0, 5.0)},
+                     seeds=(0,))
+    tables = run_sweep(config, tmp_path, workers=1, log=quiet)
+    positions = tables["positions"]
+    assert len(positions) > 0
+    assert set(positions["pilot"]) == {"sensor"} and set(positions["value"]) == {5.0}
+    episodes = tables["episodes"]
+    sensor_five = episodes[(episodes["pilot"] == "sensor") & (episodes["value"] == 5.0)]
+    assert len(positions) == sensor_five["steps"].sum()  # every step of those episodes
+    assert {"x", "y", "intervened"} <= set(positions)
+
+
+def test_cross_evaluation_tests_every_copilot_with_every_other_pilot(tmp_path: Path) -> None:
+    from iasa.experiments.sweep_config import CrossEvalConfig
+
+    config = replace(tiny(), seeds=(0,), settings={"penalty": (1.0,)},
+                     cross_eval=CrossEvalConfig(pilots=("noop", "sensor"), method="penalty",
+                                                value=1.0, seeds=(0,)))
+    episodes = run_sweep(config, tmp_path, workers=1, log=quiet)["episodes"]
+    random = episodes[(episodes["pad"] == "random") & (episodes["method"] != "none")]
+    pairs = random.groupby(["trained_pilot", "pilot"]).size()
+    assert set(pairs.index) == {(a, b) for a in ("noop", "sensor") for b in ("noop", "sensor")}
+    assert (pairs == config.eval_episodes).all()  # each pair once, no duplicates
