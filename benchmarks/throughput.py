@@ -63,8 +63,13 @@ def trainer_steps_per_second(steps: int, members: int, first_seed: int = 0) -> f
     from iasa.learning.population import train_population
 
     runs = [
-        RunConfig(pilot="laggy", intervention=InterventionConfig("penalty", penalty=0.1),
-                  seed=first_seed + i, steps=steps, ddqn=DDQNConfig(learning_starts=100))
+        RunConfig(
+            pilot="laggy",
+            intervention=InterventionConfig("penalty", penalty=0.1),
+            seed=first_seed + i,
+            steps=steps,
+            ddqn=DDQNConfig(learning_starts=100),
+        )
         for i in range(members)
     ]
     start = time.perf_counter()
@@ -81,17 +86,30 @@ def sb3_steps_per_second(steps: int, _: int = 0) -> float:
 
     torch.set_num_threads(1)
     env = CopilotLunarLander(pilot="laggy", method="penalty", penalty=0.1)
-    model = DQN("MlpPolicy", env, learning_rate=1e-3, buffer_size=50_000, learning_starts=100,
-                batch_size=32, gamma=0.99, train_freq=1, gradient_steps=1,
-                target_update_interval=1500, exploration_fraction=0.1,
-                exploration_final_eps=0.02, max_grad_norm=10,
-                policy_kwargs={"net_arch": [64, 64]}, seed=SEED, device="cpu")
+    model = DQN(
+        "MlpPolicy",
+        env,
+        learning_rate=1e-3,
+        buffer_size=50_000,
+        learning_starts=100,
+        batch_size=32,
+        gamma=0.99,
+        train_freq=1,
+        gradient_steps=1,
+        target_update_interval=1500,
+        exploration_fraction=0.1,
+        exploration_final_eps=0.02,
+        max_grad_norm=10,
+        policy_kwargs={"net_arch": [64, 64]},
+        seed=SEED,
+        device="cpu",
+    )
     start = time.perf_counter()
     model.learn(total_timesteps=steps)
     return steps / (time.perf_counter() - start)
 
 
-def in_processes(function, processes: int, steps: int, size: int) -> float:  # noqa: ANN001
+def in_processes(function, processes: int, steps: int, size: int) -> float:
     """Aggregate rate of ``function`` run in ``processes`` processes side by side."""
     if processes == 1:
         return function(steps, size)
@@ -103,11 +121,11 @@ def in_processes(function, processes: int, steps: int, size: int) -> float:  # n
     return processes * _work(function, steps, size) / elapsed
 
 
-def _work(function, steps: int, size: int) -> int:  # noqa: ANN001
+def _work(function, steps: int, size: int) -> int:
     return steps * size if function is trainer_steps_per_second else steps
 
 
-def _timed(function, steps: int, size: int, index: int) -> float:  # noqa: ANN001
+def _timed(function, steps: int, size: int, index: int) -> float:
     import torch
 
     torch.set_num_threads(1)
@@ -135,10 +153,14 @@ def main() -> None:
     batch = copilot_batch_steps_per_second(env_steps, 64)
     print(f"bare LunarLander-v3, one env, one process     {bare:10,.0f}")
     print(f"bare LunarLander-v3, two processes            {bare2:10,.0f}")
-    print(f"copilot env (laggy pilot), one env            {single:10,.0f}"
-          f"   cost x{bare / single:.2f} of bare per step")
-    print(f"copilot env (laggy pilot), batch of 64        {batch:10,.0f}"
-          f"   cost x{bare / batch:.2f} of bare per step")
+    print(
+        f"copilot env (laggy pilot), one env            {single:10,.0f}"
+        f"   cost x{bare / single:.2f} of bare per step"
+    )
+    print(
+        f"copilot env (laggy pilot), batch of 64        {batch:10,.0f}"
+        f"   cost x{bare / batch:.2f} of bare per step"
+    )
     sb3 = sb3_steps_per_second(sb3_steps)
     print(f"SB3 DQN on the copilot env, one process       {sb3:10,.0f}")
     ours1 = trainer_steps_per_second(train_steps, args.members)
