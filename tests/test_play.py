@@ -383,7 +383,7 @@ def test_bad_copilot_files_are_reported(tmp_path: Path, budget_copilot) -> None:
 
 
 def test_play_without_display_says_so(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    monkeypatch.delenv("SDL_VIDEODRIVER")
+    monkeypatch.delenv("SDL_VIDEODRIVER", raising=False)
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     if sys.platform.startswith("linux"):
@@ -442,7 +442,7 @@ def test_play_under_a_real_x_server(tmp_path: Path, xvfb) -> None:
     env = subprocess_env(DISPLAY=display)
     game = subprocess.Popen(
         [sys.executable, "-m", "iasa.play", "play", "--copilot", "none", "--episodes", "3",
-         "--scale", "1", "--out", str(out)],
+         "--fps", "20", "--scale", "1", "--out", str(out)],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
 
@@ -452,23 +452,23 @@ def test_play_under_a_real_x_server(tmp_path: Path, xvfb) -> None:
         )
         return done.stdout.strip()
 
-    def recorded(since: float = 0.0) -> pd.DataFrame:
-        """The steps recorded so far (the partial episode included), from time ``since``."""
+    def recorded() -> pd.DataFrame:
+        """The steps recorded so far of the latest episode (partial or not)."""
         try:
             steps = load_session(out)[1]
         except (ConfigError, FileNotFoundError):
-            return pd.DataFrame(columns=["time", "pilot_action", "y"])
-        return steps[steps["time"] >= since]
+            return pd.DataFrame(columns=["episode", "time", "pilot_action", "y"])
+        return steps[steps["episode"] == steps["episode"].max()]
 
-    def hold_until(key: str, done, at_least: float = 0.3) -> None:
-        """Hold ``key`` until ``done(steps recorded since the press)`` and ``at_least`` s."""
-        pressed = float(recorded()["time"].max()) if len(recorded()) else 0.0
-        xdotool("keydown", key)
-        started = time.monotonic()
-        while time.monotonic() < deadline and not (
-            time.monotonic() - started >= at_least and done(recorded(pressed))
-        ):
+    def wait_for(condition) -> None:
+        while time.monotonic() < deadline and not condition(recorded()):
             time.sleep(0.05)
+
+    def hold_until(key: str, action: int, rows: int) -> None:
+        """Hold ``key`` until ``rows`` steps with ``action`` are recorded after the press."""
+        before = len(recorded())
+        xdotool("keydown", key)
+        wait_for(lambda steps: (steps["pilot_action"].iloc[before:] == action).sum() >= rows)
 
     try:
         deadline = time.monotonic() + 90  # imports are slow on a busy machine
@@ -478,14 +478,12 @@ def test_play_under_a_real_x_server(tmp_path: Path, xvfb) -> None:
             time.sleep(0.2)
         assert window, f"no window appeared: {game.poll()} {game.stderr and game.stderr.read()}"
         xdotool("windowfocus", "--sync", window.split()[0])
-        while recorded().empty and time.monotonic() < deadline:
-            time.sleep(0.05)
-        hold_until("a", lambda steps: (steps["pilot_action"] == 0).any())  # toward -x
+        wait_for(lambda steps: not steps.empty)
+        hold_until("a", 0, rows=2)  # side engine toward -x
         xdotool("keyup", "a")
-        # Let the lander fall from the top edge into full view, then fire the main engine.
-        while time.monotonic() < deadline and not (recorded()["y"] < 1.2).any():
-            time.sleep(0.05)
-        hold_until("Up", lambda steps: (steps["pilot_action"] == 4).sum() >= 5)
+        # The lander starts at the top edge: let it fall into full view, then brake.
+        wait_for(lambda steps: (steps["y"] < 1.0).any())
+        hold_until("Up", 4, rows=3)
         picture = read_xvfb_screen(screen_file)
         xdotool("keyup", "Up")
         xdotool("key", "Escape")

@@ -262,7 +262,7 @@ class PlayApp:
             note = f"protocol block {block + 1}/2: {flight.condition}"
         state = HudState(
             title=flight.title,
-            episode=sum(1 for _ in self._finished) + 1,
+            episode=len(self._finished) + 1,
             episodes=len(self.plan),
             step=episode.step,
             score=episode.score,
