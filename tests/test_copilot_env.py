@@ -484,7 +484,8 @@ def test_vector_env_matches_single_envs_across_autoresets(
         "pad": pad,
         "method": method,
         "max_episode_steps": 60,
-        **METHODS[method],
+        # a budget that lasts, so the copilots' own actions (not the pilot's) are executed
+        **({"budget": 1000} if method == "budget" else METHODS[method]),
     }
     vector = CopilotVectorEnv(num_envs, **kwargs)
     singles = [CopilotLunarLander(**kwargs) for _ in range(num_envs)]

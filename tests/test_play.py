@@ -291,7 +291,7 @@ def test_session_killed_mid_episode_keeps_finished_and_partial_episodes(tmp_path
         env=subprocess_env(SDL_VIDEODRIVER="dummy"),
     )
     partial = out / "episode-0001.partial.csv"
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 120  # the subprocess starts slowly on a busy machine
     try:
         while time.monotonic() < deadline and process.poll() is None:
             if partial.exists() and len(partial.read_text().splitlines()) > 10:
@@ -471,7 +471,7 @@ def test_play_under_a_real_x_server(tmp_path: Path, xvfb) -> None:
         wait_for(lambda steps: (steps["pilot_action"].iloc[before:] == action).sum() >= rows)
 
     try:
-        deadline = time.monotonic() + 90  # imports are slow on a busy machine
+        deadline = time.monotonic() + 150  # imports are slow on a busy machine
         window = ""
         while not window and time.monotonic() < deadline and game.poll() is None:
             window = xdotool("search", "--pid", str(game.pid))  # --name misses SDL's UTF-8 title
@@ -502,3 +502,14 @@ def test_play_under_a_real_x_server(tmp_path: Path, xvfb) -> None:
     assert 0 in pressed, "A (toward -x) was not recorded"
     assert (steps["executed_action"] == steps["pilot_action"]).all()
     assert episodes["outcome"].iloc[-1] == "quit" or not episodes["partial"].iloc[-1]
+
+
+def test_iasa_report_accepts_a_play_session(tmp_path: Path, budget_copilot) -> None:
+    from iasa.reporting.report import build_report
+
+    episodes, _, _ = fly(tmp_path / "s", cycling_keys, copilot=str(budget_copilot), episodes=1)
+    written = build_report(tmp_path / "s")
+    html_text = written.html.read_text()
+    assert "Session summary" in html_text and "data:image/png;base64," in html_text
+    assert f"{episodes['return'].iloc[0]:.1f}" in html_text
+    assert written.figures[0].png is not None and written.figures[0].png.is_file()

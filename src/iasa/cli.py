@@ -483,9 +483,11 @@ def version() -> None:
 
 
 def _register_subcommands() -> None:
+    from iasa.play.commands import register as register_play
     from iasa.reporting.commands import register as register_reporting
 
     register_reporting(app)
+    register_play(app)
 
 
 _register_subcommands()

@@ -307,7 +307,6 @@ def make_pilot(name: str, num_envs: int = 1, pad: str = "center", **params: Any)
             )
     base = params.pop("base", "optimal")
     check_choice("base", base, _BASES)
-    policy = heuristic_policy if base == "heuristic" else optimal_policy(pad)
     if name == "noop":
         return NoopPilot(num_envs)
     if name == "sensor":
@@ -316,6 +315,7 @@ def make_pilot(name: str, num_envs: int = 1, pad: str = "center", **params: Any)
         return PolicyPilot(heuristic_policy, num_envs, name="heuristic")
     if name == "optimal":
         return PolicyPilot(optimal_policy(pad), num_envs, name="optimal")
+    policy = heuristic_policy if base == "heuristic" else optimal_policy(pad)
     if name == "laggy":
         return LaggyPilot(policy, num_envs, **params)
     return NoisyPilot(policy, num_envs, **params)

@@ -455,6 +455,8 @@ def build_report(
 ) -> Report:
     """Write ``report.html``, ``summary.md`` and the figures into ``out``
     (default ``RESULTS/report``). Reads tables only; never trains."""
+    if not isinstance(results, Results) and is_session(results):
+        return build_session_report(results, out)
     if not isinstance(results, Results):
         results = load_results(results)
     out = Path(out) if out is not None else results.folder / "report"
@@ -496,3 +498,65 @@ def build_report(
     html_path = write_text_atomic(out / "report.html", render_html(title, sections))
     md_path = write_text_atomic(out / "summary.md", render_markdown(title, sections, out))
     return Report(html_path, md_path, list(outcomes.values()))
+
+
+def is_session(folder: str | Path) -> bool:
+    """Whether ``folder`` is a play session (``iasa play``) rather than a results folder."""
+    from iasa.play.session import SESSION_FILE
+
+    return (Path(folder) / SESSION_FILE).is_file()
+
+
+def build_session_report(folder: str | Path, out: str | Path | None = None) -> Report:
+    """The report of a play session: solo vs assisted summary and the intervention heat maps."""
+    from iasa.play.session import load_session, summarize_session
+    from iasa.reporting.figures import HeatmapPanel, heatmap_figure, save_figure
+
+    folder = Path(folder)
+    out = Path(out) if out is not None else folder / "report"
+    episodes, steps = load_session(folder)
+    summary = summarize_session(episodes)
+    shown = summary.assign(
+        episodes=summary["episodes"].map(lambda v: f"{v:.0f}"),
+        **{k: summary[k].map(fmt_return) for k in ("return", "raw_return")},
+        intervention_rate=summary["intervention_rate"].map(fmt_rate),
+        **{k: summary[k].map(fmt_share) for k in ("success", "crash", "timeout")},
+    )[
+        [
+            "condition",
+            "episodes",
+            "return",
+            "raw_return",
+            "intervention_rate",
+            "success",
+            "crash",
+            "timeout",
+            "partial",
+        ]
+    ]
+    panels = [
+        HeatmapPanel(f"{condition}", steps[steps["condition"] == condition])
+        for condition in dict.fromkeys(steps["condition"])
+        if len(steps)
+    ]
+    figure = heatmap_figure(panels, f"Session {folder.name}: where the copilot intervened")
+    caption = (
+        "Top: lander positions where the copilot overrode the person; bottom: all "
+        "positions; each map sums to 1."
+    )
+    outcome = FigureOutcome("session_heatmap", "Interventions", caption)
+    if figure is None:
+        outcome.missing = "no steps recorded"
+    else:
+        outcome.paths = save_figure(figure, out, "session_heatmap")
+    sections = [
+        Section(
+            "Solo and assisted",
+            [Table("Session summary", shown, "Finished episodes only; partial ones are counted.")],
+        ),
+        Section("Where the copilot intervened", figures=[outcome]),
+    ]
+    title = f"iasa play session: {folder.name}"
+    html_path = write_text_atomic(out / "report.html", render_html(title, sections))
+    md_path = write_text_atomic(out / "summary.md", render_markdown(title, sections, out))
+    return Report(html_path, md_path, [outcome])
