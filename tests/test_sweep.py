@@ -89,8 +89,18 @@ def test_finished_sweep_run_again_repeats_nothing_and_gives_the_same_tables(
 
 def _sweep_command(config: Path, out: Path) -> list[str]:
     code = "from iasa.cli import main; main()"
-    return [sys.executable, "-c", code, "sweep", "--config", str(config), "--out", str(out),
-            "--workers", "1"]
+    return [
+        sys.executable,
+        "-c",
+        code,
+        "sweep",
+        "--config",
+        str(config),
+        "--out",
+        str(out),
+        "--workers",
+        "1",
+    ]
 
 
 def test_sweep_killed_midway_resumes_to_the_uninterrupted_result(tmp_path: Path) -> None:
@@ -100,8 +110,12 @@ def test_sweep_killed_midway_resumes_to_the_uninterrupted_result(tmp_path: Path)
     reference = run_sweep(config, tmp_path / "reference", workers=1, log=quiet)
 
     out = tmp_path / "killed"
-    process = subprocess.Popen(_sweep_command(config_file, out), stdout=subprocess.DEVNULL,
-                               stderr=subprocess.PIPE, start_new_session=True)
+    process = subprocess.Popen(
+        _sweep_command(config_file, out),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
     deadline = time.monotonic() + 240
     finished: list[Path] = []
     while time.monotonic() < deadline and process.poll() is None:
@@ -175,8 +189,9 @@ def test_sweep_config_round_trips_through_its_dict() -> None:
 def test_positions_are_recorded_for_figure3_settings_even_in_mixed_pilot_populations(
     tmp_path: Path,
 ) -> None:
-    config = replace(tiny(), pilots=("noop", "sensor"), settings={"penalty": (1.0, 5.0)},
-                     seeds=(0,))
+    config = replace(
+        tiny(), pilots=("noop", "sensor"), settings={"penalty": (1.0, 5.0)}, seeds=(0,)
+    )
     tables = run_sweep(config, tmp_path, workers=1, log=quiet)
     positions = tables["positions"]
     assert len(positions) > 0
@@ -190,9 +205,14 @@ def test_positions_are_recorded_for_figure3_settings_even_in_mixed_pilot_populat
 def test_cross_evaluation_tests_every_copilot_with_every_other_pilot(tmp_path: Path) -> None:
     from iasa.experiments.sweep_config import CrossEvalConfig
 
-    config = replace(tiny(), seeds=(0,), settings={"penalty": (1.0,)},
-                     cross_eval=CrossEvalConfig(pilots=("noop", "sensor"), method="penalty",
-                                                value=1.0, seeds=(0,)))
+    config = replace(
+        tiny(),
+        seeds=(0,),
+        settings={"penalty": (1.0,)},
+        cross_eval=CrossEvalConfig(
+            pilots=("noop", "sensor"), method="penalty", value=1.0, seeds=(0,)
+        ),
+    )
     episodes = run_sweep(config, tmp_path, workers=1, log=quiet)["episodes"]
     random = episodes[(episodes["pad"] == "random") & (episodes["method"] != "none")]
     pairs = random.groupby(["trained_pilot", "pilot"]).size()
