@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import time
 from typing import Annotated
 
 import typer
@@ -183,7 +184,7 @@ class TrainingProgress:
         self.done: dict[int, int] = {}
         self.latest: dict[int, dict] = {}
         self.total = total
-        self.started = self.last_line = __import__("time").perf_counter()
+        self.started = self.last_line = time.perf_counter()
 
     def __enter__(self) -> TrainingProgress:
         self.progress.__enter__()
@@ -193,8 +194,6 @@ class TrainingProgress:
         self.progress.__exit__(*exc)
 
     def update(self, unit: int, info: dict) -> None:
-        import time
-
         self.done[unit] = info["step"] * info["members"]
         self.latest[unit] = info
         completed = sum(self.done.values())

@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from iasa.copilot_env import CopilotBatch
+from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig
 from iasa.learning.network import StackedMLP
 from iasa.learning.policy import PopulationPolicy
@@ -83,8 +84,6 @@ def evaluate_models(
     for model in models:
         run = model.run
         if run.intervention is None:
-            from iasa.errors import ConfigError
-
             raise ConfigError(f"model {model.path}: a pilot, not a copilot; evaluate copilots")
         flown_by = pilot or run.pilot
         params = pilot_params if pilot is not None else dict(run.pilot_params)

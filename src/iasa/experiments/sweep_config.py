@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from iasa.errors import ConfigError, check_choice, check_range
-from iasa.interventions import METHODS, InterventionConfig
+from iasa.interventions import MAIN_PARAMETER, METHODS, InterventionConfig
 from iasa.learning.config import DDQNConfig, RunConfig
 from iasa.pilots import PILOT_NAMES
 
@@ -149,12 +149,7 @@ class SweepConfig:
 
 
 def _intervention(method: str, value: float) -> InterventionConfig:
-    main = {
-        "tolerance": "alpha",
-        "budget": "budget",
-        "penalty": "penalty",
-        "adaptive": "target_rate",
-    }[method]
+    main = MAIN_PARAMETER[method]
     if main == "budget":
         if float(value) != int(value):
             raise ConfigError(f"settings.budget: {value!r} is not allowed; budgets are whole")

@@ -22,6 +22,7 @@ import torch
 from iasa.actions import NUM_ACTIONS
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError
+from iasa.interventions import InterventionConfig
 from iasa.learning.config import RunConfig
 from iasa.learning.ddqn import PopulationLearner
 from iasa.learning.policy import PopulationPolicy, greedy_actions
@@ -72,12 +73,9 @@ def make_batch(
 ) -> CopilotBatch:
     """The environments of a population: ``envs_per_member`` consecutive envs per member."""
     first = runs[0]
-    configs = None
     if first.intervention is not None:
         configs = [run.intervention for run in runs for _ in range(envs_per_member)]
-    else:
-        from iasa.interventions import InterventionConfig
-
+    else:  # a pilot flies alone: its action is always executed, never charged
         configs = InterventionConfig(method="tolerance", alpha=0.0)
     pilots = [run.pilot for run in runs for _ in range(envs_per_member)]
     return CopilotBatch(
