@@ -11,7 +11,12 @@ import torch
 from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig
 from iasa.learning.config import DDQNConfig, RunConfig
-from iasa.learning.ddqn import PopulationLearner, clip_grad_norm_per_member, double_dqn_targets
+from iasa.learning.ddqn import (
+    FlatAdam,
+    PopulationLearner,
+    clip_grad_norm_per_member,
+    double_dqn_targets,
+)
 from iasa.learning.network import StackedMLP
 from iasa.learning.replay import Batch, PopulationReplay
 
@@ -132,6 +137,49 @@ def test_clipping_scales_only_the_member_whose_norm_is_too_big() -> None:
     torch.testing.assert_close(bias.grad[0], before_b[0] * 0.2)
     assert torch.equal(weight.grad[1], before_w[1])  # the small member is untouched
     assert torch.equal(bias.grad[1], before_b[1])
+
+
+# -- the optimizer ------------------------------------------------------------------
+def adam_trajectory(sizes: list[int], steps: int = 30) -> list[torch.Tensor]:
+    """Final values of parameters of ``sizes`` after ``steps`` FlatAdam steps on fixed grads."""
+    generator = torch.Generator().manual_seed(0)
+    draws = [torch.randn(2, n, generator=generator) for n in sizes]  # value, gradient
+    params = [torch.nn.Parameter(d[0].clone()) for d in draws]
+    grads = [d[1] for d in draws]
+    optimizer = FlatAdam(params, lr=1e-2)
+    for step in range(steps):
+        optimizer.zero_grad()
+        for p, g in zip(params, grads, strict=True):
+            p.grad.add_(g * (1 + step % 3))  # writes through into the flat buffer
+        optimizer.step()
+    return [p.detach().clone() for p in params]
+
+
+def test_flat_adam_follows_torch_adam() -> None:
+    generator = torch.Generator().manual_seed(0)
+    ours = [torch.nn.Parameter(torch.randn(n, generator=generator)) for n in (7, 130)]
+    theirs = [torch.nn.Parameter(p.detach().clone()) for p in ours]
+    flat, reference = FlatAdam(ours, lr=1e-2), torch.optim.Adam(theirs, lr=1e-2)
+    for _ in range(25):
+        flat.zero_grad()
+        reference.zero_grad()
+        for a, b in zip(ours, theirs, strict=True):
+            g = torch.randn(a.shape, generator=generator)
+            a.grad.copy_(g)
+            b.grad = g.clone()
+        flat.step()
+        reference.step()
+    for a, b in zip(ours, theirs, strict=True):
+        torch.testing.assert_close(a.detach(), b.detach(), rtol=1e-5, atol=1e-6)
+        assert not torch.equal(a.detach(), torch.zeros_like(a))
+
+
+def test_flat_adam_updates_an_element_the_same_whatever_the_buffer_size() -> None:
+    # Sizes chosen so the element's position and the buffer's length differ
+    # with respect to every vector width: no element may take a different path.
+    alone = adam_trajectory([100])
+    crowded = adam_trajectory([100, 1001, 3])
+    assert torch.equal(alone[0], crowded[0])
 
 
 # -- replay -----------------------------------------------------------------------

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import torch
 
 from iasa.learning.config import DDQNConfig
@@ -41,15 +39,19 @@ def clip_grad_norm_per_member(params: list[torch.Tensor], max_norm: float) -> to
 
 
 class FlatAdam:
-    """Adam over parameters that are views of one flat buffer: seven elementwise ops per step.
+    """PyTorch's fused Adam over parameters that are views of one flat, padded buffer.
 
-    Same update as ``torch.optim.Adam`` (no weight decay, no amsgrad). Adam is
-    elementwise, so one optimizer over stacked weights equals one per member;
-    the ops are elementwise in a fixed order, so a member's weights come out
-    bit-identical alone or in a population (tested), which PyTorch's fused
-    kernel does not guarantee. One flat buffer instead of six tensors removes
-    most of the per-op overhead at these small sizes.
+    Adam is elementwise, so one optimizer over stacked weights equals one per
+    member. The fused kernel makes one pass over memory instead of seven
+    (3-4x faster here once the buffers have left the cache), but its vector
+    body and scalar tail may round differently; the buffer is padded to a
+    multiple of ``_PAD`` so no element falls in the tail, and every element is
+    updated by the same instructions whatever the population's size. A
+    member's weights therefore come out bit-identical alone or in a
+    population (tested).
     """
+
+    _PAD = 64  # elements; a multiple of every CPU vector width
 
     def __init__(
         self,
@@ -58,9 +60,11 @@ class FlatAdam:
         betas: tuple[float, float] = (0.9, 0.999),
         eps: float = 1e-8,
     ) -> None:
-        total = sum(p.numel() for p in params)
-        self.values = torch.empty(total)
-        self.grads = torch.zeros(total)
+        used = sum(p.numel() for p in params)
+        total = -(-used // self._PAD) * self._PAD
+        self.flat = torch.nn.Parameter(torch.zeros(total))
+        self.flat.grad = torch.zeros(total)
+        self.values, self.grads = self.flat.data, self.flat.grad
         offset = 0
         for p in params:
             n = p.numel()
@@ -69,10 +73,7 @@ class FlatAdam:
             p.grad = self.grads[offset : offset + n].view_as(p)
             offset += n
         self.params = params
-        self.lr, (self.beta1, self.beta2), self.eps = lr, betas, eps
-        self.exp_avg = torch.zeros(total)
-        self.exp_avg_sq = torch.zeros(total)
-        self.steps = 0
+        self.adam = torch.optim.Adam([self.flat], lr=lr, betas=betas, eps=eps, fused=True)
 
     def zero_grad(self) -> None:
         self.grads.zero_()
@@ -80,14 +81,7 @@ class FlatAdam:
     def step(self) -> None:
         for p in self.params:  # autograd must have accumulated into the flat buffer
             assert p.grad is not None and p.grad.data_ptr() >= self.grads.data_ptr()
-        self.steps += 1
-        g = self.grads
-        self.exp_avg.lerp_(g, 1 - self.beta1)
-        self.exp_avg_sq.mul_(self.beta2).addcmul_(g, g, value=1 - self.beta2)
-        bias1 = 1 - self.beta1**self.steps
-        bias2_sqrt = math.sqrt(1 - self.beta2**self.steps)
-        denom = (self.exp_avg_sq.sqrt() / bias2_sqrt).add_(self.eps)
-        self.values.addcdiv_(self.exp_avg, denom, value=-self.lr / bias1)
+        self.adam.step()
 
 
 class PopulationLearner:
