@@ -258,13 +258,16 @@ def test_budget_copilot_never_exceeds_its_budget_in_training() -> None:
 
 
 # -- runner -------------------------------------------------------------------------
-def test_plan_units_splits_each_population_over_workers() -> None:
+def test_plan_units_splits_a_population_only_to_feed_every_worker() -> None:
     same = [copilot("penalty", seed=s, penalty=0.1) for s in range(5)]
     other = copilot("budget", budget=3)
-    units = plan_units([*same, other], workers=2)
-    assert [len(u) for u in units] == [3, 2, 1]
-    assert units[0] + units[1] == same and units[2] == [other]
+    units = plan_units([other, *same], workers=2)
+    assert units == [same, [other]]  # two units already: nothing is split, largest first
+    units = plan_units(same, workers=2)
+    assert units == [same[:3], same[3:]]
+    assert plan_units(same, workers=8) == [[run] for run in same]  # cannot split further
     assert [len(u) for u in plan_units(same, workers=1, max_members=2)] == [2, 2, 1]
+    assert plan_units([], workers=2) == []
 
 
 def test_runner_gives_the_same_models_with_one_or_two_workers(tmp_path: Path) -> None:

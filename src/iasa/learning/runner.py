@@ -28,17 +28,27 @@ from iasa.models import model_files, model_meta
 def plan_units(
     runs: list[RunConfig], workers: int = 2, max_members: int = 64
 ) -> list[list[RunConfig]]:
-    """Work units: populations of compatible runs, each split into up to ``workers`` parts."""
+    """Work units: populations of compatible runs of at most ``max_members``, largest first.
+
+    A population is split only to give every worker a unit: a bigger
+    population costs less per copilot, so splitting beyond that is a loss.
+    """
     populations: dict[tuple, list[RunConfig]] = {}
     for run in runs:
         populations.setdefault(run.population_key(), []).append(run)
-    units = []
-    for members in populations.values():
-        parts = max(1, min(workers, len(members)))
-        size = -(-len(members) // parts)
-        size = min(size, max_members)
-        units += [members[i : i + size] for i in range(0, len(members), size)]
-    return units
+    units = [
+        members[i : i + max_members]
+        for members in populations.values()
+        for i in range(0, len(members), max_members)
+    ]
+    while units and len(units) < workers:
+        largest = max(range(len(units)), key=lambda i: len(units[i]))
+        unit = units[largest]
+        if len(unit) < 2:
+            break
+        half = -(-len(unit) // 2)
+        units[largest : largest + 1] = [unit[:half], unit[half:]]
+    return sorted(units, key=len, reverse=True)  # the longest start first
 
 
 class _RunLogger:
