@@ -18,6 +18,7 @@ from iasa.copilot_env import CopilotBatch, CopilotLunarLander, CopilotVectorEnv
 from iasa.interventions import InterventionConfig
 from iasa.lander import OUTCOMES
 from iasa.pilots import NoopPilot, make_pilot, pilot_rng
+from iasa.rollout import pilot_alone, run_episodes
 
 METHODS = {
     "tolerance": {"alpha": 0.5},
@@ -458,6 +459,29 @@ def test_batch_keeps_budgets_per_environment() -> None:
     np.testing.assert_allclose(obs[:, -1], [1.0, 0.0])
     assert landers[0].executed == [0, 1, 2, 3]  # the copied cycling pilot
     assert landers[1].executed == [1, 2, 2, 3]  # two interventions, then the pilot
+
+
+def test_inactive_environments_are_not_stepped() -> None:
+    landers = [FakeLander(10), FakeLander(10)]
+    batch = CopilotBatch(
+        2, cycling_pilot(2), InterventionConfig("tolerance", alpha=0.0), landers=landers
+    )
+    batch.reset([0, 1])
+    before = batch.states[1].copy()
+    reward, terminated, truncated, _ = batch.step(np.array([0, 0]), active=np.array([True, False]))
+    assert landers[0].executed == [0] and landers[1].executed == []
+    np.testing.assert_array_equal(batch.states[1], before)
+    assert reward[1] == 0.0 and not terminated[1] and not truncated[1]
+
+
+def test_episodes_run_without_stepping_idle_environments() -> None:
+    landers = [FakeLander(3), FakeLander(20)]  # env 0 finishes its only episode first
+    batch = CopilotBatch(
+        2, cycling_pilot(2), InterventionConfig("tolerance", alpha=0.0), landers=landers
+    )
+    table = run_episodes(batch, pilot_alone, episodes=2).episodes
+    assert table["steps"].tolist() == [3, 20]
+    assert len(landers[0].executed) == 3 and len(landers[1].executed) == 20
 
 
 def test_batch_rejects_a_pilot_built_for_another_batch_size() -> None:

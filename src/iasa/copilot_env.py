@@ -152,25 +152,30 @@ class CopilotBatch:
 
     # -- step --------------------------------------------------------------
     def step(
-        self, copilot_actions: np.ndarray
+        self, copilot_actions: np.ndarray, active: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Step every environment; returns reward, terminated, truncated and infos.
 
         The pilot then acts on the new states, so :meth:`observations` gives the
         copilot's next observations (for finished episodes: their last one).
-        ``infos`` holds one array per key.
+        ``infos`` holds one array per key. With an ``active`` mask, the other
+        environments' physics is not stepped (reward 0, not done, state kept):
+        for envs whose results are no longer wanted.
         """
         copilot_actions = np.asarray(copilot_actions, dtype=np.int64)
         pilot_actions = copilot_actions if self.pilot is None else self.pilot_actions
         positions = self.states[:, :2].copy()
         penalty_in_force = self.rule.penalty.copy()
         decision = self.rule.apply(copilot_actions, pilot_actions)
-        raw = np.empty(self.num_envs)
+        raw = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
         outcomes = np.full(self.num_envs, "", dtype=object)
-        for i, lander in enumerate(self.landers):
-            state, raw[i], terminated[i], truncated[i], info = lander.step(decision.executed[i])
+        stepped = range(self.num_envs) if active is None else np.flatnonzero(active)
+        for i in stepped:
+            state, raw[i], terminated[i], truncated[i], info = self.landers[i].step(
+                decision.executed[i]
+            )
             self.states[i] = state
             outcomes[i] = info.get("outcome", "")
         self.observe_pilot()

@@ -139,7 +139,7 @@ def run_episodes(
         active = running >= 0
         obs = batch.observations()
         actions = np.where(active, copilot(obs, batch.pilot_actions), batch.pilot_actions)
-        reward, terminated, truncated, info = batch.step(actions)
+        reward, terminated, truncated, info = batch.step(actions, active)
         returns += reward
         raw_returns += info["raw_reward"]
         if record_steps:
