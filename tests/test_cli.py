@@ -114,6 +114,10 @@ BAD_INPUTS: dict[str, tuple[list[str], str]] = {
         [*EVALUATE_SMALL, "none", "--pilot", "sensor", "--out", "{tmp}/x.txt"],
         "x.txt",
     ),
+    "out refused before any model is read": (
+        [*EVALUATE_SMALL, "{tmp}/no/such/model", "--out", "{tmp}/y.txt"],
+        "y.txt",
+    ),
     "none without pilot": ([*EVALUATE_SMALL, "none"], "--pilot"),
     # paths are user text, not Rich markup
     "path with brackets": ([*EVALUATE_SMALL, "{tmp}/[old]/model"], "{tmp}/[old]/model"),

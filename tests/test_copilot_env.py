@@ -484,6 +484,22 @@ def test_episodes_run_without_stepping_idle_environments() -> None:
     assert len(landers[0].executed) == 3 and len(landers[1].executed) == 20
 
 
+@pytest.mark.parametrize(
+    ("episodes", "groups", "named"), [(0, 1, "episodes: 0"), (1, 3, "groups: 3")]
+)
+def test_bad_episode_counts_and_groups_are_config_errors(
+    episodes: int, groups: int, named: str
+) -> None:
+    batch = CopilotBatch(
+        2,
+        cycling_pilot(2),
+        InterventionConfig("tolerance", alpha=0.0),
+        landers=[FakeLander(), FakeLander()],
+    )
+    with pytest.raises(iasa.errors.ConfigError, match=named):
+        run_episodes(batch, pilot_alone, episodes, groups=groups)
+
+
 def test_batch_rejects_a_pilot_built_for_another_batch_size() -> None:
     with pytest.raises(iasa.errors.ConfigError, match="pilot"):
         CopilotBatch(

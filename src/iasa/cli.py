@@ -326,6 +326,8 @@ def evaluate(
     )
     from iasa.models import load_model
 
+    if out is not None:
+        table_format(out)  # refuse a bad file name before spending time evaluating
     seed = EVAL_SEED if seed is None else seed
     tables = []
     paths = [m for m in models if m != "none"]
@@ -343,16 +345,22 @@ def evaluate(
     show_summary(summarize_over_seeds(table))
 
 
+def table_format(path: str) -> str:
+    """``parquet`` or ``csv``, from the file's suffix; anything else is refused."""
+    for suffix in ("parquet", "csv"):
+        if path.endswith(f".{suffix}"):
+            return suffix
+    raise ConfigError(f"out: {path!r} is not allowed; end it in .csv or .parquet")
+
+
 def write_table(table, path: str) -> None:
     """Write a table atomically as CSV or Parquet, by the file's suffix."""
     from iasa.io import write_atomic
 
-    if path.endswith(".parquet"):
+    if table_format(path) == "parquet":
         write_atomic(path, lambda tmp: table.to_parquet(tmp, index=False))
-    elif path.endswith(".csv"):
-        write_atomic(path, lambda tmp: table.to_csv(tmp, index=False))
     else:
-        raise ConfigError(f"out: {path!r} is not allowed; end it in .csv or .parquet")
+        write_atomic(path, lambda tmp: table.to_csv(tmp, index=False))
 
 
 def show_summary(summary) -> None:

@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from iasa.copilot_env import CopilotBatch
+from iasa.errors import ConfigError
 from iasa.interventions import tolerance_action
 
 CopilotPolicy = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -109,10 +110,10 @@ def run_episodes(
     ``member`` column with the block's index.
     """
     if episodes < 1:
-        raise ValueError(f"episodes: {episodes!r} must be >= 1")
+        raise ConfigError(f"episodes: {episodes!r} must be >= 1")
     n = batch.num_envs
     if groups < 1 or n % groups:
-        raise ValueError(f"groups: {groups!r} must divide the number of environments {n}")
+        raise ConfigError(f"groups: {groups!r} must divide the number of environments {n}")
     per_group = n // groups
     member = np.arange(n) // per_group
     running = np.full(n, -1, dtype=np.int64)  # episode index per env, -1 idle
