@@ -114,7 +114,7 @@ def build_copilots(episodes: pd.DataFrame) -> pd.DataFrame:
         copilots["value"],
         np.where(copilots["method"] == "adaptive", 2.0 * (1 - copilots["value"]), 0.0),
     )
-    return copilots.assign(final_penalty=final.astype(float))
+    return copilots.assign(saved_penalty=final.astype(float))
 
 
 def build_positions(rng) -> pd.DataFrame:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -144,12 +145,36 @@ def test_periodic_evaluation_keeps_the_best_checkpoint() -> None:
     assert list(evaluations["step"]) == [200, 400, 600]
     best = int(evaluations["return"].idxmax())
     assert best != len(evaluations) - 1  # here the best weights are not the final ones
-    assert result.extra["best_step"] == evaluations["step"][best]
+    assert result.extra["checkpoint"] == "evaluation"
+    assert result.extra["checkpoint_step"] == evaluations["step"][best]
     assert result.best_eval_return == evaluations["return"].max()
     # the kept weights score exactly the best evaluation on the same episodes
     network = StackedMLP.from_states([result.state])
     again = evaluate_members(network, [run], np.array([0.5]), 2, TRAINING_EVAL_SEED)
     assert again["return"].mean() == pytest.approx(evaluations["return"][best], abs=1e-9)
+
+
+def test_training_mean_keeps_the_weights_that_flew_the_best_window() -> None:
+    # No epsilon decay horizon, so a shorter run of the same config is a prefix of this one.
+    ddqn = replace(SHORT, exploration_fraction=0.0, checkpoint_window=5)
+    run = copilot("penalty", seed=3, steps=1500, ddqn=ddqn, penalty=0.5)
+    result = train(run)
+    means = result.curve["return"].rolling(5).mean()
+    best = int(means.idxmax())
+    assert best != len(means) - 1  # here the best window is not the last one
+    kept_step = int(result.curve["step"][best])
+    assert result.extra == {"checkpoint": "training-mean", "checkpoint_step": kept_step}
+    # the weights that acted on the window's last step: a run stopped just before it
+    prefix = train(replace(run, steps=kept_step - 1, ddqn=replace(ddqn, checkpoint_window=0)))
+    assert prefix.extra["checkpoint"] == "final"
+    for name in result.state:
+        np.testing.assert_array_equal(result.state[name], prefix.state[name])
+
+
+def test_a_run_with_too_few_episodes_keeps_its_final_weights() -> None:
+    run = copilot("penalty", steps=300, ddqn=replace(SHORT, checkpoint_window=1000), penalty=0.5)
+    result = train(run)
+    assert result.extra == {"checkpoint": "final", "checkpoint_step": 300}
 
 
 # -- the adaptive method: lambda's dual step ----------------------------------------

@@ -56,7 +56,7 @@ def test_tiny_sweep_writes_tidy_tables_with_baselines(tmp_path: Path) -> None:
     assert set(alone["pilot"]) == {"sensor"} and len(alone) == config.eval_episodes
     copilots = pd.read_parquet(tmp_path / "s" / "copilots.parquet")
     assert len(copilots) == len(config.runs()) + 1  # + the pilot alone
-    assert {"return", "intervention_rate", "success", "final_penalty"} <= set(copilots)
+    assert {"return", "intervention_rate", "success", "saved_penalty"} <= set(copilots)
     training = pd.read_parquet(tmp_path / "s" / "training.parquet")
     assert set(training["seed"]) == {0, 1} and (training["step"] <= config.steps).all()
     assert tables["episodes"].shape == episodes.shape

@@ -235,6 +235,13 @@ def train(
     learning_starts: Annotated[int, typer.Option(help="Steps before the first update.")] = 1_000,
     target_update: Annotated[int, typer.Option(help="Steps between target copies.")] = 1_500,
     learning_rate: Annotated[float, typer.Option(help="Adam step size.")] = 1e-3,
+    checkpoint_window: Annotated[
+        int,
+        typer.Option(
+            help="Keep the weights at the best mean return over this many training episodes "
+            "(0: the final weights)."
+        ),
+    ] = 100,
     tensorboard: Annotated[bool, typer.Option(help="Write TensorBoard scalars.")] = True,
 ) -> None:
     """Train copilots: every seed x every value of the method's parameter, at once."""
@@ -258,6 +265,7 @@ def train(
         learning_starts=learning_starts,
         target_update=target_update,
         learning_rate=learning_rate,
+        checkpoint_window=checkpoint_window,
     )
     runs = []
     for value in parse_floats(f"--{main_name.replace('_', '-')}", values[main_name]):

@@ -179,7 +179,7 @@ def summarize_settings(copilots: pd.DataFrame, confidence: float = 0.95) -> pd.D
     """One row per setting (group columns): ``seeds``, and per metric its mean over seeds
     with a percentile-bootstrap CI over seeds (``{metric}_low``, ``{metric}_high``).
 
-    ``final_penalty`` (lambda at the end of training), when present, is averaged too.
+    ``saved_penalty`` (the lambda saved with the model), when present, is averaged too.
     """
     metrics = [m for m in SUMMARY_METRICS if m in copilots.columns]
     rows = []
@@ -190,14 +190,14 @@ def summarize_settings(copilots: pd.DataFrame, confidence: float = 0.95) -> pd.D
             values = group[metric].to_numpy(dtype=float)
             row[metric] = float(values.mean())
             row[f"{metric}_low"], row[f"{metric}_high"] = bootstrap_ci(values, confidence)
-        if "final_penalty" in group:
-            row["final_penalty"] = float(group["final_penalty"].astype(float).mean())
+        if "saved_penalty" in group:
+            row["saved_penalty"] = float(group["saved_penalty"].astype(float).mean())
         rows.append(row)
     columns = [*GROUP_COLUMNS, "seeds"]
     for metric in metrics:
         columns += [metric, f"{metric}_low", f"{metric}_high"]
-    if "final_penalty" in copilots.columns:
-        columns.append("final_penalty")
+    if "saved_penalty" in copilots.columns:
+        columns.append("saved_penalty")
     return pd.DataFrame(rows, columns=columns)
 
 

@@ -204,10 +204,10 @@ def collect(config: SweepConfig, out: Path, baselines: pd.DataFrame) -> dict[str
     runs = config.runs()
     episodes = pd.concat([*_read_all(out, runs, EVALUATION_FILE), baselines], ignore_index=True)
     copilots = per_seed(episodes)
-    final_penalty = episodes.groupby(
+    saved_penalty = episodes.groupby(
         ["pilot", "trained_pilot", "pad", "method", "parameter", "value", "seed"], dropna=False
     )["penalty"].first()
-    copilots = copilots.merge(final_penalty.rename("final_penalty").reset_index(), how="left")
+    copilots = copilots.merge(saved_penalty.rename("saved_penalty").reset_index(), how="left")
     positions = _read_all(out, runs, POSITIONS_FILE)
     positions_table = pd.concat(positions, ignore_index=True) if positions else pd.DataFrame()
     curves = []

@@ -28,6 +28,10 @@ class DDQNConfig:
     epsilon_end: float = 0.02
     max_grad_norm: float = 10.0  # per-copilot gradient-norm clip
     tolerance_exploration: bool = False  # epsilon-greedy for tolerance copilots with alpha > 0
+    # keep the weights at the best mean return over this many training episodes
+    # (the anchors' rule; 0 keeps the final weights; a run with eval_every > 0
+    # keeps its best periodic evaluation instead)
+    checkpoint_window: int = 100
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -38,6 +42,7 @@ class DDQNConfig:
         for name in ("buffer_size", "batch_size", "train_freq", "target_update"):
             check_range(name, getattr(self, name), 1)
         check_range("learning_starts", self.learning_starts, 0)
+        check_range("checkpoint_window", self.checkpoint_window, 0)
         check_range("exploration_fraction", self.exploration_fraction, 0.0, 1.0)
         check_range("epsilon_start", self.epsilon_start, 0.0, 1.0)
         check_range("epsilon_end", self.epsilon_end, 0.0, 1.0)

@@ -84,6 +84,6 @@ def train_pilots(
     score = score_pilot(best)
     score["selected_from_seeds"] = seeds
     score["selected_seed"] = best.run.seed
-    score["checkpoint_step"] = best.extra.get("best_step")
+    score["checkpoint_step"] = best.extra.get("checkpoint_step")
     save_model(Path(out) / "best", best.run, best.state, 0.0, score, {"command": command})
     return best, score

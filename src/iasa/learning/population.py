@@ -23,6 +23,7 @@ from iasa.actions import NUM_ACTIONS
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig
+from iasa.learning.checkpoint import BestTrainingMean
 from iasa.learning.config import RunConfig
 from iasa.learning.ddqn import PopulationLearner
 from iasa.learning.policy import PopulationPolicy, greedy_actions
@@ -40,12 +41,12 @@ class TrainResult:
     """What one member's training produced."""
 
     run: RunConfig
-    state: dict[str, np.ndarray]  # network weights (best checkpoint if evaluated, else final)
-    penalty: float  # lambda in force at the end (adaptive: learned)
+    state: dict[str, np.ndarray]  # the kept weights (see :mod:`iasa.learning.checkpoint`)
+    penalty: float  # lambda in force when the kept weights were taken (adaptive: learned)
     curve: pd.DataFrame  # one row per training episode
     evaluations: pd.DataFrame  # one row per periodic evaluation (may be empty)
     seconds: float
-    extra: dict[str, Any] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)  # checkpoint, checkpoint_step
 
     @property
     def best_eval_return(self) -> float | None:
@@ -166,6 +167,13 @@ def train_population(
     evaluations: list[list[dict[str, Any]]] = [[] for _ in runs]
     best_states = [None] * members
     best_returns = np.full(members, -np.inf)
+    best_steps: list[int | None] = [None] * members
+    best_penalties = np.zeros(members)
+    targets = None
+    if first.method == "adaptive":
+        targets = np.array([run.intervention.target_rate for run in runs])
+    window = 0 if first.eval_every else config.checkpoint_window
+    kept = BestTrainingMean(window, members, targets)
     recent: list[dict[str, Any]] = []
 
     for step in range(steps):
@@ -189,6 +197,7 @@ def train_population(
             }
             curves[index].append(row)
             recent.append(row)
+            kept.on_episode(int(index), row, learner.online, row["penalty"])
             if on_episode is not None:
                 on_episode(int(index), row)
             episode_counts[index] += 1
@@ -225,6 +234,8 @@ def train_population(
                 if mean_return > best_returns[index]:
                     best_returns[index] = mean_return
                     best_states[index] = learner.online.member_state(index)
+                    best_steps[index] = step + 1
+                    best_penalties[index] = batch.rule.penalty[index]
 
         if progress is not None and ((step + 1) % progress_every == 0 or step + 1 == steps):
             window = recent[-max(20, members) :]
@@ -248,25 +259,27 @@ def train_population(
     seconds = time.perf_counter() - started
     results = []
     for index, run in enumerate(runs):
-        state = best_states[index] or learner.online.member_state(index)
+        if best_states[index] is not None:
+            rule, state, step_kept = "evaluation", best_states[index], best_steps[index]
+            penalty = float(best_penalties[index])
+        elif kept.states[index] is not None:
+            rule, state, step_kept = "training-mean", kept.states[index], kept.steps[index]
+            penalty = kept.penalties[index]
+        else:  # no full window of episodes (or none within the target): the final weights
+            rule, state, step_kept = "final", learner.online.member_state(index), steps
+            penalty = float(batch.rule.penalty[index])
         results.append(
             TrainResult(
                 run=run,
                 state=state,
-                penalty=float(batch.rule.penalty[index]),
+                penalty=penalty,
                 curve=pd.DataFrame(curves[index], columns=list(CURVE_COLUMNS)),
                 evaluations=pd.DataFrame(evaluations[index]),
                 seconds=seconds,
-                extra={"best_step": _best_step(evaluations[index])},
+                extra={"checkpoint": rule, "checkpoint_step": step_kept},
             )
         )
     return results
-
-
-def _best_step(evaluations: list[dict[str, Any]]) -> int | None:
-    if not evaluations:
-        return None
-    return int(max(evaluations, key=lambda row: row["return"])["step"])
 
 
 def train(run: RunConfig, **kwargs: Any) -> TrainResult:

@@ -89,7 +89,8 @@ def result_files(result: TrainResult) -> dict[str, bytes]:
             float(curve["intervention_rate"].mean()) if len(curve) else None
         ),
         "best_eval_return": result.best_eval_return,
-        "best_eval_step": result.extra.get("best_step"),
+        "checkpoint": result.extra.get("checkpoint"),
+        "checkpoint_step": result.extra.get("checkpoint_step"),
         "train_seconds": result.seconds,
     }
     meta = model_meta(result.run, result.state, result.penalty, score)

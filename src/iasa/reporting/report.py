@@ -245,7 +245,7 @@ def adaptive_table(copilots: pd.DataFrame) -> Table:
                     "target rate": fmt_rate(row["value"]),
                     "achieved rate": with_ci(row, "intervention_rate", fmt_rate),
                     "return": with_ci(row, "return", fmt_return),
-                    "final \u03bb": fmt_lambda(row.get("final_penalty", np.nan)),
+                    "saved \u03bb": fmt_lambda(row.get("saved_penalty", np.nan)),
                 }
             )
     frame = pd.DataFrame(rows)
