@@ -233,7 +233,7 @@ def comparison_tables(
 
 
 def adaptive_table(copilots: pd.DataFrame) -> Table:
-    """The adaptive method: target, achieved rate, return, final lambda."""
+    """The adaptive method: target, achieved rate, return, saved lambda."""
     summary = summarize_settings(main_copilots(copilots))
     adaptive = summary[summary["method"] == "adaptive"]
     rows = []
