@@ -37,7 +37,7 @@ def test_help_lists_the_commands(tmp_path: Path) -> None:
 TRAIN = [
     *("train", "--pilot", "sensor", "--method", "penalty", "--penalty", "0.1,1"),
     *("--seeds", "0-1", "--steps", "600", "--learning-starts", "100"),
-    *("--workers", "1", "--no-tensorboard"),
+    *("--checkpoint-window", "3", "--workers", "1", "--no-tensorboard"),
 ]
 RUN_NAMES = {f"sensor__penalty-{v}__center__s{s}" for v in ("0.1", "1") for s in (0, 1)}
 
@@ -59,8 +59,12 @@ def test_train_writes_one_model_per_seed_and_value(
     for folder in out.iterdir():
         for name in ("model.safetensors", "model.json", "training.csv", "evaluations.csv"):
             assert (folder / name).is_file()
-        run = load_model(folder).run
+        model = load_model(folder)
+        run = model.run
         assert run.steps == 600 and run.ddqn.learning_starts == 100 and run.pilot == "sensor"
+        assert run.ddqn.checkpoint_window == 3
+        assert model.meta["score"]["checkpoint"] == "training-mean"
+        assert 0 < model.meta["score"]["checkpoint_step"] <= 600
         assert run.intervention.penalty in (0.1, 1.0) and run.seed in (0, 1)
         assert not (folder / "tensorboard").exists()
 
