@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from typing import Annotated
@@ -510,6 +511,9 @@ _register_subcommands()
 
 def main() -> None:
     """Entry point: user mistakes are reported in one line with a non-zero exit."""
+    # The networks are tiny: intra-op threads only add synchronisation (milliseconds
+    # per matmul when the other core is busy). Cores are used as processes instead.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         app()
     except ConfigError as error:
