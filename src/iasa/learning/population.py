@@ -11,6 +11,7 @@ trains beside it. ``train(run)`` is the population of one.
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -174,7 +175,7 @@ def train_population(
         targets = np.array([run.intervention.target_rate for run in runs])
     window = 0 if first.eval_every else config.checkpoint_window
     kept = BestTrainingMean(window, members, targets)
-    recent: list[dict[str, Any]] = []
+    recent: deque[dict[str, Any]] = deque(maxlen=max(20, members))  # for progress
 
     for step in range(steps):
         epsilon = config.epsilon(step, steps)
@@ -238,7 +239,7 @@ def train_population(
                     best_penalties[index] = batch.rule.penalty[index]
 
         if progress is not None and ((step + 1) % progress_every == 0 or step + 1 == steps):
-            window = recent[-max(20, members) :]
+            window = list(recent)
             progress(
                 {
                     "step": step + 1,
@@ -254,7 +255,6 @@ def train_population(
                     "epsilon": epsilon,
                 }
             )
-            recent = window
 
     seconds = time.perf_counter() - started
     results = []
