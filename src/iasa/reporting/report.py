@@ -251,7 +251,8 @@ def adaptive_table(copilots: pd.DataFrame) -> Table:
     frame = pd.DataFrame(rows)
     caption = (
         "Achieved evaluation intervention rate against the target (mean over seeds, "
-        "95% bootstrap CI), and \u03bb at the end of training (mean over seeds), centre pad."
+        "95% bootstrap CI), and the \u03bb saved with the model, in force at its kept "
+        "checkpoint (mean over seeds), centre pad."
     )
     missing = None if len(frame) else f"{NOT_IN_RESULTS} (no adaptive copilots)"
     return Table("Adaptive penalty: target against achieved rate", frame, caption, missing)
