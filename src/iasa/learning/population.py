@@ -10,6 +10,7 @@ trains beside it. ``train(run)`` is the population of one.
 
 from __future__ import annotations
 
+import ctypes
 import time
 from collections import deque
 from collections.abc import Callable
@@ -35,6 +36,30 @@ from iasa.seeding import member_rng, member_seed
 CURVE_COLUMNS = ("step", "episode", *EPISODE_METRICS, "penalty")
 TRAINING_EVAL_SEED = 2_000_000  # episodes used to pick the best checkpoint
 _EXPLORE_CHUNK = 1024
+_TRIM_EVERY = 1_000  # steps between returns of freed heap memory to the OS
+
+
+def _glibc() -> ctypes.CDLL | None:
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        return libc if hasattr(libc, "malloc_trim") else None
+    except OSError:  # not glibc (macOS, musl): nothing to do
+        return None
+
+
+_LIBC = _glibc()
+
+
+def release_freed_memory() -> None:
+    """Give freed heap memory back to the OS.
+
+    glibc keeps what the training loop's temporaries free: a quick-preset
+    worker of 36 copilots grew to 7.9 GB, and in a 36-copilot test the process
+    held 942 MB after 1,000 steps, 628 MB after ``malloc_trim``; trimming every
+    1,000 steps keeps it there (a fraction of a millisecond per call).
+    """
+    if _LIBC is not None:
+        _LIBC.malloc_trim(0)
 
 
 @dataclass
@@ -215,6 +240,8 @@ def train_population(
         batch.rule.adapt(info["intervened"])  # the dual step follows the policy update
         if (step + 1) % config.target_update == 0:
             learner.sync_target()
+        if (step + 1) % _TRIM_EVERY == 0:
+            release_freed_memory()
 
         if first.eval_every and (step + 1) % first.eval_every == 0:
             table = evaluate_members(
