@@ -38,23 +38,22 @@ class BestTrainingMean:
 
     def on_episode(
         self, member: int, row: dict[str, Any], network: StackedMLP, penalty: float
-    ) -> bool:
+    ) -> None:
         """Record a finished training episode; keep the weights if the window is the best yet."""
         if self.window == 0:
-            return False
+            return
         constrained = self.target_rates is not None
         scores, rates = self.scores[member], self.rates[member]
         scores.append(row["raw_return"] if constrained else row["return"])
         rates.append(row["intervention_rate"])
         if len(scores) < self.window:
-            return False
+            return
         if constrained and np.mean(rates) > self.target_rates[member]:
-            return False
+            return
         score = float(np.mean(scores))
         if score <= self.best[member]:
-            return False
+            return
         self.best[member] = score
         self.states[member] = network.member_state(member)
         self.penalties[member] = penalty
         self.steps[member] = int(row["step"])
-        return True

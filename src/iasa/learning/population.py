@@ -198,8 +198,7 @@ def train_population(
     targets = None
     if first.method == "adaptive":
         targets = np.array([run.intervention.target_rate for run in runs])
-    window = 0 if first.eval_every else config.checkpoint_window
-    kept = BestTrainingMean(window, members, targets)
+    kept = BestTrainingMean(0 if first.eval_every else config.checkpoint_window, members, targets)
     recent: deque[dict[str, Any]] = deque(maxlen=max(20, members))  # for progress
 
     for step in range(steps):
@@ -266,16 +265,16 @@ def train_population(
                     best_penalties[index] = batch.rule.penalty[index]
 
         if progress is not None and ((step + 1) % progress_every == 0 or step + 1 == steps):
-            window = list(recent)
+            latest = list(recent)
             progress(
                 {
                     "step": step + 1,
                     "steps": steps,
                     "members": members,
-                    "return": np.mean([r["return"] for r in window]) if window else float("nan"),
+                    "return": np.mean([r["return"] for r in latest]) if latest else float("nan"),
                     "intervention_rate": (
-                        np.mean([r["intervention_rate"] for r in window])
-                        if window
+                        np.mean([r["intervention_rate"] for r in latest])
+                        if latest
                         else float("nan")
                     ),
                     "penalty": float(batch.rule.penalty.mean()),
