@@ -61,3 +61,45 @@ def test_adaptive_keeps_the_best_task_return_within_its_target_rate() -> None:
     feed(kept, 0, episodes)
     assert kept.steps == [40]
     assert kept.best[0] == 135.0
+
+
+def feed_greedy(kept: BestTrainingMean, episodes: list[tuple[float, float]]) -> None:
+    """Episodes of (raw return, greedy rate); the executed rate is always 0.9."""
+    clock = Clock()
+    for k, (raw, greedy) in enumerate(episodes):
+        clock.now = 10 * (k + 1)
+        row = {
+            "step": clock.now,
+            "return": -1.0,
+            "raw_return": raw,
+            "intervention_rate": 0.9,
+            "greedy_rate": greedy,
+        }
+        kept.on_episode(0, row, clock, penalty=0.1 * k)
+
+
+def test_band_keeps_the_best_task_return_whose_greedy_rate_is_near_the_target() -> None:
+    kept = BestTrainingMean(window=2, members=1, target_rates=np.array([0.3]), rule="band")
+    episodes = [
+        (300, 0.0),  # the best task return, but the greedy copilot hardly intervenes
+        (280, 0.1),
+        (150, 0.3),  # window (280, 150): greedy rate 0.2, outside the band
+        (120, 0.31),  # window (150, 120): rate 0.305, inside; kept
+        (100, 0.3),  # inside but worse
+    ]
+    feed_greedy(kept, episodes)
+    assert kept.steps == [40] and kept.best[0] == 135.0
+
+
+def test_band_keeps_the_closest_window_while_none_is_inside() -> None:
+    kept = BestTrainingMean(window=2, members=1, target_rates=np.array([0.3]), rule="band")
+    feed_greedy(kept, [(0, 0.0), (0, 0.1), (900, 0.0), (0, 0.2)])  # rates .05, .05, .1
+    assert kept.steps == [40]  # the closest (0.1 from 0.3), though its return is not the best
+    feed_greedy(kept, [(0, 0.3), (0, 0.3), (0, 0.0)])
+    assert kept.steps == [20]  # (restarted clock) the first window inside the band wins
+
+
+def test_final_rule_keeps_nothing_so_the_final_weights_are_used() -> None:
+    kept = BestTrainingMean(window=2, members=1, target_rates=np.array([0.3]), rule="final")
+    feed_greedy(kept, [(100, 0.3)] * 4)
+    assert kept.states == [None]

@@ -9,12 +9,12 @@ import pytest
 
 from iasa.actions import compose, lateral_engine, main_engine
 from iasa.copilot_env import CopilotLunarLander
+from iasa.dual import dual_step
 from iasa.errors import ConfigError
 from iasa.interventions import (
     InterventionConfig,
     InterventionRule,
     decide,
-    dual_step,
     penalised_reward,
     tolerance_action,
 )

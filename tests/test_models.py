@@ -15,7 +15,7 @@ import torch
 import iasa
 from iasa.actions import NUM_ACTIONS, one_hot
 from iasa.errors import ConfigError
-from iasa.interventions import InterventionConfig
+from iasa.interventions import DEFAULT_DUAL, InterventionConfig
 from iasa.learning.config import DDQNConfig, RunConfig
 from iasa.learning.network import StackedMLP
 from iasa.learning.policy import NetworkPolicy, PopulationPolicy
@@ -97,6 +97,7 @@ def test_sidecar_records_config_layout_method_lambda_and_version(tmp_path: Path)
         "target_rate": 0.3,
         "dual_lr": 0.05,
         "initial_penalty": 1.0,
+        "dual": DEFAULT_DUAL,
     }
     assert model.layout == observation_layout("random", "adaptive")
     assert model.layout[8] == "pad_x" and len(model.layout) == 15

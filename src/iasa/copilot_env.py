@@ -37,17 +37,34 @@ _INTERVENTION_KEYS = (
 )
 
 
-def copilot_observation_size(pad: str, method: str) -> int:
+def copilot_observation_size(pad: str, method: str, conditioned: bool = False) -> int:
     """Length of the copilot's observation."""
-    return observation_size(pad) + NUM_ACTIONS + (1 if method == "budget" else 0)
+    extra = (1 if method == "budget" else 0) + (1 if conditioned else 0)
+    return observation_size(pad) + NUM_ACTIONS + extra
 
 
-def copilot_observation_space(pad: str, method: str, base: spaces.Box) -> spaces.Box:
-    """Bounds: the state's, then [0, 1] for the one-hot action and the budget fraction."""
+def copilot_observation_space(
+    pad: str, method: str, base: spaces.Box, penalty_range: tuple[float, float] | None = None
+) -> spaces.Box:
+    """Bounds: the state's, then [0, 1] for the one-hot action and the budget fraction,
+    and ``log10`` of the penalty range for a conditioned copilot."""
     extra = copilot_observation_size(pad, method) - base.shape[0]
-    low = np.concatenate([base.low, np.zeros(extra, dtype=np.float32)])
-    high = np.concatenate([base.high, np.ones(extra, dtype=np.float32)])
-    return spaces.Box(low, high, dtype=np.float32)
+    low = [base.low, np.zeros(extra, dtype=np.float32)]
+    high = [base.high, np.ones(extra, dtype=np.float32)]
+    if penalty_range is not None:
+        low.append(np.log10([penalty_range[0]]).astype(np.float32))
+        high.append(np.log10([penalty_range[1]]).astype(np.float32))
+    return spaces.Box(np.concatenate(low), np.concatenate(high), dtype=np.float32)
+
+
+def penalty_feature(penalty: np.ndarray) -> np.ndarray:
+    """What a conditioned copilot observes of lambda: ``log10 lambda`` (float32)."""
+    return np.log10(np.asarray(penalty, dtype=np.float64)).astype(np.float32)
+
+
+def penalty_from_feature(feature: np.ndarray) -> np.ndarray:
+    """The lambda a conditioned copilot observed (the inverse of :func:`penalty_feature`)."""
+    return np.power(10.0, feature)
 
 
 class CopilotBatch:
@@ -102,7 +119,9 @@ class CopilotBatch:
         self.observation_space = (
             state_space
             if self.pilot is None
-            else copilot_observation_space(pad, self.rule.method, state_space)
+            else copilot_observation_space(
+                pad, self.rule.method, state_space, self.rule.penalty_range
+            )
         )
         self.action_space = spaces.Discrete(NUM_ACTIONS)
         self.states = np.zeros((num_envs, self.state_size), dtype=np.float32)
@@ -118,6 +137,8 @@ class CopilotBatch:
         parts = [self.states, one_hot(self.pilot_actions)]
         if self.rule.uses_budget:
             parts.append(self.rule.budget_fraction()[:, None])
+        if self.rule.conditioned:
+            parts.append(penalty_feature(self.rule.penalty)[:, None])
         obs = np.concatenate(parts, axis=1)
         if self.pad == "random":
             obs[:, self.state_size - 1] = 0.0  # the copilot must infer the goal
@@ -184,6 +205,11 @@ class CopilotBatch:
             self.rule.adapt(decision.intervened)
         self.episode_steps += 1
         self.episode_interventions += decision.intervened
+        if self.adapt_penalty:
+            for i in np.flatnonzero(terminated | truncated):
+                self.rule.end_episode(
+                    int(i), int(self.episode_interventions[i]), int(self.episode_steps[i])
+                )
         infos: dict[str, Any] = {
             "pilot_action": pilot_actions,
             "copilot_action": copilot_actions,

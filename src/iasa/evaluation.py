@@ -87,7 +87,7 @@ def evaluate_models(
             raise ConfigError(f"model {model.path}: a pilot, not a copilot; evaluate copilots")
         flown_by = pilot or run.pilot
         params = pilot_params if pilot is not None else dict(run.pilot_params)
-        model.check_fits(observation_layout(run.pad, run.method))
+        model.check_fits(observation_layout(run.pad, run.method, run.conditioned))
         key = (
             flown_by,
             tuple(sorted((params or {}).items())),

@@ -11,7 +11,11 @@ learner and the play mode.
   ``exhausted_penalty``.
 - ``penalty``: each intervention costs ``penalty``.
 - ``adaptive``: like ``penalty``, with lambda moved by dual ascent toward the
-  target intervention rate: ``lambda <- max(0, lambda - dual_lr * (c - I))``.
+  target intervention rate (``dual``: which rule moves it, see :mod:`iasa.dual`).
+- ``penalty`` with ``penalty_range = (low, high)``: one *conditioned* copilot for
+  every penalty: lambda is drawn log-uniformly from the range per training
+  episode and observed by the copilot (``log10 lambda``), and set by the user
+  when it is deployed.
 
 A step's reward is ``raw_reward - penalty * charged`` (:func:`penalised_reward`);
 ``charged`` is the intervention flag for penalty/adaptive and the
@@ -27,9 +31,11 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from iasa.actions import compose, lateral_engine, main_engine
+from iasa.dual import DUAL_RULES, DualState
 from iasa.errors import ConfigError, check_choice, check_range
 
 METHODS = ("tolerance", "budget", "penalty", "adaptive")
+DEFAULT_DUAL = "paper"  # the adaptive method's dual rule when none is given
 
 #: The parameter that sets how much each method intervenes.
 MAIN_PARAMETER = {
@@ -72,6 +78,8 @@ class InterventionConfig:
     dual_lr: float | None = None
     initial_penalty: float | None = None
     exhausted_penalty: float | None = None
+    dual: str | None = None  # adaptive: the dual rule (see iasa.dual), default DEFAULT_DUAL
+    penalty_range: tuple[float, float] | None = None  # penalty: a conditioned copilot
 
     def __post_init__(self) -> None:
         check_choice("method", self.method, METHODS)
@@ -84,7 +92,10 @@ class InterventionConfig:
                     f"{name}: {value!r} does not belong to method {self.method!r}; "
                     f"its parameters are {', '.join(allowed)}"
                 )
-        if getattr(self, main) is None:
+        self._check_dual()
+        if self._check_penalty_range():
+            allowed = ()
+        elif getattr(self, main) is None:
             raise ConfigError(f"{main}: missing; method {self.method!r} needs it")
         for name, default in EXTRA_PARAMETERS[self.method].items():
             if getattr(self, name) is None:
@@ -107,12 +118,46 @@ class InterventionConfig:
                 )
             object.__setattr__(self, "budget", int(self.budget))
             check_range("exhausted_penalty", self.exhausted_penalty, 0.0)
-        if self.method == "penalty":
+        if self.method == "penalty" and not self.conditioned:
             check_range("penalty", self.penalty, 0.0)
         if self.method == "adaptive":
             check_range("target_rate", self.target_rate, 0.0, 1.0)
             check_range("dual_lr", self.dual_lr, 0.0)
             check_range("initial_penalty", self.initial_penalty, 0.0)
+
+    def _check_dual(self) -> None:
+        if self.method != "adaptive":
+            if self.dual is not None:
+                raise ConfigError(
+                    f"dual: {self.dual!r} does not belong to method {self.method!r}; "
+                    "only adaptive has a dual rule"
+                )
+            return
+        if self.dual is None:
+            object.__setattr__(self, "dual", DEFAULT_DUAL)
+        check_choice("dual", self.dual, DUAL_RULES)
+
+    def _check_penalty_range(self) -> bool:
+        """Validate ``penalty_range``; whether this is a conditioned copilot."""
+        if self.penalty_range is None:
+            return False
+        if self.method != "penalty":
+            raise ConfigError(
+                f"penalty_range: {self.penalty_range!r} does not belong to method "
+                f"{self.method!r}; only penalty copilots can be conditioned"
+            )
+        if self.penalty is not None:
+            raise ConfigError(
+                f"penalty: {self.penalty!r} cannot be given with penalty_range; "
+                "a conditioned copilot is flown at a penalty chosen when it is deployed"
+            )
+        object.__setattr__(self, "penalty_range", parse_penalty_range(self.penalty_range))
+        return True
+
+    @property
+    def conditioned(self) -> bool:
+        """Whether lambda is an input of the copilot (a ``penalty_range`` was given)."""
+        return self.penalty_range is not None
 
     @property
     def parameter_name(self) -> str:
@@ -121,19 +166,60 @@ class InterventionConfig:
 
     @property
     def parameter(self) -> float:
-        """Value of the method's main parameter."""
+        """Value of the method's main parameter (conditioned: the range's geometric middle)."""
+        if self.conditioned:
+            low, high = self.penalty_range
+            return math.sqrt(low * high)
         return float(getattr(self, self.parameter_name))
+
+    @property
+    def label(self) -> str:
+        """The setting in a run's name: ``{method}-{value}`` (and the dual rule if not default)."""
+        if self.conditioned:
+            low, high = self.penalty_range
+            return f"penalty-{low:g}to{high:g}"
+        label = f"{self.method}-{self.parameter:g}"
+        return label if self.dual in (None, DEFAULT_DUAL) else f"{label}-{self.dual}"
 
     def to_dict(self) -> dict[str, Any]:
         """The set fields only (round-trips through :meth:`from_dict`)."""
-        return {k: v for k, v in asdict(self).items() if v is not None}
+        data = {k: v for k, v in asdict(self).items() if v is not None}
+        if self.penalty_range is not None:
+            data["penalty_range"] = list(self.penalty_range)
+        return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> InterventionConfig:
-        unknown = set(data) - {"method", *_ALL_PARAMETERS}
+        unknown = set(data) - {"method", "dual", "penalty_range", *_ALL_PARAMETERS}
         if unknown:
             raise ConfigError(f"unknown intervention parameter(s): {', '.join(sorted(unknown))}")
+        if data.get("method") == "adaptive" and "dual" not in data:
+            data = {**data, "dual": "paper"}  # recorded before there was a choice of rule
         return cls(**data)
+
+
+def parse_penalty_range(value: Any) -> tuple[float, float]:
+    """``(low, high)`` from a pair or a ``"LOW,HIGH"`` string; ``0 < low < high``, finite."""
+    text = value
+    if isinstance(value, str):
+        value = value.split(",")
+    try:
+        low, high = (float(v) for v in value)
+        if isinstance(text, (list, tuple)) and any(
+            isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.number))
+            for v in text
+        ):
+            raise TypeError
+    except (TypeError, ValueError):
+        raise ConfigError(
+            f"penalty_range: {text!r} is not allowed; give two numbers LOW,HIGH"
+        ) from None
+    if not (math.isfinite(low) and math.isfinite(high) and 0 < low < high):
+        raise ConfigError(
+            f"penalty_range: {text!r} is not allowed; it needs finite 0 < LOW < HIGH "
+            "(lambda is observed on a log scale)"
+        )
+    return (low, high)
 
 
 # -- pure rules over arrays ----------------------------------------------------
@@ -208,19 +294,6 @@ def penalised_reward(
     return np.asarray(raw_reward) - np.asarray(penalty) * np.asarray(charged, dtype=np.float64)
 
 
-def dual_step(
-    penalty: np.ndarray,
-    target_rate: float | np.ndarray,
-    dual_lr: float | np.ndarray,
-    intervened: np.ndarray,
-) -> np.ndarray:
-    """One dual-ascent step: ``max(0, lambda - dual_lr * (target_rate - I))``."""
-    step = np.asarray(dual_lr) * (
-        np.asarray(target_rate) - np.asarray(intervened, dtype=np.float64)
-    )
-    return np.maximum(0.0, np.asarray(penalty, dtype=np.float64) - step)
-
-
 class InterventionRule:
     """The per-environment state of a method: budgets left and the lambda in force.
 
@@ -253,6 +326,17 @@ class InterventionRule:
         self.budget_left = self.budget.copy()
         self.penalty = np.array([self.initial_penalty(c) for c in configs], dtype=np.float64)
         self._restart_penalty = self.penalty.copy()
+        self.dual = (
+            DualState(self.config.dual, self.target_rate, self.dual_lr, self.penalty)
+            if self.method == "adaptive"
+            else None
+        )
+        if self.dual is not None and len({c.dual for c in configs}) != 1:
+            raise ConfigError("intervention: one dual rule per batch")
+        self.penalty_range = self.config.penalty_range
+        if len({c.penalty_range for c in configs}) != 1:
+            raise ConfigError("intervention: one penalty range per batch")
+        self._penalty_rngs: list[np.random.Generator] | None = None
 
     @staticmethod
     def initial_penalty(config: InterventionConfig) -> float:
@@ -260,9 +344,23 @@ class InterventionRule:
         return {
             "tolerance": 0.0,
             "budget": config.exhausted_penalty,
-            "penalty": config.penalty,
+            "penalty": (config.parameter if config.conditioned else config.penalty),
             "adaptive": config.initial_penalty,
         }[config.method]
+
+    @property
+    def conditioned(self) -> bool:
+        """Whether the copilot observes lambda (a penalty-conditioned copilot)."""
+        return self.penalty_range is not None
+
+    def sample_penalties(self, rngs: list[np.random.Generator] | None) -> None:
+        """Draw lambda log-uniformly from the range at every reset (training a conditioned
+        copilot), one stream per environment; ``None`` stops drawing (lambda as set)."""
+        if rngs is not None and not self.conditioned:
+            raise ConfigError("intervention: only a conditioned copilot draws its penalty")
+        if rngs is not None and len(rngs) != self.num_envs:
+            raise ConfigError(f"intervention: {len(rngs)} streams for {self.num_envs} envs")
+        self._penalty_rngs = rngs
 
     @property
     def uses_budget(self) -> bool:
@@ -274,13 +372,21 @@ class InterventionRule:
             np.asarray(values, dtype=np.float64), (self.num_envs,)
         ).copy()
         self._restart_penalty = self.penalty.copy()
+        if self.dual is not None:
+            for index, value in enumerate(self.penalty):
+                self.dual.restart(index, float(value))
 
     def reset(self, index: int, restart_penalty: bool = False) -> None:
         """A new episode in environment ``index``: the budget is refilled; lambda persists
         unless ``restart_penalty`` (a seeded reset) puts it back to its last set value."""
         self.budget_left[index] = self.budget[index]
-        if restart_penalty:
+        if self._penalty_rngs is not None:
+            low, high = np.log(self.penalty_range)
+            self.penalty[index] = float(np.exp(self._penalty_rngs[index].uniform(low, high)))
+        elif restart_penalty:
             self.penalty[index] = self._restart_penalty[index]
+            if self.dual is not None:
+                self.dual.restart(index, float(self.penalty[index]))
 
     def budget_fraction(self) -> np.ndarray:
         """Remaining budget as a fraction of the budget (0 when the budget is 0)."""
@@ -293,7 +399,27 @@ class InterventionRule:
             self.budget_left -= decision.intervened
         return decision
 
-    def adapt(self, intervened: np.ndarray) -> None:
-        """One dual step on lambda (adaptive method only; others are unchanged)."""
-        if self.method == "adaptive":
-            self.penalty = dual_step(self.penalty, self.target_rate, self.dual_lr, intervened)
+    def adapt(
+        self,
+        intervened: np.ndarray,
+        greedy: np.ndarray | None = None,
+        settled: bool = True,
+    ) -> None:
+        """A step's dual update (adaptive only): executed and greedy intervention flags;
+        ``settled``: exploration has reached its floor. Without ``greedy`` every action
+        is taken as the copilot's greedy choice (a standalone environment cannot tell)."""
+        if self.dual is None:
+            return
+        self.dual.penalty = self.penalty
+        self.dual.on_step(intervened, intervened if greedy is None else greedy, settled)
+        self.penalty = self.dual.penalty
+
+    def end_episode(
+        self, index: int, greedy_interventions: int, steps: int, settled: bool = True
+    ) -> None:
+        """Environment ``index`` finished an episode (the episode-level dual rules step here)."""
+        if self.dual is None:
+            return
+        self.dual.penalty = self.penalty
+        self.dual.on_episode(index, greedy_interventions, steps, settled)
+        self.penalty = self.dual.penalty

@@ -32,13 +32,14 @@ SIDECAR_FILE = "model.json"
 STATE_NAMES = ("x", "y", "vx", "vy", "angle", "angular_velocity", "left_leg", "right_leg")
 
 
-def observation_layout(pad: str, method: str | None) -> list[str]:
+def observation_layout(pad: str, method: str | None, conditioned: bool = False) -> list[str]:
     """Names of the observation entries a model of this kind reads."""
     names = list(STATE_NAMES) + (["pad_x"] if pad == "random" else [])
     if method is None or method == "pilot":
         return names
     names += [f"pilot_{name}" for name in ACTION_NAMES]
-    return names + (["budget_fraction"] if method == "budget" else [])
+    names += ["budget_fraction"] if method == "budget" else []
+    return names + (["log10_penalty"] if conditioned else [])
 
 
 @dataclass
@@ -56,6 +57,11 @@ class Model:
     @property
     def penalty(self) -> float:
         return float(self.meta["penalty"])
+
+    @property
+    def conditioned(self) -> bool:
+        """Whether lambda is an input of this copilot (see ``penalty_range``)."""
+        return self.run.conditioned
 
     @property
     def layout(self) -> list[str]:
@@ -103,7 +109,9 @@ def model_meta(
         "method": run.method,
         "parameters": {} if run.intervention is None else run.intervention.to_dict(),
         "penalty": float(penalty),
-        "observation": observation_layout(run.pad, run.method),
+        "conditioned": run.conditioned,
+        "penalty_range": (list(run.intervention.penalty_range) if run.conditioned else None),
+        "observation": observation_layout(run.pad, run.method, run.conditioned),
         "network": {"sizes": sizes, "activation": "relu"},
         "training_steps": run.steps,
         "score": score or {},
@@ -187,5 +195,5 @@ def _check_consistent(model: Model) -> None:
         raise ConfigError(
             f"{where}: network {sizes} does not fit {len(layout)} inputs and 6 actions"
         )
-    if layout != observation_layout(pad, method):
+    if layout != observation_layout(pad, method, model.run.conditioned):
         raise ConfigError(f"{where}: observation layout does not match its pad/method")

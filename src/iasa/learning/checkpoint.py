@@ -8,9 +8,15 @@ choice.
 
 The score of a window is the return the copilot is trained on (after
 penalties, with the lambda in force). The adaptive method's lambda moves, so
-its penalised returns are not comparable over time: it keeps the best task
-return among windows whose mean intervention rate is within its target, the
-constrained problem it solves.
+its penalised returns are not comparable over time; it solves a constrained
+problem, and :data:`ADAPTIVE_CHECKPOINTS` are the ways to pick its weights:
+
+- ``within``: the best task return among windows whose mean (executed,
+  exploration included) intervention rate is at most the target;
+- ``band``: the best task return among windows whose mean *greedy*
+  intervention rate (what the copilot does when deployed) is within
+  :data:`BAND` of the target; if no window ever is, the window closest to it;
+- ``final``: the final weights.
 """
 
 from __future__ import annotations
@@ -20,18 +26,35 @@ from typing import Any
 
 import numpy as np
 
+from iasa.errors import check_choice
 from iasa.learning.network import StackedMLP
+
+ADAPTIVE_CHECKPOINTS = ("within", "band", "final")
+BAND = 0.02  # the ``band`` rule's tolerance around the target rate
 
 
 class BestTrainingMean:
-    """Per member: the weights, lambda and step at its best ``window``-episode training mean."""
+    """Per member: the weights, lambda and step at its best ``window``-episode training mean.
 
-    def __init__(self, window: int, members: int, target_rates: np.ndarray | None = None) -> None:
-        self.window = window
+    With ``target_rates`` (the adaptive method) windows are chosen by ``rule``
+    (see the module docstring); ``final`` keeps nothing here.
+    """
+
+    def __init__(
+        self,
+        window: int,
+        members: int,
+        target_rates: np.ndarray | None = None,
+        rule: str = "within",
+    ) -> None:
+        check_choice("adaptive_checkpoint", rule, ADAPTIVE_CHECKPOINTS)
+        self.window = 0 if target_rates is not None and rule == "final" else window
         self.target_rates = target_rates
+        self.rule = rule
         self.scores: list[deque[float]] = [deque(maxlen=window) for _ in range(members)]
         self.rates: list[deque[float]] = [deque(maxlen=window) for _ in range(members)]
         self.best = np.full(members, -np.inf)
+        self.best_distance = np.full(members, np.inf)  # band: closest miss so far
         self.states: list[dict[str, np.ndarray] | None] = [None] * members
         self.penalties: list[float | None] = [None] * members
         self.steps: list[int | None] = [None] * members
@@ -43,16 +66,31 @@ class BestTrainingMean:
         if self.window == 0:
             return
         constrained = self.target_rates is not None
+        band = constrained and self.rule == "band"
         scores, rates = self.scores[member], self.rates[member]
         scores.append(row["raw_return"] if constrained else row["return"])
-        rates.append(row["intervention_rate"])
+        rates.append(row["greedy_rate"] if band else row["intervention_rate"])
         if len(scores) < self.window:
             return
-        if constrained and np.mean(rates) > self.target_rates[member]:
-            return
         score = float(np.mean(scores))
+        if band:
+            distance = abs(float(np.mean(rates)) - self.target_rates[member])
+            if distance > BAND:  # outside the band: kept only while nothing was inside
+                if self.best[member] > -np.inf or distance >= self.best_distance[member]:
+                    return
+                self.best_distance[member] = distance
+                self._keep(member, row, network, penalty, -np.inf)
+                return
+            self.best_distance[member] = 0.0
+        elif constrained and np.mean(rates) > self.target_rates[member]:
+            return
         if score <= self.best[member]:
             return
+        self._keep(member, row, network, penalty, score)
+
+    def _keep(
+        self, member: int, row: dict[str, Any], network: StackedMLP, penalty: float, score: float
+    ) -> None:
         self.best[member] = score
         self.states[member] = network.member_state(member)
         self.penalties[member] = penalty

@@ -8,6 +8,7 @@ from typing import Any
 from iasa.errors import ConfigError, check_choice, check_range
 from iasa.interventions import InterventionConfig
 from iasa.lander import PAD_MODES
+from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS
 from iasa.pilots import PILOT_NAMES
 
 
@@ -32,6 +33,8 @@ class DDQNConfig:
     # (the anchors' rule; 0 keeps the final weights; a run with eval_every > 0
     # keeps its best periodic evaluation instead)
     checkpoint_window: int = 100
+    # how an adaptive copilot's weights are picked (see iasa.learning.checkpoint)
+    adaptive_checkpoint: str = "within"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -43,6 +46,7 @@ class DDQNConfig:
             check_range(name, getattr(self, name), 1)
         check_range("learning_starts", self.learning_starts, 0)
         check_range("checkpoint_window", self.checkpoint_window, 0)
+        check_choice("adaptive_checkpoint", self.adaptive_checkpoint, ADAPTIVE_CHECKPOINTS)
         check_range("exploration_fraction", self.exploration_fraction, 0.0, 1.0)
         check_range("epsilon_start", self.epsilon_start, 0.0, 1.0)
         check_range("epsilon_end", self.epsilon_end, 0.0, 1.0)
@@ -53,6 +57,10 @@ class DDQNConfig:
         horizon = max(1.0, self.exploration_fraction * total_steps)
         progress = min(1.0, step / horizon)
         return self.epsilon_start + progress * (self.epsilon_end - self.epsilon_start)
+
+    def settled(self, step: int, total_steps: int) -> bool:
+        """Whether epsilon has reached its floor at ``step`` of ``total_steps``."""
+        return step >= max(1.0, self.exploration_fraction * total_steps)
 
 
 @dataclass(frozen=True)
@@ -90,12 +98,16 @@ class RunConfig:
         return "pilot" if self.intervention is None else self.intervention.method
 
     @property
+    def conditioned(self) -> bool:
+        """Whether lambda is an input of the copilot (a penalty-conditioned copilot)."""
+        return self.intervention is not None and self.intervention.conditioned
+
+    @property
     def name(self) -> str:
         """A folder name that identifies the run: ``{pilot}__{method}-{value}__{pad}__s{seed}``."""
         if self.intervention is None:
             return f"pilot__{self.pad}__s{self.seed}"
-        value = f"{self.intervention.parameter:g}"
-        return f"{self.pilot}__{self.method}-{value}__{self.pad}__s{self.seed}"
+        return f"{self.pilot}__{self.intervention.label}__{self.pad}__s{self.seed}"
 
     def population_key(self) -> tuple:
         """Runs with equal keys can train together in one batched population.
@@ -108,6 +120,8 @@ class RunConfig:
             tuple(sorted(self.pilot_params.items())),
             self.pad,
             self.method,
+            None if self.intervention is None else self.intervention.dual,
+            None if self.intervention is None else self.intervention.penalty_range,
             self.steps,
             self.ddqn,
             self.eval_every,

@@ -19,12 +19,14 @@ def double_dqn_targets(
     """``r + gamma * (1 - terminated) * Q_target(s', argmax_a Q_online(s', a))``, ``[P, B]``.
 
     ``r = raw_reward - penalty * charged`` with ``penalty`` ``[P]`` the lambda
-    in force now (learning time), not when the transition was collected.
+    in force now (learning time), not when the transition was collected, or
+    ``[P, B]`` (or ``[P, 1]``), one per transition (a conditioned copilot).
     """
     with torch.no_grad():
         next_actions = online(batch.next_obs).argmax(dim=2, keepdim=True)
         next_values = target(batch.next_obs).gather(2, next_actions).squeeze(2)
-        rewards = batch.raw_rewards - penalty[:, None] * batch.charged
+        penalty = penalty[:, None] if penalty.dim() == 1 else penalty
+        rewards = batch.raw_rewards - penalty * batch.charged
         return rewards + gamma * (1.0 - batch.terminated) * next_values
 
 

@@ -24,8 +24,8 @@ import torch
 from iasa.actions import NUM_ACTIONS
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError
-from iasa.interventions import InterventionConfig
-from iasa.learning.checkpoint import BestTrainingMean
+from iasa.interventions import InterventionConfig, decide
+from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS, BestTrainingMean
 from iasa.learning.config import RunConfig
 from iasa.learning.ddqn import PopulationLearner
 from iasa.learning.policy import PopulationPolicy, greedy_actions
@@ -33,7 +33,9 @@ from iasa.learning.replay import PopulationReplay
 from iasa.rollout import EPISODE_METRICS, episode_metrics, run_episodes
 from iasa.seeding import member_rng, member_seed
 
-CURVE_COLUMNS = ("step", "episode", *EPISODE_METRICS, "penalty")
+# greedy_rate: share of the episode's steps where the greedy choice would have
+# intervened (what the deployed copilot does), exploration aside
+CURVE_COLUMNS = ("step", "episode", *EPISODE_METRICS, "greedy_rate", "epsilon", "penalty")
 TRAINING_EVAL_SEED = 2_000_000  # episodes used to pick the best checkpoint
 _EXPLORE_CHUNK = 1024
 _TRIM_EVERY = 1_000  # steps between returns of freed heap memory to the OS
@@ -156,16 +158,33 @@ ProgressFn = Callable[[dict[str, Any]], None]
 EpisodeFn = Callable[[int, dict[str, Any]], None]
 
 
+def learning_penalty(
+    batch_obs: torch.Tensor, penalty: np.ndarray, conditioned: bool
+) -> torch.Tensor:
+    """The lambda each sampled transition is learned with, broadcastable to ``[P, B]``.
+
+    A conditioned copilot learns each transition with the lambda it observed
+    then (its last input); otherwise every member's lambda in force now.
+    """
+    if conditioned:
+        return torch.pow(10.0, batch_obs[:, :, -1])
+    return torch.from_numpy(penalty.astype(np.float32))[:, None]
+
+
 def train_population(
     runs: list[RunConfig],
     progress: ProgressFn | None = None,
     on_episode: EpisodeFn | None = None,
     progress_every: int = 1000,
+    alternative_checkpoints: bool = False,
 ) -> list[TrainResult]:
     """Train every run of a compatible population at once; one result per run, in order.
 
     ``progress`` receives a summary every ``progress_every`` steps;
-    ``on_episode(member, row)`` each finished training episode.
+    ``on_episode(member, row)`` each finished training episode. With
+    ``alternative_checkpoints`` an adaptive run also returns, in
+    ``extra["checkpoints"]``, the weights and lambda every rule of
+    :data:`ADAPTIVE_CHECKPOINTS` would keep (to compare them).
     """
     check_population(runs)
     torch.set_num_threads(1)
@@ -176,6 +195,9 @@ def train_population(
     members = len(runs)
 
     batch = make_batch(runs)
+    conditioned = batch.rule.conditioned
+    if conditioned:
+        batch.rule.sample_penalties([member_rng(seed, "penalty") for seed in seeds])
     obs_size = batch.observation_space.shape[0]
     learner = PopulationLearner([obs_size, *config.hidden, NUM_ACTIONS], seeds, config)
     replay = PopulationReplay(config.buffer_size, obs_size, seeds, config.batch_size)
@@ -198,15 +220,28 @@ def train_population(
     targets = None
     if first.method == "adaptive":
         targets = np.array([run.intervention.target_rate for run in runs])
-    kept = BestTrainingMean(0 if first.eval_every else config.checkpoint_window, members, targets)
+    window = 0 if first.eval_every else config.checkpoint_window
+    kept = BestTrainingMean(window, members, targets, config.adaptive_checkpoint)
+    alternatives = {
+        rule: BestTrainingMean(window, members, targets, rule)
+        for rule in (
+            ADAPTIVE_CHECKPOINTS if alternative_checkpoints and targets is not None else ()
+        )
+    }
+    greedy_counts = np.zeros(members, dtype=np.int64)
     recent: deque[dict[str, Any]] = deque(maxlen=max(20, members))  # for progress
 
     for step in range(steps):
         epsilon = config.epsilon(step, steps)
+        settled = config.settled(step, steps)
         q = learner.q_values(torch.from_numpy(obs).unsqueeze(1)).squeeze(1).numpy()
-        actions = greedy_actions(q, batch.pilot_actions, alpha)
+        greedy = greedy_actions(q, batch.pilot_actions, alpha)
+        greedy_intervened = decide(
+            greedy, batch.pilot_actions, batch.rule.budget_left, batch.rule.method
+        ).intervened
+        greedy_counts += greedy_intervened
         explore_u, random_actions = exploration.draws()
-        actions = np.where(explores & (explore_u < epsilon), random_actions, actions)
+        actions = np.where(explores & (explore_u < epsilon), random_actions, greedy)
         reward, terminated, truncated, info = batch.step(actions)
         next_obs = batch.observations()
         replay.add(obs, actions, info["raw_reward"], info["charged"], next_obs, terminated)
@@ -218,15 +253,24 @@ def train_population(
                 "step": step + 1,
                 "episode": int(episode_counts[index]),
                 **episode_metrics(batch, info, index, returns, raw_returns),
+                "greedy_rate": float(greedy_counts[index] / batch.episode_steps[index]),
+                "epsilon": epsilon,
                 "penalty": float(batch.rule.penalty[index]),
             }
             curves[index].append(row)
             recent.append(row)
             kept.on_episode(int(index), row, learner.online, row["penalty"])
+            for alternative in alternatives.values():
+                alternative.on_episode(int(index), row, learner.online, row["penalty"])
             if on_episode is not None:
                 on_episode(int(index), row)
             episode_counts[index] += 1
             returns[index] = raw_returns[index] = 0.0
+            # the episode-level dual rules step on the episode just finished
+            batch.rule.end_episode(
+                int(index), int(greedy_counts[index]), int(batch.episode_steps[index]), settled
+            )
+            greedy_counts[index] = 0
             batch.reset_one(int(index))
         if len(done):
             batch.observe_pilot(done)
@@ -234,9 +278,10 @@ def train_population(
         obs = next_obs
 
         if step >= config.learning_starts and step % config.train_freq == 0:
-            penalty = torch.from_numpy(batch.rule.penalty.astype(np.float32))
-            learner.update(replay.sample(), penalty)
-        batch.rule.adapt(info["intervened"])  # the dual step follows the policy update
+            sample = replay.sample()
+            learner.update(sample, learning_penalty(sample.obs, batch.rule.penalty, conditioned))
+        # the dual step follows the policy update
+        batch.rule.adapt(info["intervened"], greedy_intervened, settled)
         if (step + 1) % config.target_update == 0:
             learner.sync_target()
         if (step + 1) % _TRIM_EVERY == 0:
@@ -294,6 +339,20 @@ def train_population(
         else:  # no full window of episodes (or none within the target): the final weights
             rule, state, step_kept = "final", learner.online.member_state(index), steps
             penalty = float(batch.rule.penalty[index])
+        extra: dict[str, Any] = {"checkpoint": rule, "checkpoint_step": step_kept}
+        if alternatives:
+            extra["checkpoints"] = {
+                name: (
+                    (alt.states[index], alt.penalties[index], alt.steps[index])
+                    if alt.states[index] is not None
+                    else (
+                        learner.online.member_state(index),
+                        float(batch.rule.penalty[index]),
+                        steps,
+                    )
+                )
+                for name, alt in alternatives.items()
+            }
         results.append(
             TrainResult(
                 run=run,
@@ -302,7 +361,7 @@ def train_population(
                 curve=pd.DataFrame(curves[index], columns=list(CURVE_COLUMNS)),
                 evaluations=pd.DataFrame(evaluations[index]),
                 seconds=seconds,
-                extra={"checkpoint": rule, "checkpoint_step": step_kept},
+                extra=extra,
             )
         )
     return results

@@ -144,7 +144,7 @@ def copilot_flight(path: str, pilot: HumanPilot, pad: str | None, max_episode_st
     if run.intervention is None:
         raise ConfigError(f"copilot: {path} is a pilot model, not a copilot")
     pad = pad or run.pad
-    model.check_fits(observation_layout(pad, run.method))
+    model.check_fits(observation_layout(pad, run.method, run.conditioned))
     batch = CopilotBatch(
         1,
         pilot=pilot,

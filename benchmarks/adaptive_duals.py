@@ -1,0 +1,142 @@
+"""Which dual rule makes an adaptive copilot meet its target when deployed?
+
+For each dual rule (``paper``, ``greedy``, ``window``, ``pid``; see
+:mod:`iasa.dual`) trains one population of adaptive copilots (pilots x
+targets x seeds), records every training episode (task return, executed and
+greedy intervention rate, epsilon, lambda), and evaluates greedily the
+weights each checkpoint rule would keep (``within``, ``band``, ``final``; see
+:mod:`iasa.learning.checkpoint`) on the usual evaluation episodes. One
+process per rule, two at a time; a rule whose tables exist is not re-run.
+
+    python benchmarks/adaptive_duals.py --out results/adaptive-duals
+    python benchmarks/adaptive_duals.py --steps 20000 --seeds 0 --out /tmp/d   # a smoke run
+
+Writes ``curves.parquet`` and ``evaluations.parquet`` per rule under
+``OUT/{rule}/`` and prints target against achieved rate, return and success
+per rule and checkpoint (mean over seeds, 95% bootstrap CI).
+"""
+
+from __future__ import annotations
+
+import argparse
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from iasa.dual import DUAL_RULES
+from iasa.evaluation import EVAL_SEED
+from iasa.interventions import InterventionConfig
+from iasa.io import write_atomic
+from iasa.learning.config import RunConfig
+from iasa.learning.network import StackedMLP
+from iasa.learning.population import evaluate_members, train_population
+from iasa.stats import bootstrap_ci
+
+
+def _runs(args: argparse.Namespace, dual: str) -> list[RunConfig]:
+    return [
+        RunConfig(
+            pilot=pilot,
+            intervention=InterventionConfig("adaptive", target_rate=target, dual=dual),
+            seed=seed,
+            steps=args.steps,
+        )
+        for pilot in args.pilots
+        for target in args.targets
+        for seed in args.seeds
+    ]
+
+
+def _write_parquet(path: Path, table: pd.DataFrame) -> None:
+    write_atomic(path, lambda tmp: table.to_parquet(tmp, index=False))
+
+
+def run_rule(args: argparse.Namespace, dual: str) -> str:
+    """Train one rule's population, evaluate its checkpoints, write its two tables."""
+    torch.set_num_threads(1)
+    folder = Path(args.out) / dual
+    runs = _runs(args, dual)
+    results = train_population(runs, alternative_checkpoints=True)
+    curves, evaluations = [], []
+    for result in results:
+        run = result.run
+        keys = {"dual": dual, "pilot": run.pilot, "target": run.intervention.target_rate}
+        curves.append(result.curve.assign(**keys, seed=run.seed))
+    for checkpoint in next(iter(results)).extra["checkpoints"]:
+        kept = [r.extra["checkpoints"][checkpoint] for r in results]
+        network = StackedMLP.from_states([state for state, _, _ in kept])
+        penalty = np.array([p for _, p, _ in kept])
+        table = evaluate_members(network, runs, penalty, args.episodes, EVAL_SEED)
+        for member, group in table.groupby("member"):
+            run = runs[member]
+            evaluations.append(
+                {
+                    "dual": dual,
+                    "checkpoint": checkpoint,
+                    "pilot": run.pilot,
+                    "target": run.intervention.target_rate,
+                    "seed": run.seed,
+                    "kept_step": kept[member][2],
+                    "saved_penalty": penalty[member],
+                    "return": group["raw_return"].mean(),
+                    "intervention_rate": group["intervention_rate"].mean(),
+                    "success": (group["outcome"] == "success").mean(),
+                    "crash": (group["outcome"] == "crash").mean(),
+                }
+            )
+    _write_parquet(folder / "curves.parquet", pd.concat(curves, ignore_index=True))
+    _write_parquet(folder / "evaluations.parquet", pd.DataFrame(evaluations))
+    return dual
+
+
+def summary(out: Path) -> pd.DataFrame:
+    """Per rule, checkpoint, pilot and target: means over seeds with 95% bootstrap CIs."""
+    tables = [pd.read_parquet(p) for p in sorted(out.glob("*/evaluations.parquet"))]
+    table = pd.concat(tables, ignore_index=True)
+    rows = []
+    keys = ["dual", "checkpoint", "pilot", "target"]
+    for key, group in table.groupby(keys, sort=True):
+        row = dict(zip(keys, key, strict=True))
+        row["seeds"] = len(group)
+        for metric in ("intervention_rate", "return", "success", "saved_penalty"):
+            values = group[metric].to_numpy(dtype=float)
+            row[metric] = values.mean()
+            row[f"{metric}_low"], row[f"{metric}_high"] = bootstrap_ci(values)
+        row["miss"] = row["intervention_rate"] - row["target"]
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--steps", type=int, default=150_000)
+    parser.add_argument("--seeds", type=lambda s: [int(x) for x in s.split(",")], default=[0, 1])
+    parser.add_argument(
+        "--targets", type=lambda s: [float(x) for x in s.split(",")], default=[0.1, 0.3]
+    )
+    parser.add_argument(
+        "--pilots", type=lambda s: s.split(","), default=["noop", "laggy", "noisy", "sensor"]
+    )
+    parser.add_argument("--duals", type=lambda s: s.split(","), default=list(DUAL_RULES))
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", default="results/adaptive-duals")
+    args = parser.parse_args()
+    out = Path(args.out)
+    todo = [d for d in args.duals if not (out / d / "evaluations.parquet").exists()]
+    with ProcessPoolExecutor(args.workers) as pool:
+        for dual in pool.map(run_rule, [args] * len(todo), todo):
+            print(f"{dual}: done", flush=True)
+    table = summary(out)
+    with pd.option_context("display.width", 200, "display.max_rows", 500):
+        columns = ["dual", "checkpoint", "pilot", "target", "seeds", "intervention_rate", "miss"]
+        print(table[[*columns, "return", "success", "saved_penalty"]].round(3).to_string())
+        means = table.assign(abs_miss=table["miss"].abs()).groupby(["dual", "checkpoint"])
+        print(means[["abs_miss", "return", "success"]].mean().round(3).to_string())
+
+
+if __name__ == "__main__":
+    main()
