@@ -13,7 +13,7 @@ from rich.table import Table
 
 from iasa import __version__
 from iasa.errors import ConfigError, check_choice
-from iasa.interventions import InterventionConfig
+from iasa.interventions import InterventionConfig, parse_penalty_range
 
 app = typer.Typer(
     help="Intervention-Aware Shared Autonomy: copilots that assist a pilot on Lunar Lander.",
@@ -35,6 +35,10 @@ InitialOpt = Annotated[float | None, typer.Option(help="Starting lambda (adaptiv
 ExhaustedOpt = Annotated[
     float | None, typer.Option(help="Cost of an attempt once the budget is spent (default 1).")
 ]
+DualOpt = Annotated[
+    str | None,
+    typer.Option(help="How the adaptive lambda moves: paper, greedy, window or pid (see README)."),
+]
 
 
 def intervention_config(
@@ -46,6 +50,8 @@ def intervention_config(
     dual_lr: float | None = None,
     initial_penalty: float | None = None,
     exhausted_penalty: float | None = None,
+    dual: str | None = None,
+    penalty_range: tuple[float, float] | None = None,
 ) -> InterventionConfig:
     """The validated method configuration from command-line options."""
     return InterventionConfig(
@@ -57,6 +63,8 @@ def intervention_config(
         dual_lr=dual_lr,
         initial_penalty=initial_penalty,
         exhausted_penalty=exhausted_penalty,
+        dual=dual,
+        penalty_range=penalty_range,
     )
 
 
@@ -222,7 +230,15 @@ def train(
     alpha: Annotated[str | None, typer.Option(help="Tolerance value(s), e.g. 0.3,0.7.")] = None,
     budget: Annotated[str | None, typer.Option(help="Budget value(s), e.g. 25,50.")] = None,
     penalty: Annotated[str | None, typer.Option(help="Penalty value(s), e.g. 0.05,0.5.")] = None,
+    penalty_range: Annotated[
+        str | None,
+        typer.Option(
+            help="LOW,HIGH: one copilot conditioned on the penalty, for every lambda in the "
+            "range (penalty method; lambda drawn log-uniformly per training episode)."
+        ),
+    ] = None,
     target_rate: Annotated[str | None, typer.Option(help="Target rate(s), e.g. 0.1,0.3.")] = None,
+    dual: DualOpt = None,
     dual_lr: DualLrOpt = None,
     initial_penalty: InitialOpt = None,
     exhausted_penalty: ExhaustedOpt = None,
@@ -254,6 +270,17 @@ def train(
     from iasa.interventions import MAIN_PARAMETER
 
     main_name = MAIN_PARAMETER[method]
+    if penalty_range is not None:
+        if method != "penalty":
+            raise ConfigError(
+                f"penalty-range: {penalty_range!r} does not belong to method {method!r}; "
+                "only penalty copilots can be conditioned"
+            )
+        if penalty is not None:
+            raise ConfigError(
+                f"penalty: {penalty!r} cannot be given with --penalty-range; a conditioned "
+                "copilot is flown at a penalty chosen when it is evaluated or played"
+            )
     for name, text in values.items():
         if text is not None and name != main_name:
             raise ConfigError(
@@ -269,15 +296,19 @@ def train(
         checkpoint_window=checkpoint_window,
     )
     runs = []
-    for value in parse_floats(f"--{main_name.replace('_', '-')}", values[main_name]):
+    conditioned = parse_penalty_range(penalty_range) if penalty_range is not None else None
+    option = f"--{main_name.replace('_', '-')}"
+    for value in [None] if conditioned else parse_floats(option, values[main_name]):
         if method == "budget" and value is not None:
             value = int(value) if float(value).is_integer() else value
         config = intervention_config(
             method,
-            **{main_name: value},
+            **({} if conditioned else {main_name: value}),
             dual_lr=dual_lr,
             initial_penalty=initial_penalty,
             exhausted_penalty=exhausted_penalty,
+            dual=dual,
+            penalty_range=conditioned,
         )
         runs += [
             RunConfig(pilot=pilot, intervention=config, seed=seed, steps=steps, pad=pad, ddqn=ddqn)
@@ -323,8 +354,24 @@ def evaluate(
     out: Annotated[
         str | None, typer.Option(help="Write the episode table here (.csv or .parquet).")
     ] = None,
+    penalty: Annotated[
+        float | None, typer.Option(help="Fly conditioned copilots at this lambda.")
+    ] = None,
+    target_rate: Annotated[
+        float | None,
+        typer.Option(
+            help="Calibrate each conditioned copilot's lambda to this greedy intervention rate "
+            "on held-out episodes, then evaluate."
+        ),
+    ] = None,
+    calibration_episodes: Annotated[
+        int, typer.Option(help="Held-out episodes per lambda tried when calibrating.", min=1)
+    ] = 30,
 ) -> None:
-    """Evaluate copilots greedily and print a summary over seeds with 95% bootstrap CIs."""
+    """Evaluate copilots greedily and print a summary over seeds with 95% bootstrap CIs.
+
+    A copilot conditioned on the penalty needs --penalty or --target-rate.
+    """
     import pandas as pd
 
     from iasa.evaluation import (
@@ -344,14 +391,32 @@ def evaluate(
         if pilot is None:
             raise ConfigError("pilot: missing; 'none' (the pilot alone) needs --pilot")
         tables.append(evaluate_pilot_alone(pilot, pad, episodes, seed).episodes)
+    if penalty is not None and target_rate is not None:
+        raise ConfigError("penalty and target-rate: give one of them, not both")
     if paths:
         loaded = [load_model(path) for path in paths]
+        if penalty is not None or target_rate is not None:
+            loaded = [deploy(m, penalty, target_rate, calibration_episodes, pilot) for m in loaded]
         tables.append(evaluate_models(loaded, episodes, seed, pilot).episodes)
     table = pd.concat(tables, ignore_index=True)
     if out is not None:
         write_table(table, out)
         console.print(f"wrote {len(table)} episodes to {out}")
     show_summary(summarize_over_seeds(table))
+
+
+def deploy(model, penalty: float | None, target_rate: float | None, episodes: int, pilot):
+    """A conditioned model at ``penalty``, or calibrated to ``target_rate`` (printed)."""
+    from iasa.calibration import at_penalty, calibrate
+
+    if target_rate is None:
+        return at_penalty(model, penalty)
+    found = calibrate(model, target_rate, episodes, pilot=pilot)
+    console.print(
+        f"{model.path}: lambda {found.penalty:.4g} for target rate {target_rate:g} "
+        f"(held-out rate {found.rate:.3f}; {len(found.tried)} lambdas tried)"
+    )
+    return at_penalty(model, found.penalty, target_rate)
 
 
 def table_format(path: str) -> str:

@@ -24,6 +24,8 @@ from iasa.rollout import pilot_alone, run_episodes
 from iasa.stats import bootstrap_ci
 
 EVAL_SEED = 1_000_000
+#: The method label of a penalty-conditioned copilot in result tables (its own curve).
+CONDITIONED = "conditioned"
 SUMMARY_METRICS = ("return", "intervention_rate", "success", "crash", "timeout")
 GROUP_COLUMNS = ("pilot", "trained_pilot", "pad", "method", "parameter", "value")
 
@@ -51,13 +53,18 @@ def _config_columns(model: Model | None, pilot: str, pad: str) -> dict[str, Any]
             "model": "none",
         }
     run = model.run
+    method, parameter, value = run.method, run.intervention.parameter_name, None
+    if model.conditioned:  # one row label per deployment: at a lambda, or calibrated to a rate
+        target = model.meta.get("calibrated_target_rate")
+        method = CONDITIONED
+        parameter, value = ("penalty", model.penalty) if target is None else ("target_rate", target)
     return {
         "pilot": pilot,
         "trained_pilot": run.pilot,
         "pad": run.pad,
-        "method": run.method,
-        "parameter": run.intervention.parameter_name,
-        "value": run.intervention.parameter,
+        "method": method,
+        "parameter": parameter,
+        "value": run.intervention.parameter if value is None else value,
         "seed": run.seed,
         "train_steps": run.steps,
         "penalty": model.penalty,
@@ -79,12 +86,21 @@ def evaluate_models(
     envs_per_model: int = 4,
     record_steps: bool = False,
 ) -> Evaluation:
-    """Evaluate copilots with their own pilot, or all with ``pilot`` (cross-evaluation)."""
+    """Evaluate copilots with their own pilot, or all with ``pilot`` (cross-evaluation).
+
+    A conditioned copilot must have been given its lambda
+    (:func:`iasa.calibration.at_penalty` or :func:`~iasa.calibration.calibrate`).
+    """
     groups: dict[tuple, list[Model]] = {}
     for model in models:
         run = model.run
         if run.intervention is None:
             raise ConfigError(f"model {model.path}: a pilot, not a copilot; evaluate copilots")
+        if model.conditioned and "deployed" not in model.meta:
+            raise ConfigError(
+                f"model {model.path}: conditioned on the penalty; say where to fly it "
+                "with --penalty LAMBDA or --target-rate RATE"
+            )
         flown_by = pilot or run.pilot
         params = pilot_params if pilot is not None else dict(run.pilot_params)
         model.check_fits(observation_layout(run.pad, run.method, run.conditioned))

@@ -174,12 +174,12 @@ class InterventionConfig:
 
     @property
     def label(self) -> str:
-        """The setting in a run's name: ``{method}-{value}`` (and the dual rule if not default)."""
+        """The setting in a run's name: ``{method}-{value}`` (adaptive: ``-{dual rule}`` too)."""
         if self.conditioned:
             low, high = self.penalty_range
             return f"penalty-{low:g}to{high:g}"
         label = f"{self.method}-{self.parameter:g}"
-        return label if self.dual in (None, DEFAULT_DUAL) else f"{label}-{self.dual}"
+        return label if self.dual is None else f"{label}-{self.dual}"
 
     def to_dict(self) -> dict[str, Any]:
         """The set fields only (round-trips through :meth:`from_dict`)."""

@@ -25,9 +25,10 @@ from pathlib import Path
 import pandas as pd
 
 from iasa import __version__
+from iasa.calibration import at_penalty, calibrate
 from iasa.errors import ConfigError
-from iasa.evaluation import EVAL_SEED, evaluate_models, evaluate_pilot_alone, per_seed
-from iasa.experiments.sweep_config import SweepConfig
+from iasa.evaluation import CONDITIONED, EVAL_SEED, evaluate_models, evaluate_pilot_alone, per_seed
+from iasa.experiments.sweep_config import ConditionedConfig, SweepConfig
 from iasa.io import write_atomic, write_json_atomic
 from iasa.learning.config import RunConfig
 from iasa.learning.population import train_population
@@ -36,6 +37,7 @@ from iasa.models import SIDECAR_FILE, Model
 
 EVALUATION_FILE = "evaluation.parquet"
 POSITIONS_FILE = "positions.parquet"
+CALIBRATION_FILE = "calibration.parquet"  # a conditioned copilot's lambdas tried per target
 #: Figure 3's reference settings: evaluation positions are recorded for these.
 FIGURE3_SETTINGS = {"tolerance": 0.7, "penalty": 5.0, "budget": 50.0, "adaptive": 0.7}
 
@@ -58,8 +60,36 @@ def _parquet_bytes(table: pd.DataFrame) -> bytes:
     return buffer.getvalue()
 
 
+def deployments(
+    models: list[Model], conditioned: ConditionedConfig | None
+) -> tuple[list[Model], dict[str, bytes]]:
+    """What to evaluate: plain models as they are; each conditioned one at every penalty
+    and calibrated to every target rate. Also each conditioned model's calibration
+    table (``calibration.parquet`` bytes by model folder)."""
+    if conditioned is None:
+        return models, {}
+    deployed = [m for m in models if not m.conditioned]
+    calibrations = {}
+    for model in models:
+        if not model.conditioned:
+            continue
+        deployed += [at_penalty(model, value) for value in conditioned.penalties]
+        tables = []
+        for target in conditioned.target_rates:
+            found = calibrate(model, target, conditioned.calibration_episodes)
+            deployed.append(at_penalty(model, found.penalty, target))
+            tables.append(found.tried.assign(target_rate=target, chosen=found.penalty))
+        if tables:
+            calibrations[str(model.path)] = _parquet_bytes(pd.concat(tables, ignore_index=True))
+    return deployed, calibrations
+
+
 def train_and_evaluate_unit(
-    runs: list[RunConfig], eval_episodes: int, positions_for: list[str], cross_pilots: list[str]
+    runs: list[RunConfig],
+    eval_episodes: int,
+    positions_for: list[str],
+    cross_pilots: list[str],
+    conditioned: ConditionedConfig | None = None,
 ) -> dict[str, dict[str, bytes]]:
     """One work unit: train a population and evaluate each copilot.
 
@@ -74,6 +104,7 @@ def train_and_evaluate_unit(
         folder = f"runs/{result.run.name}"
         meta = json.loads(files[folder][SIDECAR_FILE])
         models.append(Model(Path(folder), meta, result.state))
+    models, calibrations = deployments(models, conditioned)
     record = runs[0].pad == "center" and any(run.pilot in positions_for for run in runs)
     evaluation = evaluate_models(models, eval_episodes, EVAL_SEED, record_steps=record)
     if evaluation.steps is not None:  # positions only at Figure 3's reference settings
@@ -86,8 +117,9 @@ def train_and_evaluate_unit(
             crossed = evaluate_models(models, eval_episodes, EVAL_SEED, pilot).episodes
             tables.append(crossed[crossed["trained_pilot"] != pilot])  # own pilot: done above
     episodes = pd.concat(tables, ignore_index=True)
-    for model in models:
-        folder = str(model.path)
+    for folder, table in calibrations.items():
+        files[folder][CALIBRATION_FILE] = table
+    for folder in files:
         if evaluation.steps is not None:
             steps = evaluation.steps[evaluation.steps["model"] == folder]
             if len(steps):
@@ -148,7 +180,7 @@ def run_sweep(
     log(f"sweep {config.name}: {len(runs)} copilots, {len(runs) - len(pending)} already done")
     cross = list(config.cross_eval.pilots) if config.cross_eval else []
     units = plan_units(pending, workers)
-    args = (config.eval_episodes, list(config.positions_for), cross)
+    args = (config.eval_episodes, list(config.positions_for), cross, config.conditioned)
     run_units(
         units,
         train_and_evaluate_unit,
@@ -219,7 +251,7 @@ def collect(config: SweepConfig, out: Path, baselines: pd.DataFrame) -> dict[str
                 pd.read_csv(path).assign(
                     pilot=run.pilot,
                     pad=run.pad,
-                    method=run.method,
+                    method=CONDITIONED if run.conditioned else run.method,
                     parameter=intervention.parameter_name,
                     value=intervention.parameter,
                     seed=run.seed,

@@ -7,8 +7,9 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from iasa.dual import DUAL_RULES
 from iasa.errors import ConfigError, check_choice, check_range
-from iasa.interventions import MAIN_PARAMETER, METHODS, InterventionConfig
+from iasa.interventions import MAIN_PARAMETER, METHODS, InterventionConfig, parse_penalty_range
 from iasa.learning.config import DDQNConfig, RunConfig
 from iasa.pilots import PILOT_NAMES
 
@@ -31,6 +32,52 @@ class CrossEvalConfig:
 
 
 @dataclass(frozen=True)
+class ConditionedConfig:
+    """One penalty-conditioned copilot per pilot and seed, flown at each of ``penalties``
+    and calibrated to each of ``target_rates`` (on held-out episodes) when evaluated."""
+
+    penalty_range: tuple[float, float] = (0.01, 10.0)
+    penalties: tuple[float, ...] = ()
+    target_rates: tuple[float, ...] = ()
+    calibration_episodes: int = 30
+
+    def __post_init__(self) -> None:
+        low, high = parse_penalty_range(self.penalty_range)
+        object.__setattr__(self, "penalty_range", (low, high))
+        object.__setattr__(self, "penalties", _numbers("conditioned.penalties", self.penalties))
+        rates = _numbers("conditioned.target_rates", self.target_rates)
+        object.__setattr__(self, "target_rates", rates)
+        if not self.penalties and not self.target_rates:
+            raise ConfigError("conditioned: give penalties, target_rates or both to evaluate at")
+        for value in self.penalties:
+            check_range("conditioned.penalties", value, low, high)
+        for value in self.target_rates:
+            check_range("conditioned.target_rates", value, 0.0, 1.0)
+        if isinstance(self.calibration_episodes, bool) or not isinstance(
+            self.calibration_episodes, int
+        ):
+            raise ConfigError(
+                f"conditioned.calibration_episodes: {self.calibration_episodes!r} must be a "
+                "whole number >= 1"
+            )
+        check_range("conditioned.calibration_episodes", self.calibration_episodes, 1)
+
+    def intervention(self) -> InterventionConfig:
+        return InterventionConfig("penalty", penalty_range=self.penalty_range)
+
+
+def _numbers(name: str, values: Any) -> tuple[float, ...]:
+    if isinstance(values, (str, bytes)) or not hasattr(values, "__iter__"):
+        raise ConfigError(f"{name}: {values!r} is not allowed; give a list of numbers")
+    out = []
+    for value in values:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value:
+            raise ConfigError(f"{name}: {value!r} is not allowed; give numbers")
+        out.append(float(value))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
 class SweepConfig:
     """A sweep; ``settings`` maps each method to the values of its main parameter."""
 
@@ -44,6 +91,8 @@ class SweepConfig:
     ddqn: DDQNConfig = field(default_factory=DDQNConfig)
     positions_for: tuple[str, ...] = ("sensor",)  # pilots whose evaluation records positions
     cross_eval: CrossEvalConfig | None = None
+    dual: str | None = None  # the adaptive method's dual rule (default: iasa's default)
+    conditioned: ConditionedConfig | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "pilots", tuple(self.pilots))
@@ -56,12 +105,14 @@ class SweepConfig:
             raise ConfigError("sweep: pilots, settings and seeds must each name at least one")
         for pilot in self.pilots:
             check_choice("pilots", pilot, PILOT_NAMES)
+        if self.dual is not None:
+            check_choice("dual", self.dual, DUAL_RULES)
         for method, values in self.settings.items():
             check_choice("settings", method, METHODS)
             if not values:
                 raise ConfigError(f"settings.{method}: give at least one value")
             for value in values:
-                _intervention(method, value)  # validates the value
+                _intervention(method, value, self.dual)  # validates the value
         check_range("steps", self.steps, 1)
         check_range("eval_episodes", self.eval_episodes, 1)
         if len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
@@ -73,7 +124,7 @@ class SweepConfig:
         runs = [
             RunConfig(
                 pilot=pilot,
-                intervention=_intervention(method, value),
+                intervention=_intervention(method, value, self.dual),
                 seed=seed,
                 steps=self.steps,
                 pad=self.pad,
@@ -84,6 +135,19 @@ class SweepConfig:
             for value in values
             for seed in self.seeds
         ]
+        if self.conditioned is not None:
+            runs += [
+                RunConfig(
+                    pilot=pilot,
+                    intervention=self.conditioned.intervention(),
+                    seed=seed,
+                    steps=self.steps,
+                    pad=self.pad,
+                    ddqn=self.ddqn,
+                )
+                for pilot in self.pilots
+                for seed in self.seeds
+            ]
         if self.cross_eval is not None:
             ce = self.cross_eval
             runs += [
@@ -107,11 +171,15 @@ class SweepConfig:
         data["settings"] = {m: list(v) for m, v in self.settings.items()}
         for key in ("pilots", "seeds", "positions_for"):
             data[key] = list(data[key])
-        if self.cross_eval is not None:
-            data["cross_eval"] = {
-                k: list(v) if isinstance(v, tuple) else v
-                for k, v in asdict(self.cross_eval).items()
-            }
+        for key in ("cross_eval", "conditioned"):
+            if getattr(self, key) is not None:
+                data[key] = {
+                    k: list(v) if isinstance(v, tuple) else v
+                    for k, v in asdict(getattr(self, key)).items()
+                }
+        for key in ("dual", "conditioned"):  # absent when unset: older sweeps still resume
+            if data[key] is None:
+                del data[key]
         return data
 
     @classmethod
@@ -126,6 +194,11 @@ class SweepConfig:
                 "cross_eval", data["cross_eval"], {f.name for f in fields(CrossEvalConfig)}
             )
             data["cross_eval"] = CrossEvalConfig(**data["cross_eval"])
+        if data.get("conditioned") is not None:
+            _reject_unknown(
+                "conditioned", data["conditioned"], {f.name for f in fields(ConditionedConfig)}
+            )
+            data["conditioned"] = ConditionedConfig(**data["conditioned"])
         missing = {"pilots", "settings", "seeds", "steps"} - set(data)
         if missing:
             raise ConfigError(f"sweep: missing setting(s) {', '.join(sorted(missing))}")
@@ -148,13 +221,14 @@ class SweepConfig:
         return cls.from_dict(data)
 
 
-def _intervention(method: str, value: float) -> InterventionConfig:
+def _intervention(method: str, value: float, dual: str | None = None) -> InterventionConfig:
     main = MAIN_PARAMETER[method]
     if main == "budget":
         if float(value) != int(value):
             raise ConfigError(f"settings.budget: {value!r} is not allowed; budgets are whole")
         value = int(value)
-    return InterventionConfig(method=method, **{main: value})
+    extra = {"dual": dual} if method == "adaptive" and dual is not None else {}
+    return InterventionConfig(method=method, **{main: value}, **extra)
 
 
 def _reject_unknown(where: str, data: dict[str, Any], known: set[str]) -> None:

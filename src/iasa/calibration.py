@@ -1,0 +1,124 @@
+"""Deploying a penalty-conditioned copilot at a lambda, or at the lambda that gives a rate.
+
+A conditioned copilot observes lambda, so one model flies at any penalty in
+its training range (:func:`at_penalty`). :func:`calibrate` finds the lambda at
+which its greedy intervention rate is a target: it evaluates a log-spaced grid
+of lambdas at once (one batched population of copies of the model) on
+held-out episodes seeded ``CALIBRATION_SEED + k``, disjoint from the
+evaluation episodes, keeps the bracket where the rate crosses the target,
+refines the grid inside it, and interpolates in ``log lambda``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from iasa.errors import ConfigError, check_range
+from iasa.models import Model
+
+CALIBRATION_SEED = 3_000_000  # evaluation uses 1,000,000 + k and training checks 2,000,000 + k
+GRID = 9  # lambdas per round
+ROUNDS = 3
+
+
+def check_conditioned(model: Model, what: str) -> tuple[float, float]:
+    """The model's penalty range; a plain model is refused, naming ``what`` was asked."""
+    if not model.conditioned:
+        raise ConfigError(
+            f"{what}: model {model.path} is not conditioned on the penalty (it was trained "
+            f"with {model.run.intervention.label}); train one with --penalty-range LOW,HIGH"
+        )
+    low, high = model.run.intervention.penalty_range
+    return float(low), float(high)
+
+
+def at_penalty(model: Model, penalty: float, target_rate: float | None = None) -> Model:
+    """A copy of a conditioned model that flies at ``penalty`` (inside its training range);
+    ``target_rate``: the rate it was calibrated for (tables then say so)."""
+    low, high = check_conditioned(model, "--penalty")
+    if isinstance(penalty, bool) or not isinstance(penalty, (int, float, np.number)):
+        raise ConfigError(f"penalty: {penalty!r} is not allowed; it must be a number")
+    if not (math.isfinite(penalty) and low <= penalty <= high):
+        raise ConfigError(
+            f"penalty: {penalty!r} is not allowed; model {model.path} was trained for "
+            f"lambda in [{low:g}, {high:g}]"
+        )
+    deployed = copy.copy(model)
+    deployed.meta = {**model.meta, "penalty": float(penalty), "deployed": True}
+    if target_rate is not None:
+        deployed.meta["calibrated_target_rate"] = float(target_rate)
+    return deployed
+
+
+@dataclass
+class Calibration:
+    """The lambda found for a target rate, and every lambda tried (``tried``: one row each)."""
+
+    target_rate: float
+    penalty: float
+    rate: float  # the interpolated rate at ``penalty`` (the target unless out of reach)
+    tried: pd.DataFrame  # round, penalty, intervention_rate, return
+
+
+def _rates(
+    model: Model, penalties: np.ndarray, episodes: int, seed: int, pilot: str | None, **kw: Any
+) -> np.ndarray:
+    from iasa.evaluation import evaluate_models  # evaluation imports this module
+
+    copies = [at_penalty(model, float(p)) for p in penalties]
+    table = evaluate_models(copies, episodes, seed, pilot, **kw).episodes
+    by_penalty = table.groupby("penalty", sort=False)["intervention_rate"].mean()
+    return np.array([by_penalty[float(p)] for p in penalties])
+
+
+def calibrate(
+    model: Model,
+    target_rate: float,
+    episodes: int = 30,
+    seed: int = CALIBRATION_SEED,
+    pilot: str | None = None,
+    pilot_params: dict[str, Any] | None = None,
+    grid: int = GRID,
+    rounds: int = ROUNDS,
+) -> Calibration:
+    """The lambda at which ``model``'s greedy intervention rate is ``target_rate``.
+
+    The rate is taken to fall as lambda grows (a running minimum makes the
+    measured grid so). A target above the rate at the range's low end gets
+    the low end, one below the rate at its high end the high end.
+    """
+    check_range("target_rate", target_rate, 0.0, 1.0)
+    low, high = check_conditioned(model, "--target-rate")
+    lo, hi = math.log(low), math.log(high)
+    tried = []
+    for round_ in range(rounds):
+        logs = np.linspace(lo, hi, grid)
+        penalties = np.clip(np.exp(logs), low, high)  # exp(log(x)) may round past x
+        rates = _rates(model, penalties, episodes, seed, pilot, pilot_params=pilot_params)
+        tried += [
+            {"round": round_, "penalty": float(p), "intervention_rate": float(r)}
+            for p, r in zip(penalties, rates, strict=True)
+        ]
+        falling = np.minimum.accumulate(rates)
+        if target_rate >= falling[0]:
+            logs, falling = logs[:1].repeat(2), falling[:1].repeat(2)
+            break
+        if target_rate <= falling[-1]:
+            logs, falling = logs[-1:].repeat(2), falling[-1:].repeat(2)
+            break
+        i = int(np.flatnonzero(falling <= target_rate)[0])  # falling[i - 1] > target >= falling[i]
+        lo, hi = logs[i - 1], logs[i]
+        logs, falling = logs[i - 1 : i + 1], falling[i - 1 : i + 1]
+    (l0, l1), (r0, r1) = logs, falling
+    share = 0.0 if r0 == r1 else (r0 - target_rate) / (r0 - r1)
+    share = min(1.0, max(0.0, share))
+    log_penalty = l0 + share * (l1 - l0)
+    rate = r0 + share * (r1 - r0)
+    penalty = float(min(high, max(low, math.exp(log_penalty))))
+    return Calibration(float(target_rate), penalty, float(rate), pd.DataFrame(tried))
