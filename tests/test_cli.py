@@ -126,20 +126,59 @@ BAD_INPUTS: dict[str, tuple[list[str], str]] = {
     # paths are user text, not Rich markup
     "path with brackets": ([*EVALUATE_SMALL, "{tmp}/[old]/model"], "{tmp}/[old]/model"),
     "path with closing tag": ([*EVALUATE_SMALL, "{tmp}/a[/]b"], "{tmp}/a[/]b"),
+    "penalty range on adaptive": (
+        [*TRAIN_SMALL, "--method", "adaptive", "--target-rate", "0.1", "--penalty-range", "1,2"],
+        "penalty-range: '1,2' does not belong to method 'adaptive'",
+    ),
+    "penalty range and a penalty": (
+        [*TRAIN_SMALL, "--penalty-range", "0.1,1", "--penalty", "0.5"],
+        "penalty: '0.5' cannot be given with --penalty-range",
+    ),
+    "penalty range backwards": ([*TRAIN_SMALL, "--penalty-range", "5,1"], "'5,1'"),
+    "penalty range with zero": ([*TRAIN_SMALL, "--penalty-range", "0,1"], "0 < LOW < HIGH"),
+    "penalty range not numbers": ([*TRAIN_SMALL, "--penalty-range", "a,b"], "'a,b'"),
+    "unknown dual rule": (
+        [*TRAIN_SMALL, "--method", "adaptive", "--target-rate", "0.1", "--dual", "fast"],
+        "dual: 'fast'",
+    ),
+    "dual rule on penalty": ([*TRAIN_SMALL, "--penalty", "1", "--dual", "pid"], "dual: 'pid'"),
+    "conditioned without a lambda": ([*EVALUATE_SMALL, "{tmp}/conditioned"], "--penalty LAMBDA"),
+    "conditioned outside its range": (
+        [*EVALUATE_SMALL, "{tmp}/conditioned", "--penalty", "20"],
+        "penalty: 20.0 is not allowed",
+    ),
+    "calibrating a plain model": (
+        [*EVALUATE_SMALL, "{tmp}/plain", "--target-rate", "0.2"],
+        "{tmp}/plain is not conditioned on the penalty",
+    ),
+    "calibrating to an impossible rate": (
+        [*EVALUATE_SMALL, "{tmp}/conditioned", "--target-rate", "1.5"],
+        "target_rate: 1.5",
+    ),
+    "penalty and target rate": (
+        [*EVALUATE_SMALL, "{tmp}/conditioned", "--target-rate", "0.2", "--penalty", "1"],
+        "give one of them",
+    ),
 }
 # Each subprocess pays PyTorch's import (seconds on a busy machine), so these run
 # as real processes, all at once; every case also runs through ``main`` in-process.
 IN_SUBPROCESS = ("unknown method", "target rate above 1", "truncated model")
 
 
-def make_truncated_model(folder: Path) -> None:
+def make_model(folder: Path, conditioned: bool = False) -> None:
     from iasa.interventions import InterventionConfig
     from iasa.learning.config import RunConfig
     from iasa.learning.network import StackedMLP
     from iasa.models import save_model
 
-    run = RunConfig(pilot="sensor", intervention=InterventionConfig("penalty", penalty=0.1))
-    save_model(folder, run, StackedMLP([14, 64, 64, 6], [0]).member_state(0), 0.1)
+    method = {"penalty_range": (0.1, 10)} if conditioned else {"penalty": 0.1}
+    run = RunConfig(pilot="sensor", intervention=InterventionConfig("penalty", **method))
+    inputs = 15 if conditioned else 14
+    save_model(folder, run, StackedMLP([inputs, 64, 64, 6], [0]).member_state(0), 0.1)
+
+
+def make_truncated_model(folder: Path) -> None:
+    make_model(folder)
     weights = folder / "model.safetensors"
     weights.write_bytes(weights.read_bytes()[: weights.stat().st_size // 2])
 
@@ -148,6 +187,8 @@ def make_truncated_model(folder: Path) -> None:
 def scratch(tmp_path_factory: pytest.TempPathFactory) -> Path:
     tmp = tmp_path_factory.mktemp("bad")
     make_truncated_model(tmp / "truncated")
+    make_model(tmp / "plain")
+    make_model(tmp / "conditioned", conditioned=True)
     return tmp
 
 
@@ -203,6 +244,30 @@ def test_bad_input_makes_main_exit_with_an_error_line_naming_the_value(
     with pytest.raises(SystemExit) as exit_info:  # any other exception is a traceback
         cli.main()
     assert_clear_error(exit_info.value.code, capsys.readouterr().err, bad)
+
+
+def test_a_conditioned_copilot_trains_and_is_evaluated_at_a_lambda_and_a_rate(
+    tmp_path: Path,
+) -> None:
+    train = [
+        *("train", "--pilot", "sensor", "--method", "penalty", "--penalty-range", "0.1,10"),
+        *("--seeds", "0", "--steps", "400", "--learning-starts", "100", "--workers", "1"),
+        *("--no-tensorboard", "--out", "runs"),
+    ]
+    assert run_iasa(*train, cwd=tmp_path).returncode == 0
+    model = load_model(tmp_path / "runs" / "sensor__penalty-0.1to10__center__s0")
+    assert model.conditioned and model.meta["penalty_range"] == [0.1, 10.0]
+    args = ["evaluate", "runs/sensor__penalty-0.1to10__center__s0", "--episodes", "2"]
+    at = run_iasa(*args, "--penalty", "0.5", "--out", "at.csv", cwd=tmp_path)
+    assert at.returncode == 0, at.stderr
+    assert (pd.read_csv(tmp_path / "at.csv")["penalty"] == 0.5).all()
+    rate = run_iasa(
+        *args, "--target-rate", "0.2", "--calibration-episodes", "1", "--out", "c.csv", cwd=tmp_path
+    )
+    assert rate.returncode == 0, rate.stderr
+    assert "for target rate 0.2" in rate.stdout
+    table = pd.read_csv(tmp_path / "c.csv")
+    assert (table["parameter"] == "target_rate").all() and table["penalty"].between(0.1, 10).all()
 
 
 def test_a_long_error_message_stays_on_one_line(bad_processes: dict[str, tuple[int, str]]) -> None:

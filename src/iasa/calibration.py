@@ -106,19 +106,15 @@ def calibrate(
             for p, r in zip(penalties, rates, strict=True)
         ]
         falling = np.minimum.accumulate(rates)
-        if target_rate >= falling[0]:
-            logs, falling = logs[:1].repeat(2), falling[:1].repeat(2)
-            break
-        if target_rate <= falling[-1]:
-            logs, falling = logs[-1:].repeat(2), falling[-1:].repeat(2)
+        if round_ == 0 and target_rate >= falling[0]:  # out of reach: the low end
+            return Calibration(float(target_rate), low, float(falling[0]), pd.DataFrame(tried))
+        if round_ == 0 and target_rate <= falling[-1]:  # the high end
+            return Calibration(float(target_rate), high, float(falling[-1]), pd.DataFrame(tried))
+        if not falling[0] > target_rate >= falling[-1]:  # re-measured ends disagree: stop
             break
         i = int(np.flatnonzero(falling <= target_rate)[0])  # falling[i - 1] > target >= falling[i]
-        lo, hi = logs[i - 1], logs[i]
-        logs, falling = logs[i - 1 : i + 1], falling[i - 1 : i + 1]
-    (l0, l1), (r0, r1) = logs, falling
-    share = 0.0 if r0 == r1 else (r0 - target_rate) / (r0 - r1)
-    share = min(1.0, max(0.0, share))
-    log_penalty = l0 + share * (l1 - l0)
+        lo, hi, r0, r1 = logs[i - 1], logs[i], falling[i - 1], falling[i]
+    share = min(1.0, max(0.0, (r0 - target_rate) / (r0 - r1)))  # r0 > target >= r1
     rate = r0 + share * (r1 - r0)
-    penalty = float(min(high, max(low, math.exp(log_penalty))))
+    penalty = float(min(high, max(low, math.exp(lo + share * (hi - lo)))))
     return Calibration(float(target_rate), penalty, float(rate), pd.DataFrame(tried))

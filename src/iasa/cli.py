@@ -412,9 +412,15 @@ def deploy(model, penalty: float | None, target_rate: float | None, episodes: in
     if target_rate is None:
         return at_penalty(model, penalty)
     found = calibrate(model, target_rate, episodes, pilot=pilot)
+    low, high = model.run.intervention.penalty_range
+    reach = (
+        ""
+        if abs(found.rate - target_rate) <= 0.02
+        else f"; out of reach for lambda in [{low:g}, {high:g}]"
+    )
     console.print(
         f"{model.path}: lambda {found.penalty:.4g} for target rate {target_rate:g} "
-        f"(held-out rate {found.rate:.3f}; {len(found.tried)} lambdas tried)"
+        f"(held-out rate {found.rate:.3f}; {len(found.tried)} lambdas tried{reach})"
     )
     return at_penalty(model, found.penalty, target_rate)
 

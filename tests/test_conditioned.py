@@ -1,0 +1,190 @@
+"""The penalty-conditioned copilot: its lambda input, deployment at a lambda, calibration."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from fake_lander import FakeLander
+
+import iasa.evaluation as evaluation
+import iasa.learning.population as population
+from iasa.calibration import CALIBRATION_SEED, at_penalty, calibrate
+from iasa.copilot_env import CopilotBatch, penalty_feature
+from iasa.errors import ConfigError
+from iasa.evaluation import CONDITIONED, EVAL_SEED, evaluate_models
+from iasa.interventions import InterventionConfig, InterventionRule
+from iasa.learning.config import DDQNConfig, RunConfig
+from iasa.learning.network import StackedMLP
+from iasa.models import Model, load_model, model_meta, observation_layout, save_model
+
+RANGE = (0.01, 10.0)
+
+
+def conditioned_run(seed: int = 0, steps: int = 1500, pilot: str = "noop") -> RunConfig:
+    return RunConfig(
+        pilot=pilot,
+        intervention=InterventionConfig("penalty", penalty_range=RANGE),
+        seed=seed,
+        steps=steps,
+        ddqn=DDQNConfig(learning_starts=100, buffer_size=2000, target_update=200),
+    )
+
+
+class PaysForActionZero(FakeLander):
+    """Raw reward 1 when action 0 is executed, 0 otherwise (the noop pilot plays 1)."""
+
+    def step(self, action: int) -> Any:
+        obs, _, terminated, truncated, info = super().step(action)
+        return obs, float(action == 0), terminated, truncated, info
+
+
+def on_landers(monkeypatch: pytest.MonkeyPatch, module: Any, make_lander: Any) -> None:
+    """Every CopilotBatch that ``module`` builds runs on ``make_lander()`` landers."""
+
+    def batch(num_envs: int, *args: Any, **kwargs: Any) -> CopilotBatch:
+        kwargs["landers"] = [make_lander() for _ in range(num_envs)]
+        return CopilotBatch(num_envs, *args, **kwargs)
+
+    monkeypatch.setattr(module, "CopilotBatch", batch)
+
+
+def test_config_observation_and_names() -> None:
+    config = InterventionConfig("penalty", penalty_range=(0.01, 10))
+    assert config.conditioned and config.penalty_range == (0.01, 10.0)
+    assert config.label == "penalty-0.01to10"
+    assert InterventionConfig.from_dict(config.to_dict()) == config
+    run = conditioned_run()
+    assert run.conditioned and run.name == "noop__penalty-0.01to10__center__s0"
+    assert observation_layout("center", "penalty", conditioned=True)[-1] == "log10_penalty"
+    batch = CopilotBatch(2, "noop", config)
+    batch.rule.set_penalty([0.1, 10.0])
+    obs = batch.reset([0, 1])
+    np.testing.assert_allclose(obs[:, -1], [-1.0, 1.0], rtol=1e-6)
+    assert batch.observation_space.contains(obs[0])
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ((0.0, 1.0), "0 < LOW < HIGH"),
+        ((1.0, 0.5), "0 < LOW < HIGH"),
+        ((0.1, float("inf")), "finite"),
+        ((0.1,), "two numbers"),
+        ("0.1", "two numbers"),
+        (("a", 1), "two numbers"),
+        ((True, 2), "two numbers"),
+    ],
+)
+def test_bad_ranges_are_refused(value: Any, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        InterventionConfig("penalty", penalty_range=value)
+
+
+def test_a_range_belongs_to_penalty_copilots_without_a_fixed_penalty() -> None:
+    with pytest.raises(ConfigError, match="only penalty copilots"):
+        InterventionConfig("adaptive", target_rate=0.1, penalty_range=RANGE)
+    with pytest.raises(ConfigError, match="cannot be given with penalty_range"):
+        InterventionConfig("penalty", penalty=0.5, penalty_range=RANGE)
+
+
+def test_training_draws_lambda_per_episode_log_uniformly_from_its_own_stream() -> None:
+    rule = InterventionRule(InterventionConfig("penalty", penalty_range=RANGE), 2)
+    rule.sample_penalties([np.random.default_rng(0), np.random.default_rng(0)])
+    draws = []
+    for _ in range(400):
+        rule.reset(0)
+        rule.reset(1)
+        draws.append(rule.penalty.copy())
+    draws = np.array(draws)
+    np.testing.assert_array_equal(draws[:, 0], draws[:, 1])  # same stream, same draws
+    logs = np.log10(draws[:, 0])
+    assert logs.min() >= -2 and logs.max() <= 1
+    assert abs(logs.mean() - (-0.5)) < 0.15  # log-uniform: the mean of log10 is the middle
+    assert len(np.unique(draws[:, 0])) == 400
+
+
+def test_the_network_uses_its_lambda_input(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Trained where intervening (action 0) pays 1 a step: at lambda 0.01 it intervenes,
+    at lambda 10 it leaves the noop pilot's action."""
+    on_landers(monkeypatch, population, lambda: PaysForActionZero(episode_length=20))
+    result = population.train(conditioned_run(steps=3000))
+    net = StackedMLP.from_states([result.state])
+    obs = np.zeros((2, 15), dtype=np.float32)
+    obs[:, 8 + 1] = 1.0  # the pilot plays 1
+    obs[:, -1] = penalty_feature(np.array([0.01, 10.0]))
+    with torch.no_grad():
+        greedy = net(torch.from_numpy(obs)[None])[0].argmax(dim=1).numpy()
+    assert greedy.tolist() == [0, 1]
+    # every lambda it trained with was observed and learned with
+    assert result.curve["penalty"].between(*RANGE).all()
+    assert result.curve["penalty"].nunique() == len(result.curve)
+
+
+def threshold_model(path: Path) -> Model:
+    """A hand-made conditioned copilot on the fake lander (obs[0] = t / 100): it takes
+    over (action 0) at step t iff t / 100 > log10(lambda) + 2, so an episode of 100
+    steps has rate 1 - (log10 lambda + 2), near enough."""
+    w0 = np.zeros((15, 1), dtype=np.float32)
+    w0[0, 0], w0[14, 0] = 1000.0, -1000.0
+    b0 = np.array([-2000.0], dtype=np.float32)
+    w1 = np.zeros((1, 6), dtype=np.float32)
+    w1[0, 0] = 1.0
+    b1 = np.full(6, -1.0, dtype=np.float32)
+    b1[1] = 0.5  # the noop pilot's action is kept unless the hidden unit exceeds 0.5
+    state = {"layers.0.weight": w0, "layers.0.bias": b0, "layers.1.weight": w1, "layers.1.bias": b1}
+    run = conditioned_run()
+    return Model(path, model_meta(run, state, penalty=1.0), state)
+
+
+def test_calibration_finds_the_lambda_of_a_known_rate(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    on_landers(monkeypatch, evaluation, lambda: FakeLander(episode_length=100))
+    model = threshold_model(tmp_path)
+    found = calibrate(model, 0.3, episodes=2)
+    assert np.log10(found.penalty) == pytest.approx(-1.3, abs=0.02)
+    assert found.rate == pytest.approx(0.3, abs=0.01)
+    assert len(found.tried) == 27 and found.tried["penalty"].between(*RANGE).all()
+    deployed = at_penalty(model, found.penalty, 0.3)
+    table = evaluate_models([deployed], episodes=3).episodes
+    assert table["intervention_rate"].mean() == pytest.approx(0.3, abs=0.015)
+    assert (table["method"] == CONDITIONED).all()
+    assert (table["parameter"] == "target_rate").all() and (table["value"] == 0.3).all()
+    assert (table["penalty"] == found.penalty).all()  # the calibrated lambda is recorded
+    # out of reach: the range's end, with the rate reached there
+    assert calibrate(model, 1.0, episodes=1).penalty == RANGE[0]
+    assert calibrate(model, 0.0, episodes=1).penalty == RANGE[1]
+
+
+def test_calibration_episodes_are_disjoint_from_evaluation_episodes() -> None:
+    assert CALIBRATION_SEED >= EVAL_SEED + 1_000_000
+
+
+def test_deploying_checks_the_model_and_the_lambda(tmp_path: Path) -> None:
+    model = threshold_model(tmp_path)
+    with pytest.raises(ConfigError, match=r"trained for lambda in \[0.01, 10\]"):
+        at_penalty(model, 50.0)
+    with pytest.raises(ConfigError, match="must be a number"):
+        at_penalty(model, "1")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="--penalty LAMBDA or --target-rate"):
+        evaluate_models([model], episodes=1)
+    with pytest.raises(ConfigError, match=r"target_rate: 1.5"):
+        calibrate(model, 1.5)
+    run = RunConfig(pilot="noop", intervention=InterventionConfig("penalty", penalty=0.5))
+    state = StackedMLP([14, 4, 6], [0]).member_state(0)
+    plain = load_model(save_model(tmp_path / "plain", run, state, 0.5))
+    with pytest.raises(ConfigError, match="is not conditioned on the penalty"):
+        calibrate(plain, 0.2)
+    with pytest.raises(ConfigError, match="is not conditioned on the penalty"):
+        at_penalty(plain, 0.2)
+
+
+def test_a_saved_conditioned_model_says_so(tmp_path: Path) -> None:
+    model = threshold_model(tmp_path)
+    loaded = load_model(save_model(tmp_path / "m", model.run, model.state, 1.0))
+    assert loaded.conditioned and loaded.meta["penalty_range"] == [0.01, 10.0]
+    assert loaded.layout[-1] == "log10_penalty"
