@@ -43,7 +43,8 @@ def save_random_copilot(
     }
     config = InterventionConfig(method, **(params or defaults.get(method, {})))
     run = RunConfig(pilot="sensor", intervention=config, seed=seed, steps=1, pad=pad)
-    network = StackedMLP([copilot_observation_size(pad, method), 64, 64, 6], [seed])
+    inputs = copilot_observation_size(pad, method, config.conditioned)
+    network = StackedMLP([inputs, 64, 64, 6], [seed])
     if saved_penalty is None:  # the lambda a fresh copilot of this method starts with
         from iasa.interventions import InterventionRule
 

@@ -513,3 +513,43 @@ def test_iasa_report_accepts_a_play_session(tmp_path: Path, budget_copilot) -> N
     assert "Session summary" in html_text and "data:image/png;base64," in html_text
     assert f"{episodes['return'].iloc[0]:.1f}" in html_text
     assert written.figures[0].png is not None and written.figures[0].png.is_file()
+
+
+def test_the_assistance_dial_turns_a_conditioned_copilots_lambda_live(tmp_path: Path) -> None:
+    from iasa.play.dial import LEVELS
+
+    folder = save_random_copilot(tmp_path / "c", "penalty", penalty_range=(0.01, 10.0))
+    turns = {2: "assist_more", 3: "assist_more", 8: "assist_less"}  # before steps 2, 3, 8
+
+    def script(frame) -> set[str]:
+        return {turns[frame.step]} if frame.step in turns else set()
+
+    _, steps, app = fly(tmp_path / "s", script, copilot=str(folder), episodes=1, penalty=1.0)
+    flight = app.flights["assisted"]
+    values = flight.dial.values
+    one = int(np.argmin(abs(np.log(values))))  # the level nearest lambda 1
+    lambdas = steps["penalty"].to_numpy()
+    assert len(lambdas) > 9
+    assert (lambdas[:2] == 1.0).all()  # as asked, until the dial turns
+    assert lambdas[2] == values[one - 1] and (lambdas[3:8] == values[one - 2]).all()
+    assert (lambdas[8:] == values[one - 1]).all()
+    # the copilot observes the lambda in force, so what it proposes follows the dial
+    assert app.flights["assisted"].title.startswith("COPILOT penalty conditioned")
+    assert np.allclose(steps["reward"], steps["raw_reward"] - lambdas * steps["charged"])
+    state = app._hud_state(app_episode(app, flight))
+    assert state.assistance.startswith(f"assistance {LEVELS - (one - 1)}/{LEVELS}")
+
+
+def app_episode(app: PlayApp, flight):
+    from iasa.play.app import _Episode
+
+    return _Episode(0, app.plan[0], flight)
+
+
+def test_dial_options_are_checked(tmp_path: Path, budget_copilot) -> None:
+    with pytest.raises(ConfigError, match="give one of them"):
+        PlayConfig(copilot=str(budget_copilot), penalty=1.0, target_rate=0.2)
+    with pytest.raises(ConfigError, match="need a conditioned copilot"):
+        PlayConfig(penalty=1.0)
+    with pytest.raises(ConfigError, match="is not conditioned on the penalty"):
+        fly(tmp_path / "s", cycling_keys, copilot=str(budget_copilot), episodes=1, penalty=1.0)

@@ -27,6 +27,7 @@ import numpy as np
 import pygame
 
 from iasa import __version__
+from iasa.calibration import at_penalty, calibrate
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError, check_choice, check_range
 from iasa.evaluation import _config_columns
@@ -34,7 +35,8 @@ from iasa.interventions import InterventionConfig
 from iasa.lander import MAX_EPISODE_STEPS, PAD_MODES
 from iasa.learning.network import StackedMLP
 from iasa.learning.policy import PopulationPolicy
-from iasa.models import load_model, observation_layout
+from iasa.models import Model, load_model, observation_layout
+from iasa.play.dial import AssistanceDial
 from iasa.play.hud import Hud, HudState
 from iasa.play.keyboard import COMMANDS, GamepadControls, HumanPilot, KeyboardControls
 from iasa.play.protocol import PlannedEpisode, plain_plan, protocol_plan
@@ -61,6 +63,8 @@ class PlayConfig:
     end_pause: float = 1.5  # seconds the outcome banner stays up
     max_episode_steps: int = MAX_EPISODE_STEPS
     title: str = "iasa play"
+    penalty: float | None = None  # a conditioned copilot's starting lambda
+    target_rate: float | None = None  # ... or the rate to calibrate its lambda to
 
     def __post_init__(self) -> None:
         if self.pad is not None:
@@ -79,6 +83,10 @@ class PlayConfig:
                 raise ConfigError("protocol: needs a copilot (--copilot MODEL), not 'none'")
             if self.episodes is not None:
                 raise ConfigError("episodes: not with --protocol (it flies 2 x N episodes)")
+        if self.penalty is not None and self.target_rate is not None:
+            raise ConfigError("penalty and target-rate: give one of them, not both")
+        if self.copilot == "none" and (self.penalty is not None or self.target_rate is not None):
+            raise ConfigError("penalty/target-rate: need a conditioned copilot (--copilot MODEL)")
 
     def plan(self) -> list[PlannedEpisode]:
         if self.protocol is not None:
@@ -98,6 +106,14 @@ class Flight:
     policy: CopilotPolicy
     title: str
     columns: dict[str, Any]  # the evaluation's config columns for its rows
+    dial: AssistanceDial | None = None  # a conditioned copilot's live lambda
+
+    def turn(self, command: str) -> None:
+        """Turn the assistance dial (``assist_more`` / ``assist_less``), if there is one."""
+        if self.dial is None:
+            return
+        value = self.dial.more() if command == "assist_more" else self.dial.less()
+        self.batch.rule.set_penalty(value)
 
     @property
     def budget(self) -> int | None:
@@ -133,11 +149,33 @@ def copilot_title(model_run: Any, penalty: float) -> str:
     setting = f"{value:g}" if name == model_run.method else f"{name}={value:g}"
     if model_run.method == "adaptive":
         setting += f", lambda {penalty:.3g}"
+    if model_run.conditioned:
+        low, high = intervention.penalty_range
+        setting = f"conditioned, lambda {low:g}-{high:g}"
     trained = f"{model_run.pilot}, {_count(model_run.steps)} steps"
     return f"COPILOT {model_run.method} {setting} (trained with {trained})"
 
 
-def copilot_flight(path: str, pilot: HumanPilot, pad: str | None, max_episode_steps: int) -> Flight:
+def deployed_model(model: Model, penalty: float | None, target_rate: float | None) -> Model:
+    """A conditioned copilot at its starting lambda: ``penalty``, the one calibrated to
+    ``target_rate`` with its own trained pilot, or the middle of its range."""
+    if penalty is None and target_rate is None:
+        if not model.conditioned:
+            return model
+        penalty = model.run.intervention.parameter  # the range's geometric middle
+    if target_rate is not None:
+        penalty = calibrate(model, target_rate).penalty
+    return at_penalty(model, penalty)
+
+
+def copilot_flight(
+    path: str,
+    pilot: HumanPilot,
+    pad: str | None,
+    max_episode_steps: int,
+    penalty: float | None = None,
+    target_rate: float | None = None,
+) -> Flight:
     """A saved copilot of any method, acting through the training/evaluation code."""
     model = load_model(path)
     run = model.run
@@ -145,6 +183,7 @@ def copilot_flight(path: str, pilot: HumanPilot, pad: str | None, max_episode_st
         raise ConfigError(f"copilot: {path} is a pilot model, not a copilot")
     pad = pad or run.pad
     model.check_fits(observation_layout(pad, run.method, run.conditioned))
+    model = deployed_model(model, penalty, target_rate)
     batch = CopilotBatch(
         1,
         pilot=pilot,
@@ -158,7 +197,11 @@ def copilot_flight(path: str, pilot: HumanPilot, pad: str | None, max_episode_st
     alpha = np.array([run.intervention.alpha]) if run.method == "tolerance" else None
     policy = PopulationPolicy(StackedMLP.from_states([model.state]), 1, alpha)
     title = copilot_title(run, model.penalty)
-    return Flight("assisted", batch, policy, title, _config_columns(model, "human", pad))
+    dial = (
+        AssistanceDial(run.intervention.penalty_range, model.penalty) if model.conditioned else None
+    )
+    columns = _config_columns(model, "human", pad)
+    return Flight("assisted", batch, policy, title, columns, dial)
 
 
 # -- the loop ------------------------------------------------------------------------
@@ -206,7 +249,12 @@ class PlayApp:
         self.flights: dict[str, Flight] = {}
         if config.copilot != "none":
             flight = copilot_flight(
-                config.copilot, self.pilot, config.pad, config.max_episode_steps
+                config.copilot,
+                self.pilot,
+                config.pad,
+                config.max_episode_steps,
+                config.penalty,
+                config.target_rate,
             )
             self.flights["assisted"] = flight
             self.pad = flight.batch.pad
@@ -275,6 +323,7 @@ class PlayApp:
             executed_action=last.get("executed_action"),
             intervened=bool(last.get("intervened", False)),
             note=note,
+            assistance="" if flight.dial is None else flight.dial.describe(),
         )
         for name, value in overrides.items():
             setattr(state, name, value)
@@ -338,6 +387,8 @@ class PlayApp:
                 return "restarted"
             if "pause" in commands:
                 paused = not paused
+            for command in commands & {"assist_more", "assist_less"}:
+                flight.turn(command)
             if paused:
                 self._show(picture, self._hud_state(episode, paused=True))
                 self.clock.tick(min(self.config.fps or 30, 30))

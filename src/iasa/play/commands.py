@@ -61,6 +61,14 @@ def play(
     end_pause: Annotated[
         float, typer.Option(help="Seconds the outcome stays on screen after an episode.")
     ] = 1.5,
+    penalty: Annotated[
+        float | None,
+        typer.Option(help="A conditioned copilot's starting lambda (- and + turn it live)."),
+    ] = None,
+    target_rate: Annotated[
+        float | None,
+        typer.Option(help="Start a conditioned copilot at the lambda calibrated to this rate."),
+    ] = None,
 ) -> None:
     """Fly the lander yourself (W/Up main engine, A/Left D/Right side engines), recorded."""
     from iasa.play.window import probe_display
@@ -79,6 +87,8 @@ def play(
         out=out,
         protocol=protocol,
         end_pause=end_pause,
+        penalty=penalty,
+        target_rate=target_rate,
     )
     folder = PlayApp(config).run()
     console = _console()

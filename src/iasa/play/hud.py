@@ -5,7 +5,8 @@ Legend (see ``docs/play.md``):
 - top-left panel (cyan frame): who flies (solo, or the copilot's method and
   parameter), episode and step, the score (the game's reward summed over the
   episode, without the copilot's intervention penalty), the interventions so
-  far and their rate, and for budget copilots the budget left with a bar;
+  far and their rate, for budget copilots the budget left with a bar, and for
+  a copilot conditioned on the penalty the assistance dial (level, lambda);
 - top-right panel: the engines, one row for the person ("you") and one for
   what the lander executes ("ship"): left arrow = lateral engine pushing
   toward -x, up arrow = main engine, right arrow = toward +x; a lit box is an
@@ -59,6 +60,7 @@ class HudState:
     paused: bool = False
     outcome: str | None = None  # set during the end-of-episode pause
     note: str = ""  # e.g. the protocol block
+    assistance: str = ""  # the assistance dial of a conditioned copilot
 
 
 def describe_override(pilot_action: int, executed_action: int) -> str:
@@ -110,6 +112,8 @@ class Hud:
             lines.append((f"interventions {state.interventions} ({rate})", TEXT_COLOUR))
         if state.budget is not None:
             lines.append((f"budget left {state.budget_left}/{state.budget}", TEXT_COLOUR))
+        if state.assistance:
+            lines.append((state.assistance, HUD_COLOUR))
         line_height = self.font.get_linesize()
         width = max(self.font.size(text)[0] for text, _ in lines) + 2 * self.pad
         width = max(width, self.width // 4)

@@ -5,8 +5,9 @@ Three *engine controls* can be held at once: ``"main"`` (W or Up), ``"left"``
 toward +x). They combine into one of the six actions with
 :func:`action_from_controls`: ``main = a // 3``, ``lateral = a % 3`` with 0
 toward -x, 1 off, 2 toward +x; holding left and right together cancels out.
-Three *commands* act once per press: ``"pause"`` (P), ``"restart"`` (R) and
-``"quit"`` (Esc or Q).
+Commands act once per press: ``"pause"`` (P), ``"restart"`` (R), ``"quit"``
+(Esc or Q), and for a copilot conditioned on the penalty ``"assist_more"``
+(+, = or ]) and ``"assist_less"`` (- or [), which turn the assistance dial.
 
 Held keys are tracked from KEYDOWN/KEYUP events rather than read from
 ``pygame.key.get_pressed()``, so events posted with ``pygame.event.post``
@@ -24,7 +25,7 @@ from iasa.actions import compose
 from iasa.pilots import Pilot
 
 ENGINE_CONTROLS = ("main", "left", "right")
-COMMANDS = ("pause", "restart", "quit")
+COMMANDS = ("pause", "restart", "quit", "assist_more", "assist_less")
 
 #: Keys held to fire an engine.
 KEY_CONTROLS: dict[int, str] = {
@@ -41,11 +42,21 @@ KEY_COMMANDS: dict[int, str] = {
     pygame.K_r: "restart",
     pygame.K_ESCAPE: "quit",
     pygame.K_q: "quit",
+    pygame.K_EQUALS: "assist_more",
+    pygame.K_PLUS: "assist_more",
+    pygame.K_KP_PLUS: "assist_more",
+    pygame.K_RIGHTBRACKET: "assist_more",
+    pygame.K_MINUS: "assist_less",
+    pygame.K_KP_MINUS: "assist_less",
+    pygame.K_LEFTBRACKET: "assist_less",
 }
 
 #: Gamepad (SDL's usual Xbox-style numbering): stick or hat left/right steer, A, stick
-#: up or hat up fire the main engine; Start pauses, Back restarts.
+#: up or hat up fire the main engine; Start pauses, Back restarts; the right and left
+#: shoulder buttons turn the assistance up and down.
 GAMEPAD_MAIN_BUTTON = 0
+GAMEPAD_MORE_BUTTON = 5
+GAMEPAD_LESS_BUTTON = 4
 GAMEPAD_PAUSE_BUTTON = 7
 GAMEPAD_RESTART_BUTTON = 6
 GAMEPAD_DEADZONE = 0.5
@@ -118,6 +129,10 @@ class GamepadControls:
                 return "pause"
             if event.button == GAMEPAD_RESTART_BUTTON:
                 return "restart"
+            if event.button == GAMEPAD_MORE_BUTTON:
+                return "assist_more"
+            if event.button == GAMEPAD_LESS_BUTTON:
+                return "assist_less"
         return None
 
     def controls(self) -> set[str]:

@@ -243,9 +243,12 @@ def load_session(folder: str | Path) -> tuple[pd.DataFrame, pd.DataFrame]:
 
 
 def _with_config(table: pd.DataFrame, columns: dict[str, dict], session: str) -> pd.DataFrame:
-    """Add each row's config columns, by its condition."""
+    """Add each row's config columns, by its condition; a column recorded per step (the
+    lambda in force, which the assistance dial moves) is kept as recorded."""
     table = table.copy()
     for name in next(iter(columns.values())):
+        if name in table.columns:
+            continue
         values = {condition: cols[name] for condition, cols in columns.items()}
         table[name] = table["condition"].map(values)
     table["session"] = session
