@@ -110,6 +110,71 @@ def summary(out: Path) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def binned(curves: pd.DataFrame, bins: int = 30) -> pd.DataFrame:
+    """Mean over seeds and episodes of rates and lambda in ``bins`` intervals of steps."""
+    edges = np.linspace(0, curves["step"].max(), bins + 1)
+    mid = (edges[:-1] + edges[1:]) / 2
+    table = curves.assign(bin=np.clip(np.digitize(curves["step"], edges) - 1, 0, bins - 1))
+    keys = ["dual", "pilot", "target", "bin"]
+    columns = ["intervention_rate", "greedy_rate", "penalty", "raw_return"]
+    means = table.groupby(keys)[columns].mean().reset_index()
+    return means.assign(step=mid[means["bin"]])
+
+
+def plot_training(curves: pd.DataFrame, rules: list[str], path: Path) -> None:
+    """Per pilot (rows) and target (columns): executed and greedy intervention rate
+    (left axis) and lambda (right axis, log scale) over training, one style per rule."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    means = binned(curves[curves["dual"].isin(rules)])
+    pilots, targets = sorted(means["pilot"].unique()), sorted(means["target"].unique())
+    figure, axes = plt.subplots(
+        len(pilots), len(targets), figsize=(4.2 * len(targets), 2.4 * len(pilots)), sharex=True
+    )
+    axes = np.atleast_2d(axes).reshape(len(pilots), len(targets))
+    colours = dict(zip(DUAL_RULES, ("tab:red", "tab:blue", "tab:green", "tab:purple"), strict=True))
+    for row, pilot in enumerate(pilots):
+        for column, target in enumerate(targets):
+            ax = axes[row, column]
+            right = ax.twinx()
+            for rule in rules:
+                mine = means[
+                    (means["dual"] == rule)
+                    & (means["pilot"] == pilot)
+                    & (means["target"] == target)
+                ]
+                colour = colours[rule]
+                ax.plot(mine["step"], mine["greedy_rate"], color=colour, lw=1.4)
+                if len(rules) == 1:
+                    ax.plot(mine["step"], mine["intervention_rate"], color=colour, lw=1, ls=":")
+                right.plot(mine["step"], mine["penalty"], color=colour, lw=0.8, ls="--")
+            ax.axhline(target, color="black", lw=0.8)
+            ax.set_ylim(0, 1)
+            right.set_yscale("log")
+            ax.set_title(f"{pilot}, target {target:g}", fontsize=9)
+            if column == 0:
+                ax.set_ylabel("intervention rate")
+            if column == len(targets) - 1:
+                right.set_ylabel("lambda (dashed)")
+            if row == len(pilots) - 1:
+                ax.set_xlabel("training step")
+    handles = [plt.Line2D([], [], color=colours[r], label=r) for r in rules]
+    handles += [
+        plt.Line2D([], [], color="gray", lw=1.4, label="greedy rate"),
+        plt.Line2D([], [], color="gray", ls="--", label="lambda"),
+    ]
+    if len(rules) == 1:
+        handles.append(plt.Line2D([], [], color="gray", ls=":", label="executed rate"))
+    figure.legend(handles=handles, loc="upper center", ncol=len(handles), fontsize=8)
+    figure.tight_layout(rect=(0, 0, 1, 0.96))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=150_000)
@@ -124,6 +189,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="results/adaptive-duals")
+    parser.add_argument("--figures", default=None, help="Folder for the training-curve figures.")
     args = parser.parse_args()
     out = Path(args.out)
     todo = [d for d in args.duals if not (out / d / "evaluations.parquet").exists()]
@@ -136,6 +202,13 @@ def main() -> None:
         print(table[[*columns, "return", "success", "saved_penalty"]].round(3).to_string())
         means = table.assign(abs_miss=table["miss"].abs()).groupby(["dual", "checkpoint"])
         print(means[["abs_miss", "return", "success"]].mean().round(3).to_string())
+    if args.figures:
+        curves = pd.concat(
+            [pd.read_parquet(p) for p in sorted(out.glob("*/curves.parquet"))], ignore_index=True
+        )
+        plot_training(curves, ["paper"], Path(args.figures) / "adaptive_paper_training.png")
+        rules = [r for r in DUAL_RULES if r in set(curves["dual"])]
+        plot_training(curves, rules, Path(args.figures) / "adaptive_rules_training.png")
 
 
 if __name__ == "__main__":

@@ -218,3 +218,79 @@ def test_cross_evaluation_tests_every_copilot_with_every_other_pilot(tmp_path: P
     pairs = random.groupby(["trained_pilot", "pilot"]).size()
     assert set(pairs.index) == {(a, b) for a in ("noop", "sensor") for b in ("noop", "sensor")}
     assert (pairs == config.eval_episodes).all()  # each pair once, no duplicates
+
+
+DIAL = """
+name = "dial"
+pilots = ["sensor"]
+seeds = [0, 1]
+steps = 300
+eval_episodes = 2
+dual = "pid"
+
+[settings]
+adaptive = [0.2]
+
+[conditioned]
+penalty_range = [0.1, 10.0]
+penalties = [0.1, 1.0]
+target_rates = [0.3]
+calibration_episodes = 1
+
+[ddqn]
+learning_starts = 100
+buffer_size = 1000
+"""
+
+
+def test_a_sweep_trains_conditioned_copilots_and_flies_each_at_every_lambda_and_rate(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "dial.toml"
+    path.write_text(DIAL)
+    config = SweepConfig.from_toml(path)
+    assert SweepConfig.from_dict(config.to_dict()) == config
+    names = {run.name for run in config.runs()}
+    assert names == {
+        f"sensor__{label}__center__s{s}"
+        for label in ("adaptive-0.2-pid", "penalty-0.1to10")
+        for s in (0, 1)
+    }
+    tables = run_sweep(config, tmp_path / "s", workers=1, log=quiet)
+    copilots = tables["copilots"]
+    conditioned = copilots[copilots["method"] == "conditioned"]
+    settings = set(zip(conditioned["parameter"], conditioned["value"], strict=True))
+    assert settings == {("penalty", 0.1), ("penalty", 1.0), ("target_rate", 0.3)}
+    assert (conditioned.groupby(["parameter", "value"]).size() == 2).all()  # two seeds each
+    calibrated = conditioned[conditioned["parameter"] == "target_rate"]
+    assert calibrated["saved_penalty"].between(0.1, 10).all()  # the lambda calibrated to
+    for seed in (0, 1):
+        folder = tmp_path / "s" / "runs" / f"sensor__penalty-0.1to10__center__s{seed}"
+        calibration = pd.read_parquet(folder / "calibration.parquet")
+        assert set(calibration["target_rate"]) == {0.3} and len(calibration) >= 9
+    training = tables["training"]
+    assert set(training["method"]) == {"adaptive", "conditioned"}
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        ('dual = "fast"\n', "dual: 'fast'"),
+        ("[conditioned]\npenalty_range = [1, 0.5]\npenalties = [1]\n", "0 < LOW < HIGH"),
+        ("[conditioned]\npenalties = [50]\n", "conditioned.penalties: 50.0"),
+        ("[conditioned]\ntarget_rates = [2]\n", "conditioned.target_rates: 2.0"),
+        ("[conditioned]\npenalty_range = [0.1, 1]\n", "give penalties, target_rates"),
+        ('[conditioned]\npenalties = ["a"]\n', "conditioned.penalties: 'a'"),
+        ("[conditioned]\ntarget_rates = [0.1]\ncalibration_episodes = 0\n", "calibration_episodes"),
+        ("[conditioned]\ntarget_rates = [0.1]\nshade = 1\n", "shade"),
+    ],
+)
+def test_dial_settings_in_a_sweep_file_are_checked(
+    tmp_path: Path, extra: str, message: str
+) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(
+        'pilots = ["sensor"]\nseeds = [0]\nsteps = 10\n' + extra + "[settings]\npenalty = [1]\n"
+    )
+    with pytest.raises(ConfigError, match=message):
+        SweepConfig.from_toml(path)

@@ -39,8 +39,15 @@ METHOD_COLORS = {
     "budget": "tab:orange",
     "penalty": "tab:green",
     "adaptive": "tab:red",
+    "conditioned": "tab:olive",
 }
-METHOD_MARKERS = {"tolerance": "o", "budget": "s", "penalty": "^", "adaptive": "D"}
+METHOD_MARKERS = {
+    "tolerance": "o",
+    "budget": "s",
+    "penalty": "^",
+    "adaptive": "D",
+    "conditioned": "v",
+}
 PILOT_COLORS = {
     "optimal": "tab:purple",
     "laggy": "tab:orange",
@@ -455,10 +462,14 @@ def adaptive_figure(
     confidence: float = 0.95,
 ) -> Figure | None:
     """The adaptive method: achieved intervention rate against its target (y = x dashed),
-    and, with ``training``, lambda over training per target, one panel per pilot."""
+    with the conditioned copilot calibrated to each target (dotted, hollow markers) when
+    present, and, with ``training``, lambda over training per target, one panel per pilot."""
     summary = summarize_settings(main_copilots(copilots, pad), confidence)
     adaptive = summary[summary["method"] == "adaptive"]
-    if adaptive.empty:
+    calibrated = summary[
+        (summary["method"] == "conditioned") & (summary["parameter"] == "target_rate")
+    ]
+    if adaptive.empty and calibrated.empty:
         return None
     curves = None
     if training is not None:
@@ -468,22 +479,28 @@ def adaptive_figure(
     figure, axes = _new_figure(1 + len(lambda_pilots), width=3.5, height=3.2)
     ax = axes[0, 0]
     ax.plot([0, 1], [0, 1], color="black", linestyle="--", linewidth=1, label="achieved = target")
-    for pilot in order_pilots(adaptive["pilot"]):
-        rows = adaptive[adaptive["pilot"] == pilot].sort_values("value")
-        rate = rows["intervention_rate"].to_numpy()
-        yerr = np.clip(
-            [rate - rows["intervention_rate_low"], rows["intervention_rate_high"] - rate], 0, None
-        )
-        ax.errorbar(
-            rows["value"],
-            rate,
-            yerr=yerr,
-            marker="o",
-            markersize=4,
-            capsize=2,
-            color=PILOT_COLORS.get(pilot),
-            label=f"{pilot} pilot",
-        )
+    for table, style, what in (
+        (adaptive, {"marker": "o"}, "adaptive"),
+        (calibrated, {"marker": "v", "linestyle": ":", "markerfacecolor": "none"}, "conditioned"),
+    ):
+        for pilot in order_pilots(table["pilot"]):
+            rows = table[table["pilot"] == pilot].sort_values("value")
+            rate = rows["intervention_rate"].to_numpy()
+            yerr = np.clip(
+                [rate - rows["intervention_rate_low"], rows["intervention_rate_high"] - rate],
+                0,
+                None,
+            )
+            ax.errorbar(
+                rows["value"],
+                rate,
+                yerr=yerr,
+                markersize=4,
+                capsize=2,
+                color=PILOT_COLORS.get(pilot),
+                label=f"{pilot}, {what}",
+                **style,
+            )
     ax.set(xlim=(-0.03, 1.03), ylim=(-0.03, 1.03), xlabel="target intervention rate")
     ax.set_ylabel("achieved intervention rate (evaluation)")
     ax.set_title("Achieved rate against target")

@@ -235,13 +235,18 @@ def comparison_tables(
 def adaptive_table(copilots: pd.DataFrame) -> Table:
     """The adaptive method: target, achieved rate, return, saved lambda."""
     summary = summarize_settings(main_copilots(copilots))
-    adaptive = summary[summary["method"] == "adaptive"]
+    dialled = (summary["method"] == "adaptive") | (
+        (summary["method"] == "conditioned") & (summary["parameter"] == "target_rate")
+    )
+    adaptive = summary[dialled]
     rows = []
     for pilot in order_pilots(adaptive["pilot"]):
-        for _, row in adaptive[adaptive["pilot"] == pilot].sort_values("value").iterrows():
+        mine = adaptive[adaptive["pilot"] == pilot].sort_values(["method", "value"])
+        for _, row in mine.iterrows():
             rows.append(
                 {
                     "pilot": pilot,
+                    "copilot": row["method"],
                     "target rate": fmt_rate(row["value"]),
                     "achieved rate": with_ci(row, "intervention_rate", fmt_rate),
                     "return": with_ci(row, "return", fmt_return),
@@ -252,7 +257,8 @@ def adaptive_table(copilots: pd.DataFrame) -> Table:
     caption = (
         "Achieved evaluation intervention rate against the target (mean over seeds, "
         "95% bootstrap CI), and the \u03bb saved with the model, in force at its kept "
-        "checkpoint (mean over seeds), centre pad."
+        "checkpoint (mean over seeds), centre pad. A conditioned copilot's \u03bb is the one "
+        "calibrated to the target on held-out episodes."
     )
     missing = None if len(frame) else f"{NOT_IN_RESULTS} (no adaptive copilots)"
     return Table("Adaptive penalty: target against achieved rate", frame, caption, missing)
