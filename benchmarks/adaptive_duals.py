@@ -4,7 +4,8 @@ For each dual rule (``paper``, ``greedy``, ``window``, ``pid``; see
 :mod:`iasa.dual`) trains one population of adaptive copilots (pilots x
 targets x seeds), records every training episode (task return, executed and
 greedy intervention rate, epsilon, lambda), and evaluates greedily the
-weights each checkpoint rule would keep (``within``, ``band``, ``final``; see
+weights each checkpoint rule would keep (``within``, ``band``, ``final``, and
+``evaluation`` when it is the run's own rule; see
 :mod:`iasa.learning.checkpoint`) on the usual evaluation episodes. One
 process per rule, two at a time; a rule whose tables exist is not re-run.
 
@@ -30,7 +31,8 @@ from iasa.dual import DUAL_RULES
 from iasa.evaluation import EVAL_SEED
 from iasa.interventions import InterventionConfig
 from iasa.io import write_atomic
-from iasa.learning.config import RunConfig
+from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS
+from iasa.learning.config import DDQNConfig, RunConfig
 from iasa.learning.network import StackedMLP
 from iasa.learning.population import evaluate_members, train_population
 from iasa.stats import bootstrap_ci
@@ -43,6 +45,7 @@ def _runs(args: argparse.Namespace, dual: str) -> list[RunConfig]:
             intervention=InterventionConfig("adaptive", target_rate=target, dual=dual),
             seed=seed,
             steps=args.steps,
+            ddqn=DDQNConfig(adaptive_checkpoint=args.checkpoint),
         )
         for pilot in args.pilots
         for target in args.targets
@@ -187,6 +190,13 @@ def main() -> None:
     )
     parser.add_argument("--duals", type=lambda s: s.split(","), default=list(DUAL_RULES))
     parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument(
+        "--checkpoint",
+        choices=ADAPTIVE_CHECKPOINTS,
+        default="evaluation",
+        help="the rule the runs keep by (all four are evaluated; 'evaluation' costs "
+        "greedy episodes during training, the others do not)",
+    )
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="results/adaptive-duals")
     parser.add_argument("--figures", default=None, help="Folder for the training-curve figures.")

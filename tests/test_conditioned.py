@@ -148,7 +148,7 @@ def test_calibration_finds_the_lambda_of_a_known_rate(
     found = calibrate(model, 0.3, episodes=2)
     assert np.log10(found.penalty) == pytest.approx(-1.3, abs=0.02)
     assert found.rate == pytest.approx(0.3, abs=0.01)
-    assert len(found.tried) == 27 and found.tried["penalty"].between(*RANGE).all()
+    assert len(found.tried) == 18 and found.tried["penalty"].between(*RANGE).all()
     deployed = at_penalty(model, found.penalty, 0.3)
     table = evaluate_models([deployed], episodes=3).episodes
     assert table["intervention_rate"].mean() == pytest.approx(0.3, abs=0.015)

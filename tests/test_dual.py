@@ -11,6 +11,7 @@ import iasa.learning.population as population
 from iasa.dual import PENALTY_CAP, PID_DELAY, PID_EMA, PID_KD, PID_KP, WINDOW, DualState
 from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig, InterventionRule
+from iasa.learning.checkpoint import BAND
 from iasa.learning.config import DDQNConfig, RunConfig
 from iasa.learning.policy import greedy_actions
 from iasa.learning.population import train_population
@@ -147,3 +148,36 @@ def test_greedy_rate_counts_what_the_greedy_choice_would_do(
     would = np.array(chosen) != 1
     expected = [would[a:b].mean() for a, b in zip(starts, ends, strict=True)]
     np.testing.assert_allclose(curve["greedy_rate"], expected)
+
+
+def test_adaptive_kept_by_evaluation_has_the_best_return_among_evaluations_near_the_target(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(population, "ADAPTIVE_EVAL_EVERY", 500)
+    monkeypatch.setattr(population, "ADAPTIVE_EVAL_EPISODES", 2)
+    ddqn = DDQNConfig(learning_starts=100, buffer_size=1000, adaptive_checkpoint="evaluation")
+    runs = [
+        RunConfig(
+            pilot="noop",
+            intervention=InterventionConfig("adaptive", target_rate=target, dual="greedy"),
+            seed=seed,
+            steps=3000,
+            ddqn=ddqn,
+        )
+        for seed, target in ((0, 0.1), (1, 0.5))
+    ]
+    results = train_population(runs, alternative_checkpoints=True)
+    for result in results:
+        evaluations = result.evaluations
+        assert evaluations["step"].tolist() == [500, 1000, 1500, 2000, 2500, 3000]
+        target = result.run.intervention.target_rate
+        near = evaluations[(evaluations["intervention_rate"] - target).abs() <= BAND]
+        if len(near):
+            expected = near.loc[near["return"].idxmax(), "step"]
+        else:
+            distance = (evaluations["intervention_rate"] - target).abs()
+            expected = evaluations.loc[distance.idxmin(), "step"]
+        assert result.extra["checkpoint"] == "evaluation"
+        assert result.extra["checkpoint_step"] == expected
+        assert result.extra["checkpoints"]["evaluation"][2] == expected
+        assert set(result.extra["checkpoints"]) == {"within", "band", "final", "evaluation"}

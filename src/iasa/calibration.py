@@ -24,7 +24,7 @@ from iasa.models import Model
 
 CALIBRATION_SEED = 3_000_000  # evaluation uses 1,000,000 + k and training checks 2,000,000 + k
 GRID = 9  # lambdas per round
-ROUNDS = 3
+ROUNDS = 2
 
 
 def check_conditioned(model: Model, what: str) -> tuple[float, float]:

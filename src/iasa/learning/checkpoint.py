@@ -16,7 +16,12 @@ problem, and :data:`ADAPTIVE_CHECKPOINTS` are the ways to pick its weights:
 - ``band``: the best task return among windows whose mean *greedy*
   intervention rate (what the copilot does when deployed) is within
   :data:`BAND` of the target; if no window ever is, the window closest to it;
-- ``final``: the final weights.
+- ``final``: the final weights;
+- ``evaluation``: every ``ADAPTIVE_EVAL_EVERY`` steps the greedy copilot flies
+  held-out episodes (seeds 2,000,000 + k, not the evaluation's); the best
+  return among evaluations whose intervention rate is within :data:`BAND` of
+  the target is kept (the closest one while none is), see
+  :func:`iasa.learning.population.train_population`.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ import numpy as np
 from iasa.errors import check_choice
 from iasa.learning.network import StackedMLP
 
-ADAPTIVE_CHECKPOINTS = ("within", "band", "final")
+ADAPTIVE_CHECKPOINTS = ("within", "band", "final", "evaluation")
 BAND = 0.02  # the ``band`` rule's tolerance around the target rate
 
 
@@ -48,7 +53,8 @@ class BestTrainingMean:
         rule: str = "within",
     ) -> None:
         check_choice("adaptive_checkpoint", rule, ADAPTIVE_CHECKPOINTS)
-        self.window = 0 if target_rates is not None and rule == "final" else window
+        by_windows = target_rates is None or rule in ("within", "band")
+        self.window = window if by_windows else 0
         self.target_rates = target_rates
         self.rule = rule
         self.scores: list[deque[float]] = [deque(maxlen=window) for _ in range(members)]

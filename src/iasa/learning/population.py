@@ -25,7 +25,7 @@ from iasa.actions import NUM_ACTIONS
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig, decide
-from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS, BestTrainingMean
+from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS, BAND, BestTrainingMean
 from iasa.learning.config import RunConfig
 from iasa.learning.ddqn import PopulationLearner
 from iasa.learning.policy import PopulationPolicy, greedy_actions
@@ -37,6 +37,9 @@ from iasa.seeding import member_rng, member_seed
 # intervened (what the deployed copilot does), exploration aside
 CURVE_COLUMNS = ("step", "episode", *EPISODE_METRICS, "greedy_rate", "epsilon", "penalty")
 TRAINING_EVAL_SEED = 2_000_000  # episodes used to pick the best checkpoint
+# an adaptive copilot kept by evaluation: its greedy episodes this often, this many
+ADAPTIVE_EVAL_EVERY = 10_000
+ADAPTIVE_EVAL_EPISODES = 20
 _EXPLORE_CHUNK = 1024
 _TRIM_EVERY = 1_000  # steps between returns of freed heap memory to the OS
 
@@ -220,14 +223,18 @@ def train_population(
     targets = None
     if first.method == "adaptive":
         targets = np.array([run.intervention.target_rate for run in runs])
-    window = 0 if first.eval_every else config.checkpoint_window
+    eval_every, eval_episodes = first.eval_every, first.eval_episodes
+    if targets is not None and config.adaptive_checkpoint == "evaluation" and not eval_every:
+        eval_every, eval_episodes = ADAPTIVE_EVAL_EVERY, ADAPTIVE_EVAL_EPISODES
+    window = 0 if eval_every else config.checkpoint_window
     kept = BestTrainingMean(window, members, targets, config.adaptive_checkpoint)
+    compared = ADAPTIVE_CHECKPOINTS if alternative_checkpoints and targets is not None else ()
     alternatives = {
-        rule: BestTrainingMean(window, members, targets, rule)
-        for rule in (
-            ADAPTIVE_CHECKPOINTS if alternative_checkpoints and targets is not None else ()
-        )
+        rule: BestTrainingMean(config.checkpoint_window, members, targets, rule)
+        for rule in compared
+        if rule != "evaluation"
     }
+    closest = np.full(members, np.inf)  # adaptive: distance of the evaluation kept to the target
     greedy_counts = np.zeros(members, dtype=np.int64)
     recent: deque[dict[str, Any]] = deque(maxlen=max(20, members))  # for progress
 
@@ -287,9 +294,9 @@ def train_population(
         if (step + 1) % _TRIM_EVERY == 0:
             release_freed_memory()
 
-        if first.eval_every and (step + 1) % first.eval_every == 0:
+        if eval_every and (step + 1) % eval_every == 0:
             table = evaluate_members(
-                learner.online, runs, batch.rule.penalty, first.eval_episodes, TRAINING_EVAL_SEED
+                learner.online, runs, batch.rule.penalty, eval_episodes, TRAINING_EVAL_SEED
             )
             means = table.groupby("member")[["return", "intervention_rate"]].mean()
             success = table.assign(s=table["outcome"] == "success").groupby("member")["s"].mean()
@@ -303,7 +310,21 @@ def train_population(
                         "success": float(success.loc[index]),
                     }
                 )
-                if mean_return > best_returns[index]:
+                if targets is not None:  # adaptive: the best return near the target rate
+                    distance = abs(means.loc[index, "intervention_rate"] - targets[index])
+                    if distance > BAND:  # outside the band: kept only while nothing was inside
+                        if best_returns[index] > -np.inf or distance >= closest[index]:
+                            continue
+                        closest[index], mean_return = distance, -np.inf
+                    else:
+                        closest[index] = 0.0
+                        if mean_return <= best_returns[index]:
+                            continue
+                    best_returns[index] = mean_return
+                    best_states[index] = learner.online.member_state(index)
+                    best_steps[index] = step + 1
+                    best_penalties[index] = batch.rule.penalty[index]
+                elif mean_return > best_returns[index]:
                     best_returns[index] = mean_return
                     best_states[index] = learner.online.member_state(index)
                     best_steps[index] = step + 1
@@ -340,19 +361,18 @@ def train_population(
             rule, state, step_kept = "final", learner.online.member_state(index), steps
             penalty = float(batch.rule.penalty[index])
         extra: dict[str, Any] = {"checkpoint": rule, "checkpoint_step": step_kept}
-        if alternatives:
+        if compared:
+            final = (learner.online.member_state(index), float(batch.rule.penalty[index]), steps)
             extra["checkpoints"] = {
                 name: (
                     (alt.states[index], alt.penalties[index], alt.steps[index])
                     if alt.states[index] is not None
-                    else (
-                        learner.online.member_state(index),
-                        float(batch.rule.penalty[index]),
-                        steps,
-                    )
+                    else final
                 )
                 for name, alt in alternatives.items()
             }
+            if eval_every:
+                extra["checkpoints"]["evaluation"] = (state, penalty, step_kept)
         results.append(
             TrainResult(
                 run=run,
