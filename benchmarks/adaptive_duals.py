@@ -20,6 +20,7 @@ per rule and checkpoint (mean over seeds, 95% bootstrap CI).
 from __future__ import annotations
 
 import argparse
+import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -62,7 +63,19 @@ def run_rule(args: argparse.Namespace, dual: str) -> str:
     torch.set_num_threads(1)
     folder = Path(args.out) / dual
     runs = _runs(args, dual)
-    results = train_population(runs, alternative_checkpoints=True)
+    started = time.perf_counter()
+
+    def progress(info: dict) -> None:
+        rate = info["step"] * info["members"] / (time.perf_counter() - started)
+        print(
+            f"{dual}: step {info['step']:,}/{info['steps']:,} x {info['members']} members, "
+            f"{rate:,.0f} steps/s, lambda {info['penalty']:.3g}",
+            flush=True,
+        )
+
+    results = train_population(
+        runs, progress=progress, progress_every=10_000, alternative_checkpoints=True
+    )
     curves, evaluations = [], []
     for result in results:
         run = result.run
