@@ -392,7 +392,12 @@ def test_adaptive_lambda_follows_dual_ascent_step_by_step(fake_copilot_env) -> N
     # at 0 (and it stays there), then interventions raise it again.
     pattern = [True, True] + [False] * 22 + [True, False, True, True]
     env, _ = fake_copilot_env(
-        "adaptive", episode_length=40, target_rate=0.25, dual_lr=0.1, initial_penalty=0.3
+        "adaptive",
+        episode_length=40,
+        target_rate=0.25,
+        dual_lr=0.1,
+        initial_penalty=0.3,
+        dual="paper",
     )
     lambdas = expected_lambdas(0.3, 0.1, 0.25, pattern)
     assert min(lambdas) == 0.0 and lambdas.count(0.0) > 2  # the floor is exercised
@@ -410,7 +415,12 @@ def test_adaptive_lambda_follows_dual_ascent_step_by_step(fake_copilot_env) -> N
 
 def test_adaptive_lambda_persists_across_unseeded_resets(fake_copilot_env) -> None:
     env, _ = fake_copilot_env(
-        "adaptive", episode_length=5, target_rate=0.0, dual_lr=0.1, initial_penalty=1.0
+        "adaptive",
+        episode_length=5,
+        target_rate=0.0,
+        dual_lr=0.1,
+        initial_penalty=1.0,
+        dual="paper",
     )
     obs, _ = env.reset(seed=0)
     lam = 1.0

@@ -351,4 +351,4 @@ def test_run_config_round_trips_through_a_dict() -> None:
         ddqn=DDQNConfig(hidden=(8,), batch_size=4),
     )
     assert RunConfig.from_dict(run.to_dict()) == run
-    assert run.name == "noisy__adaptive-0.3__random__s4"
+    assert run.name == "noisy__adaptive-0.3-pid__random__s4"  # the default dual rule

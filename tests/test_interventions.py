@@ -198,7 +198,8 @@ def test_rule_initial_lambda_per_method() -> None:
 
 
 def test_rule_lambda_is_settable_and_a_seeded_reset_restarts_from_the_set_value() -> None:
-    rule = InterventionRule(InterventionConfig("adaptive", target_rate=0.0, dual_lr=0.5), 2)
+    config = InterventionConfig("adaptive", target_rate=0.0, dual_lr=0.5, dual="paper")
+    rule = InterventionRule(config, 2)
     rule.set_penalty([2.0, 3.0])
     rule.adapt(np.array([False, False]))  # target 0, no intervention: no change
     np.testing.assert_allclose(rule.penalty, [2.0, 3.0])

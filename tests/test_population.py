@@ -206,8 +206,9 @@ def test_adaptive_lambda_takes_one_dual_step_per_step_after_the_update(
 
     monkeypatch.setattr(CopilotBatch, "step", spy_step)
     monkeypatch.setattr(PopulationLearner, "update", spy_update)
-    growing = dict(target_rate=0.0, dual_lr=0.002, initial_penalty=0.5)  # lambda only grows
-    shrinking = dict(target_rate=1.0, dual_lr=0.05, initial_penalty=1.0)  # ... only shrinks
+    paper = "paper"  # the per-step rule (see test_dual.py for the others)
+    growing = dict(target_rate=0.0, dual_lr=0.002, initial_penalty=0.5, dual=paper)  # grows
+    shrinking = dict(target_rate=1.0, dual_lr=0.05, initial_penalty=1.0, dual=paper)  # shrinks
     runs = [copilot("adaptive", seed=0, **growing), copilot("adaptive", seed=1, **shrinking)]
     results = train_population(runs)
 

@@ -34,6 +34,8 @@ _INTERVENTION_KEYS = (
     "dual_lr",
     "initial_penalty",
     "exhausted_penalty",
+    "dual",
+    "penalty_range",
 )
 
 

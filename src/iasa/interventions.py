@@ -35,7 +35,7 @@ from iasa.dual import DUAL_RULES, DualState
 from iasa.errors import ConfigError, check_choice, check_range
 
 METHODS = ("tolerance", "budget", "penalty", "adaptive")
-DEFAULT_DUAL = "paper"  # the adaptive method's dual rule when none is given
+DEFAULT_DUAL = "pid"  # the adaptive method's dual rule when none is given (measured: README)
 
 #: The parameter that sets how much each method intervenes.
 MAIN_PARAMETER = {

@@ -34,7 +34,7 @@ class DDQNConfig:
     # keeps its best periodic evaluation instead)
     checkpoint_window: int = 100
     # how an adaptive copilot's weights are picked (see iasa.learning.checkpoint)
-    adaptive_checkpoint: str = "within"
+    adaptive_checkpoint: str = "evaluation"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
