@@ -259,6 +259,13 @@ def train(
             "(0: the final weights)."
         ),
     ] = 100,
+    adaptive_checkpoint: Annotated[
+        str,
+        typer.Option(
+            help="How adaptive copilots keep their weights: evaluation, within, band or final "
+            "(see docs/adaptive.md)."
+        ),
+    ] = "evaluation",
     tensorboard: Annotated[bool, typer.Option(help="Write TensorBoard scalars.")] = True,
 ) -> None:
     """Train copilots: every seed x every value of the method's parameter, at once."""
@@ -294,6 +301,7 @@ def train(
         target_update=target_update,
         learning_rate=learning_rate,
         checkpoint_window=checkpoint_window,
+        adaptive_checkpoint=adaptive_checkpoint,
     )
     runs = []
     conditioned = parse_penalty_range(penalty_range) if penalty_range is not None else None

@@ -1,0 +1,234 @@
+"""The README's assistance figure and tables, from the runs of docs/adaptive.md.
+
+Top row, per pilot: achieved greedy intervention rate against the target for
+the paper's rule (``results/adaptive-duals``, its previous checkpoint rule),
+the default adaptive copilot (``results/adaptive-final``) and the conditioned
+copilot calibrated to each target (``results/conditioned-vs-penalty``).
+Bottom row: return against intervention rate of the conditioned copilot (one
+curve per pilot: every lambda and every calibrated target), the fixed-penalty
+copilots and the default adaptive copilots. Means over seeds, 95% bootstrap
+CIs over seeds. Prints the quality table (target, achieved rate, return,
+success, with CIs) and each setting's return beside the fixed-penalty curve
+interpolated at the same rate.
+
+    python benchmarks/assistance_figure.py --out docs/images/assistance.png
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from iasa.stats import bootstrap_ci
+
+PILOTS = ("noop", "laggy", "noisy", "sensor")
+STYLES = {
+    "paper rule": {"color": "tab:gray", "marker": "s", "linestyle": "--"},
+    "adaptive (default)": {"color": "tab:red", "marker": "D"},
+    "conditioned": {"color": "tab:olive", "marker": "v"},
+    "penalty": {"color": "tab:green", "marker": "^", "linestyle": "none"},
+}
+
+
+def _mean_ci(group: pd.DataFrame, column: str) -> tuple[float, float, float]:
+    values = group[column].to_numpy(dtype=float)
+    low, high = bootstrap_ci(values)
+    return float(values.mean()), low, high
+
+
+def settings(per_seed: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
+    """Mean and CI over seeds of rate, return and success per ``keys``."""
+    rows = []
+    for key, group in per_seed.groupby(keys, sort=True):
+        row = dict(zip(keys, key if isinstance(key, tuple) else (key,), strict=True))
+        row["seeds"] = len(group)
+        for column in ("intervention_rate", "return", "success"):
+            mean, low, high = _mean_ci(group, column)
+            row[column], row[f"{column}_low"], row[f"{column}_high"] = mean, low, high
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def load(duals: Path, final: Path, sweep: Path) -> dict[str, pd.DataFrame]:
+    """Per-seed tables (pilot, target or value, seed, rate, return, success) per copilot."""
+    tables = {}
+    paper = duals / "paper" / "evaluations.parquet"
+    if paper.is_file():
+        table = pd.read_parquet(paper)
+        tables["paper rule"] = table[table["checkpoint"] == "within"]
+    evaluations = final / "pid" / "evaluations.parquet"
+    if evaluations.is_file():
+        table = pd.read_parquet(evaluations)
+        tables["adaptive (default)"] = table[table["checkpoint"] == "evaluation"]
+        tables["adaptive checkpoints"] = table
+    copilots = sweep / "copilots.parquet"
+    if copilots.is_file():
+        table = pd.read_parquet(copilots)
+        table = table[table["pilot"] == table["trained_pilot"]]
+        conditioned = table[table["method"] == "conditioned"]
+        tables["conditioned"] = conditioned.rename(columns={"value": "target"})
+        tables["penalty"] = table[table["method"] == "penalty"]
+        tables["alone"] = table[table["method"] == "none"]
+    return tables
+
+
+def interpolate_return(curve: pd.DataFrame, rate: float) -> float:
+    """The fixed-penalty curve's return at ``rate`` (linear between its settings; NaN outside)."""
+    curve = curve.sort_values("intervention_rate")
+    x, y = curve["intervention_rate"].to_numpy(), curve["return"].to_numpy()
+    if len(x) == 0 or rate < x[0] or rate > x[-1]:
+        return float("nan")
+    return float(np.interp(rate, x, y))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--duals", default="results/adaptive-duals")
+    parser.add_argument("--final", default="results/adaptive-final")
+    parser.add_argument("--sweep", default="results/conditioned-vs-penalty")
+    parser.add_argument("--out", default="docs/images/assistance.png")
+    args = parser.parse_args()
+    tables = load(Path(args.duals), Path(args.final), Path(args.sweep))
+
+    dialled = {}
+    for name in ("paper rule", "adaptive (default)"):
+        if name in tables:
+            dialled[name] = settings(tables[name], ["pilot", "target"])
+    if "conditioned" in tables:
+        calibrated = tables["conditioned"][tables["conditioned"]["parameter"] == "target_rate"]
+        dialled["conditioned"] = settings(calibrated, ["pilot", "target"])
+        conditioned_curve = settings(tables["conditioned"], ["pilot", "parameter", "target"])
+        penalty = settings(tables["penalty"], ["pilot", "value"])
+
+    figure, axes = plt.subplots(2, len(PILOTS), figsize=(4 * len(PILOTS), 7.2))
+    for column, pilot in enumerate(PILOTS):
+        ax = axes[0, column]
+        ax.plot([0, 0.6], [0, 0.6], color="black", lw=0.8, ls=":")
+        for name, table in dialled.items():
+            mine = table[table["pilot"] == pilot].sort_values("target")
+            rate = mine["intervention_rate"].to_numpy()
+            yerr = np.clip(
+                [rate - mine["intervention_rate_low"], mine["intervention_rate_high"] - rate],
+                0,
+                None,
+            )
+            ax.errorbar(
+                mine["target"], rate, yerr=yerr, capsize=2, ms=4, label=name, **STYLES[name]
+            )
+        ax.set(xlim=(0, 0.6), ylim=(0, 0.6), title=f"{pilot}: rate asked for and got")
+        ax.set_xlabel("target intervention rate")
+        if column == 0:
+            ax.set_ylabel("achieved rate (greedy evaluation)")
+        ax.grid(alpha=0.3)
+        ax = axes[1, column]
+        if "conditioned" in tables:
+            curve = conditioned_curve[conditioned_curve["pilot"] == pilot]
+            curve = curve.sort_values("intervention_rate")
+            ax.plot(
+                curve["intervention_rate"],
+                curve["return"],
+                label="conditioned",
+                **STYLES["conditioned"],
+            )
+            fixed = penalty[penalty["pilot"] == pilot]
+            ax.errorbar(
+                fixed["intervention_rate"],
+                fixed["return"],
+                xerr=np.clip(
+                    [
+                        fixed["intervention_rate"] - fixed["intervention_rate_low"],
+                        fixed["intervention_rate_high"] - fixed["intervention_rate"],
+                    ],
+                    0,
+                    None,
+                ),
+                yerr=np.clip(
+                    [fixed["return"] - fixed["return_low"], fixed["return_high"] - fixed["return"]],
+                    0,
+                    None,
+                ),
+                capsize=2,
+                label="penalty (separate copilots)",
+                **STYLES["penalty"],
+            )
+            alone = tables["alone"]
+            alone = alone[alone["pilot"] == pilot]
+            if len(alone):
+                ax.axhline(
+                    float(alone["return"].iloc[0]),
+                    color="black",
+                    ls="--",
+                    lw=0.8,
+                    label="pilot alone",
+                )
+        if "adaptive (default)" in dialled:
+            mine = dialled["adaptive (default)"]
+            mine = mine[mine["pilot"] == pilot]
+            ax.plot(
+                mine["intervention_rate"],
+                mine["return"],
+                linestyle="none",
+                label="adaptive (default)",
+                ms=5,
+                color="tab:red",
+                marker="D",
+            )
+        ax.set_xlabel("intervention rate")
+        ax.set_title(f"{pilot}: return against rate")
+        if column == 0:
+            ax.set_ylabel("return (before penalties)")
+        ax.grid(alpha=0.3)
+    handles, labels = [], []
+    for ax in axes[:, 0]:
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            if label not in labels:
+                handles.append(handle)
+                labels.append(label)
+    figure.legend(handles, labels, loc="upper center", ncol=len(labels), fontsize=9)
+    figure.tight_layout(rect=(0, 0, 1, 0.95))
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(args.out, dpi=100)
+    print(f"wrote {args.out}")
+
+    for name, table in dialled.items():
+        print(f"\n{name}: target -> achieved rate, return, success (mean [95% CI] over seeds)")
+        for _, row in table.sort_values(["pilot", "target"]).iterrows():
+            versus = ""
+            if "conditioned" in tables and name != "paper rule":
+                fixed = penalty[penalty["pilot"] == row["pilot"]]
+                at_rate = interpolate_return(fixed, row["intervention_rate"])
+                versus = f"; fixed penalty at this rate {at_rate:.1f}"
+            print(
+                f"| {row['pilot']} | {row['target']:g} | {row['intervention_rate']:.3f} "
+                f"[{row['intervention_rate_low']:.3f}, {row['intervention_rate_high']:.3f}] | "
+                f"{row['return']:.1f} [{row['return_low']:.1f}, {row['return_high']:.1f}] | "
+                f"{row['success']:.0%} | n={row['seeds']}{versus}"
+            )
+    if "adaptive checkpoints" in tables:
+        table = tables["adaptive checkpoints"]
+        means = (
+            table.groupby(["checkpoint", "pilot", "target"])[["intervention_rate", "return"]]
+            .mean()
+            .reset_index()
+        )
+        means["miss"] = (means["intervention_rate"] - means["target"]).abs()
+        print(
+            "\nadaptive (pid) by checkpoint rule: mean |miss|, worst |miss|, "
+            "cells within 0.03, return"
+        )
+        for checkpoint, group in means.groupby("checkpoint"):
+            print(
+                f"| {checkpoint} | {group['miss'].mean():.3f} | {group['miss'].max():.3f} | "
+                f"{(group['miss'] <= 0.03).sum()}/{len(group)} | {group['return'].mean():.1f} |"
+            )
+
+
+if __name__ == "__main__":
+    main()
