@@ -33,6 +33,7 @@ STYLES = {
     "paper rule": {"color": "tab:gray", "marker": "s", "linestyle": "--"},
     "adaptive (default)": {"color": "tab:red", "marker": "D"},
     "conditioned": {"color": "tab:olive", "marker": "v"},
+    "conditioned, lambda to 100": {"color": "tab:purple", "marker": "v", "linestyle": "-."},
     "penalty": {"color": "tab:green", "marker": "^", "linestyle": "none"},
 }
 
@@ -56,7 +57,7 @@ def settings(per_seed: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def load(duals: Path, final: Path, sweep: Path) -> dict[str, pd.DataFrame]:
+def load(duals: Path, final: Path, sweep: Path, wide: Path) -> dict[str, pd.DataFrame]:
     """Per-seed tables (pilot, target or value, seed, rate, return, success) per copilot."""
     tables = {}
     paper = duals / "paper" / "evaluations.parquet"
@@ -76,6 +77,13 @@ def load(duals: Path, final: Path, sweep: Path) -> dict[str, pd.DataFrame]:
         tables["conditioned"] = conditioned.rename(columns={"value": "target"})
         tables["penalty"] = table[table["method"] == "penalty"]
         tables["alone"] = table[table["method"] == "none"]
+    copilots = wide / "copilots.parquet"
+    if copilots.is_file():
+        table = pd.read_parquet(copilots)
+        wide_table = table[
+            (table["method"] == "conditioned") & (table["pilot"] == table["trained_pilot"])
+        ]
+        tables["conditioned, lambda to 100"] = wide_table.rename(columns={"value": "target"})
     return tables
 
 
@@ -93,18 +101,22 @@ def main() -> None:
     parser.add_argument("--duals", default="results/adaptive-duals")
     parser.add_argument("--final", default="results/adaptive-final")
     parser.add_argument("--sweep", default="results/conditioned-vs-penalty")
+    parser.add_argument("--wide", default="results/conditioned-wide")
     parser.add_argument("--out", default="docs/images/assistance.png")
     args = parser.parse_args()
-    tables = load(Path(args.duals), Path(args.final), Path(args.sweep))
+    tables = load(Path(args.duals), Path(args.final), Path(args.sweep), Path(args.wide))
 
     dialled = {}
     for name in ("paper rule", "adaptive (default)"):
         if name in tables:
             dialled[name] = settings(tables[name], ["pilot", "target"])
-    if "conditioned" in tables:
-        calibrated = tables["conditioned"][tables["conditioned"]["parameter"] == "target_rate"]
-        dialled["conditioned"] = settings(calibrated, ["pilot", "target"])
-        conditioned_curve = settings(tables["conditioned"], ["pilot", "parameter", "target"])
+    curves = {}
+    for name in ("conditioned", "conditioned, lambda to 100"):
+        if name in tables:
+            calibrated = tables[name][tables[name]["parameter"] == "target_rate"]
+            dialled[name] = settings(calibrated, ["pilot", "target"])
+            curves[name] = settings(tables[name], ["pilot", "parameter", "target"])
+    if "penalty" in tables:
         penalty = settings(tables["penalty"], ["pilot", "value"])
 
     figure, axes = plt.subplots(2, len(PILOTS), figsize=(4 * len(PILOTS), 7.2))
@@ -128,15 +140,10 @@ def main() -> None:
             ax.set_ylabel("achieved rate (greedy evaluation)")
         ax.grid(alpha=0.3)
         ax = axes[1, column]
-        if "conditioned" in tables:
-            curve = conditioned_curve[conditioned_curve["pilot"] == pilot]
-            curve = curve.sort_values("intervention_rate")
-            ax.plot(
-                curve["intervention_rate"],
-                curve["return"],
-                label="conditioned",
-                **STYLES["conditioned"],
-            )
+        for name, table in curves.items():
+            curve = table[table["pilot"] == pilot].sort_values("intervention_rate")
+            ax.plot(curve["intervention_rate"], curve["return"], label=name, **STYLES[name])
+        if "penalty" in tables:
             fixed = penalty[penalty["pilot"] == pilot]
             ax.errorbar(
                 fixed["intervention_rate"],
@@ -201,7 +208,7 @@ def main() -> None:
         print(f"\n{name}: target -> achieved rate, return, success (mean [95% CI] over seeds)")
         for _, row in table.sort_values(["pilot", "target"]).iterrows():
             versus = ""
-            if "conditioned" in tables and name != "paper rule":
+            if "penalty" in tables and name != "paper rule":
                 fixed = penalty[penalty["pilot"] == row["pilot"]]
                 at_rate = interpolate_return(fixed, row["intervention_rate"])
                 versus = f"; fixed penalty at this rate {at_rate:.1f}"

@@ -294,3 +294,16 @@ def test_dial_settings_in_a_sweep_file_are_checked(
     )
     with pytest.raises(ConfigError, match=message):
         SweepConfig.from_toml(path)
+
+
+def test_a_sweep_of_conditioned_copilots_alone_needs_no_settings(tmp_path: Path) -> None:
+    path = tmp_path / "only.toml"
+    path.write_text(
+        'pilots = ["sensor"]\nseeds = [0]\nsteps = 10\n'
+        "[conditioned]\npenalty_range = [0.1, 100]\ntarget_rates = [0.2]\n"
+    )
+    config = SweepConfig.from_toml(path)
+    assert [run.name for run in config.runs()] == ["sensor__penalty-0.1to100__center__s0"]
+    path.write_text('pilots = ["sensor"]\nseeds = [0]\nsteps = 10\n')
+    with pytest.raises(ConfigError, match="missing setting"):
+        SweepConfig.from_toml(path)

@@ -101,8 +101,11 @@ class SweepConfig:
         object.__setattr__(
             self, "settings", {m: tuple(float(v) for v in vs) for m, vs in self.settings.items()}
         )
-        if not self.pilots or not self.settings or not self.seeds:
-            raise ConfigError("sweep: pilots, settings and seeds must each name at least one")
+        if not self.pilots or not (self.settings or self.conditioned) or not self.seeds:
+            raise ConfigError(
+                "sweep: pilots, settings (or a [conditioned] table) and seeds must each name "
+                "at least one"
+            )
         for pilot in self.pilots:
             check_choice("pilots", pilot, PILOT_NAMES)
         if self.dual is not None:
@@ -199,6 +202,8 @@ class SweepConfig:
                 "conditioned", data["conditioned"], {f.name for f in fields(ConditionedConfig)}
             )
             data["conditioned"] = ConditionedConfig(**data["conditioned"])
+        if data.get("conditioned") is not None:
+            data.setdefault("settings", {})
         missing = {"pilots", "settings", "seeds", "steps"} - set(data)
         if missing:
             raise ConfigError(f"sweep: missing setting(s) {', '.join(sorted(missing))}")
