@@ -1,9 +1,12 @@
 """The README's assistance figure and tables, from the runs of docs/adaptive.md.
 
 Top row, per pilot: achieved greedy intervention rate against the target for
-the paper's rule (``results/adaptive-duals``, its previous checkpoint rule),
-the default adaptive copilot (``results/adaptive-final``) and the conditioned
-copilot calibrated to each target (``results/conditioned-vs-penalty``).
+the paper's rule (with its previous checkpoint rule), the default adaptive
+copilot and the conditioned copilot calibrated to each target. The inputs
+default to the tables kept in ``docs/results/assistance-dial`` (copied from
+``results/adaptive-duals/*/evaluations.parquet``,
+``results/adaptive-final/pid/evaluations.parquet`` and
+``results/conditioned-vs-penalty/copilots.parquet``).
 Bottom row: return against intervention rate of the conditioned copilot (one
 curve per pilot: every lambda and every calibrated target), the fixed-penalty
 copilots and the default adaptive copilots. Means over seeds, 95% bootstrap
@@ -57,33 +60,33 @@ def settings(per_seed: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def load(duals: Path, final: Path, sweep: Path, wide: Path) -> dict[str, pd.DataFrame]:
-    """Per-seed tables (pilot, target or value, seed, rate, return, success) per copilot."""
+def load(
+    paper: Path, default: Path, copilots: Path, wide: Path | None = None
+) -> dict[str, pd.DataFrame]:
+    """Per-seed tables (pilot, target or value, seed, rate, return, success) per copilot.
+
+    ``paper`` and ``default``: ``evaluations.parquet`` of ``adaptive_duals.py`` runs;
+    ``copilots`` (and ``wide``): a sweep's ``copilots.parquet``. Missing files are skipped.
+    """
     tables = {}
-    paper = duals / "paper" / "evaluations.parquet"
     if paper.is_file():
         table = pd.read_parquet(paper)
         tables["paper rule"] = table[table["checkpoint"] == "within"]
-    evaluations = final / "pid" / "evaluations.parquet"
-    if evaluations.is_file():
-        table = pd.read_parquet(evaluations)
+    if default.is_file():
+        table = pd.read_parquet(default)
         tables["adaptive (default)"] = table[table["checkpoint"] == "evaluation"]
         tables["adaptive checkpoints"] = table
-    copilots = sweep / "copilots.parquet"
     if copilots.is_file():
         table = pd.read_parquet(copilots)
+        tables["alone"] = table[table["method"] == "none"]
         table = table[table["pilot"] == table["trained_pilot"]]
         conditioned = table[table["method"] == "conditioned"]
         tables["conditioned"] = conditioned.rename(columns={"value": "target"})
         tables["penalty"] = table[table["method"] == "penalty"]
-        tables["alone"] = table[table["method"] == "none"]
-    copilots = wide / "copilots.parquet"
-    if copilots.is_file():
-        table = pd.read_parquet(copilots)
-        wide_table = table[
-            (table["method"] == "conditioned") & (table["pilot"] == table["trained_pilot"])
-        ]
-        tables["conditioned, lambda to 100"] = wide_table.rename(columns={"value": "target"})
+    if wide is not None and wide.is_file():
+        table = pd.read_parquet(wide)
+        mine = (table["method"] == "conditioned") & (table["pilot"] == table["trained_pilot"])
+        tables["conditioned, lambda to 100"] = table[mine].rename(columns={"value": "target"})
     return tables
 
 
@@ -98,13 +101,17 @@ def interpolate_return(curve: pd.DataFrame, rate: float) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--duals", default="results/adaptive-duals")
-    parser.add_argument("--final", default="results/adaptive-final")
-    parser.add_argument("--sweep", default="results/conditioned-vs-penalty")
-    parser.add_argument("--wide", default="results/conditioned-wide")
+    tables_dir = "docs/results/assistance-dial"
+    parser.add_argument("--paper", default=f"{tables_dir}/duals-paper-evaluations.parquet")
+    parser.add_argument("--default", default=f"{tables_dir}/adaptive-default-evaluations.parquet")
+    parser.add_argument(
+        "--copilots", default=f"{tables_dir}/conditioned-vs-penalty-copilots.parquet"
+    )
+    parser.add_argument("--wide", default=None, help="copilots.parquet of conditioned-wide")
     parser.add_argument("--out", default="docs/images/assistance.png")
     args = parser.parse_args()
-    tables = load(Path(args.duals), Path(args.final), Path(args.sweep), Path(args.wide))
+    wide = None if args.wide is None else Path(args.wide)
+    tables = load(Path(args.paper), Path(args.default), Path(args.copilots), wide)
 
     dialled = {}
     for name in ("paper rule", "adaptive (default)"):
