@@ -29,6 +29,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
+from iasa.reporting.figures import ci_error
 from iasa.stats import bootstrap_ci
 
 PILOTS = ("noop", "laggy", "noisy", "sensor")
@@ -133,11 +134,7 @@ def main() -> None:
         for name, table in dialled.items():
             mine = table[table["pilot"] == pilot].sort_values("target")
             rate = mine["intervention_rate"].to_numpy()
-            yerr = np.clip(
-                [rate - mine["intervention_rate_low"], mine["intervention_rate_high"] - rate],
-                0,
-                None,
-            )
+            yerr = ci_error(mine, "intervention_rate")
             ax.errorbar(
                 mine["target"], rate, yerr=yerr, capsize=2, ms=4, label=name, **STYLES[name]
             )
@@ -155,19 +152,8 @@ def main() -> None:
             ax.errorbar(
                 fixed["intervention_rate"],
                 fixed["return"],
-                xerr=np.clip(
-                    [
-                        fixed["intervention_rate"] - fixed["intervention_rate_low"],
-                        fixed["intervention_rate_high"] - fixed["intervention_rate"],
-                    ],
-                    0,
-                    None,
-                ),
-                yerr=np.clip(
-                    [fixed["return"] - fixed["return_low"], fixed["return_high"] - fixed["return"]],
-                    0,
-                    None,
-                ),
+                xerr=ci_error(fixed, "intervention_rate"),
+                yerr=ci_error(fixed, "return"),
                 capsize=2,
                 label="penalty (separate copilots)",
                 **STYLES["penalty"],

@@ -72,6 +72,16 @@ METRIC_LABELS = {
 _PNG_DPI = 130
 
 
+def ci_error(rows: pd.DataFrame, metric: str) -> np.ndarray:
+    """``[2, N]`` error-bar lengths below and above each mean, from ``{metric}_low/_high``."""
+    mean = rows[metric].to_numpy(dtype=float)
+    low, high = (
+        rows[f"{metric}_low"].to_numpy(dtype=float),
+        rows[f"{metric}_high"].to_numpy(dtype=float),
+    )
+    return np.clip([mean - low, high - mean], 0, None)
+
+
 def setting_label(method: str, parameter: str, value: float) -> str:
     """``"penalty, λ = 5"``: a method and the value of its main parameter."""
     if parameter == method:  # "budget = 50", not "budget, budget = 50"
@@ -158,10 +168,7 @@ def tradeoff_figure(
                 continue
             rows = rows.sort_values(["intervention_rate", "value"])
             x, y = rows["intervention_rate"].to_numpy(), rows[metric].to_numpy()
-            xerr = np.clip(
-                [x - rows["intervention_rate_low"], rows["intervention_rate_high"] - x], 0, None
-            )
-            yerr = np.clip([y - rows[f"{metric}_low"], rows[f"{metric}_high"] - y], 0, None)
+            xerr, yerr = ci_error(rows, "intervention_rate"), ci_error(rows, metric)
             ax.errorbar(
                 x,
                 y,
@@ -486,11 +493,7 @@ def adaptive_figure(
         for pilot in order_pilots(table["pilot"]):
             rows = table[table["pilot"] == pilot].sort_values("value")
             rate = rows["intervention_rate"].to_numpy()
-            yerr = np.clip(
-                [rate - rows["intervention_rate_low"], rows["intervention_rate_high"] - rate],
-                0,
-                None,
-            )
+            yerr = ci_error(rows, "intervention_rate")
             ax.errorbar(
                 rows["value"],
                 rate,
