@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 
 from iasa.errors import ConfigError, check_range
+from iasa.evaluation import evaluate_models
 from iasa.models import Model
 
 CALIBRATION_SEED = 3_000_000  # evaluation uses 1,000,000 + k and training checks 2,000,000 + k
@@ -69,8 +70,6 @@ class Calibration:
 def _rates(
     model: Model, penalties: np.ndarray, episodes: int, seed: int, pilot: str | None, **kw: Any
 ) -> np.ndarray:
-    from iasa.evaluation import evaluate_models  # evaluation imports this module
-
     copies = [at_penalty(model, float(p)) for p in penalties]
     table = evaluate_models(copies, episodes, seed, pilot, **kw).episodes
     by_penalty = table.groupby("penalty", sort=False)["intervention_rate"].mean()

@@ -64,11 +64,6 @@ def penalty_feature(penalty: np.ndarray) -> np.ndarray:
     return np.log10(np.asarray(penalty, dtype=np.float64)).astype(np.float32)
 
 
-def penalty_from_feature(feature: np.ndarray) -> np.ndarray:
-    """The lambda a conditioned copilot observed (the inverse of :func:`penalty_feature`)."""
-    return np.power(10.0, feature)
-
-
 class CopilotBatch:
     """``num_envs`` assisted landers stepped together (no autoreset).
 

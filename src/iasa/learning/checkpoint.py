@@ -38,6 +38,22 @@ ADAPTIVE_CHECKPOINTS = ("within", "band", "final", "evaluation")
 BAND = 0.02  # the ``band`` rule's tolerance around the target rate
 
 
+def keep_near_target(
+    score: float, distance: float, best: float, closest: float
+) -> tuple[bool, float, float]:
+    """The ``band`` and ``evaluation`` rules' choice for one candidate.
+
+    ``distance``: |rate - target| of the candidate; ``best``: the best score kept
+    within :data:`BAND` so far (-inf if none); ``closest``: the smallest distance
+    kept while none was within. Returns (keep it, new best, new closest).
+    """
+    if distance > BAND:  # outside the band: kept only while nothing was inside
+        if best > -np.inf or distance >= closest:
+            return False, best, closest
+        return True, -np.inf, distance
+    return score > best, max(score, best), 0.0
+
+
 class BestTrainingMean:
     """Per member: the weights, lambda and step at its best ``window``-episode training mean.
 
@@ -81,14 +97,13 @@ class BestTrainingMean:
         score = float(np.mean(scores))
         if band:
             distance = abs(float(np.mean(rates)) - self.target_rates[member])
-            if distance > BAND:  # outside the band: kept only while nothing was inside
-                if self.best[member] > -np.inf or distance >= self.best_distance[member]:
-                    return
-                self.best_distance[member] = distance
-                self._keep(member, row, network, penalty, -np.inf)
-                return
-            self.best_distance[member] = 0.0
-        elif constrained and np.mean(rates) > self.target_rates[member]:
+            keep, best, self.best_distance[member] = keep_near_target(
+                score, distance, self.best[member], self.best_distance[member]
+            )
+            if keep:
+                self._keep(member, row, network, penalty, best)
+            return
+        if constrained and np.mean(rates) > self.target_rates[member]:
             return
         if score <= self.best[member]:
             return

@@ -25,7 +25,7 @@ from iasa.actions import NUM_ACTIONS
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig, decide
-from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS, BAND, BestTrainingMean
+from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS, BestTrainingMean, keep_near_target
 from iasa.learning.config import RunConfig
 from iasa.learning.ddqn import PopulationLearner
 from iasa.learning.policy import PopulationPolicy, greedy_actions
@@ -169,7 +169,7 @@ def learning_penalty(
     A conditioned copilot learns each transition with the lambda it observed
     then (its last input); otherwise every member's lambda in force now.
     """
-    if conditioned:
+    if conditioned:  # the inverse of iasa.copilot_env.penalty_feature
         return torch.pow(10.0, batch_obs[:, :, -1])
     return torch.from_numpy(penalty.astype(np.float32))[:, None]
 
@@ -312,20 +312,13 @@ def train_population(
                 )
                 if targets is not None:  # adaptive: the best return near the target rate
                     distance = abs(means.loc[index, "intervention_rate"] - targets[index])
-                    if distance > BAND:  # outside the band: kept only while nothing was inside
-                        if best_returns[index] > -np.inf or distance >= closest[index]:
-                            continue
-                        closest[index], mean_return = distance, -np.inf
-                    else:
-                        closest[index] = 0.0
-                        if mean_return <= best_returns[index]:
-                            continue
-                    best_returns[index] = mean_return
-                    best_states[index] = learner.online.member_state(index)
-                    best_steps[index] = step + 1
-                    best_penalties[index] = batch.rule.penalty[index]
-                elif mean_return > best_returns[index]:
-                    best_returns[index] = mean_return
+                    keep, best, closest[index] = keep_near_target(
+                        mean_return, distance, best_returns[index], closest[index]
+                    )
+                else:
+                    keep, best = mean_return > best_returns[index], mean_return
+                if keep:
+                    best_returns[index] = best
                     best_states[index] = learner.online.member_state(index)
                     best_steps[index] = step + 1
                     best_penalties[index] = batch.rule.penalty[index]
