@@ -108,7 +108,11 @@ def main() -> None:
     parser.add_argument(
         "--copilots", default=f"{tables_dir}/conditioned-vs-penalty-copilots.parquet"
     )
-    parser.add_argument("--wide", default=None, help="copilots.parquet of conditioned-wide")
+    parser.add_argument(
+        "--wide",
+        default=f"{tables_dir}/conditioned-wide-copilots.parquet",
+        help="copilots.parquet of the conditioned-wide sweep",
+    )
     parser.add_argument("--out", default="docs/images/assistance.png")
     args = parser.parse_args()
     wide = None if args.wide is None else Path(args.wide)
