@@ -29,13 +29,13 @@ import pandas as pd
 import torch
 
 from iasa.dual import DUAL_RULES
-from iasa.evaluation import EVAL_SEED
 from iasa.interventions import InterventionConfig
 from iasa.io import write_atomic
 from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS
 from iasa.learning.config import DDQNConfig, RunConfig
 from iasa.learning.network import StackedMLP
 from iasa.learning.population import evaluate_members, train_population
+from iasa.seeding import EVAL_SEED
 from iasa.stats import bootstrap_ci
 
 
@@ -81,10 +81,10 @@ def run_rule(args: argparse.Namespace, dual: str) -> str:
         run = result.run
         keys = {"dual": dual, "pilot": run.pilot, "target": run.intervention.target_rate}
         curves.append(result.curve.assign(**keys, seed=run.seed))
-    for checkpoint in next(iter(results)).extra["checkpoints"]:
-        kept = [r.extra["checkpoints"][checkpoint] for r in results]
-        network = StackedMLP.from_states([state for state, _, _ in kept])
-        penalty = np.array([p for _, p, _ in kept])
+    for checkpoint in next(iter(results)).alternatives:
+        kept = [r.alternatives[checkpoint] for r in results]
+        network = StackedMLP.from_states([k.state for k in kept])
+        penalty = np.array([k.penalty for k in kept])
         table = evaluate_members(network, runs, penalty, args.episodes, EVAL_SEED)
         for member, group in table.groupby("member"):
             run = runs[member]
@@ -95,11 +95,12 @@ def run_rule(args: argparse.Namespace, dual: str) -> str:
                     "pilot": run.pilot,
                     "target": run.intervention.target_rate,
                     "seed": run.seed,
-                    "kept_step": kept[member][2],
+                    "kept_step": kept[member].step,
                     "saved_penalty": penalty[member],
-                    "return": group["raw_return"].mean(),
+                    "return": group["return"].mean(),
                     "intervention_rate": group["intervention_rate"].mean(),
                     "success": (group["outcome"] == "success").mean(),
+                    "off_pad": (group["outcome"] == "off_pad").mean(),
                     "crash": (group["outcome"] == "crash").mean(),
                 }
             )
@@ -132,7 +133,7 @@ def binned(curves: pd.DataFrame, bins: int = 30) -> pd.DataFrame:
     mid = (edges[:-1] + edges[1:]) / 2
     table = curves.assign(bin=np.clip(np.digitize(curves["step"], edges) - 1, 0, bins - 1))
     keys = ["dual", "pilot", "target", "bin"]
-    columns = ["intervention_rate", "greedy_rate", "penalty", "raw_return"]
+    columns = ["intervention_rate", "greedy_rate", "penalty", "return"]
     means = table.groupby(keys)[columns].mean().reset_index()
     return means.assign(step=mid[means["bin"]])
 

@@ -18,11 +18,11 @@ import time
 import numpy as np
 import torch
 
-from iasa.evaluation import EVAL_SEED
 from iasa.interventions import InterventionConfig
 from iasa.learning.config import RunConfig
 from iasa.learning.network import StackedMLP
 from iasa.learning.population import TrainResult, evaluate_members, train, train_population
+from iasa.seeding import EVAL_SEED
 from iasa.stats import bootstrap_ci
 
 
@@ -31,8 +31,8 @@ def evaluate(results: list[TrainResult], episodes: int) -> tuple[np.ndarray, np.
     network = StackedMLP.from_states([r.state for r in results])
     penalty = np.array([r.penalty for r in results])
     table = evaluate_members(network, [r.run for r in results], penalty, episodes, EVAL_SEED)
-    means = table.groupby("member")[["raw_return", "intervention_rate"]].mean()
-    return means["raw_return"].to_numpy(), means["intervention_rate"].to_numpy()
+    means = table.groupby("member")[["return", "intervention_rate"]].mean()
+    return means["return"].to_numpy(), means["intervention_rate"].to_numpy()
 
 
 def main() -> None:

@@ -5,7 +5,10 @@ seeds, six episodes per copilot, the pilot alone for each pilot, a tolerance
 cross-evaluation on the random pad, sensor-pilot positions on the centre pad and
 training curves. Every number comes from one seeded generator, so the folder is
 the same on every run. The penalty settings deliberately miss Figure 3's
-reference value 5 (the nearest, 2, must be used and said).
+reference value 5 (the nearest, 2, must be used and said). With
+``old_layout=True`` the same results are written as iasa wrote them before
+``penalised_return`` and ``off_pad`` (``return`` after penalties, ``raw_return``
+the task's, off-pad landings counted as crashes).
 """
 
 from __future__ import annotations
@@ -52,13 +55,14 @@ def _episodes(rng, config: dict, rate: float, skill: float) -> list[dict]:
         interventions = round(r * steps)
         gain = (220.0 - alone) * (1 - np.exp(-5 * interventions / steps)) * skill
         value = float(alone + gain + rng.normal(0, 20))
-        outcome = "success" if value > 150 else ("crash" if value < 0 else "timeout")
+        outcome = "success" if value > 150 else ("off_pad" if value > 100 else "timeout")
+        outcome = "crash" if value < 0 else outcome
         rows.append(
             {
                 "episode": episode,
                 "episode_seed": 1_000_000 + episode,
-                "return": value - 0.01 * interventions,
-                "raw_return": value,
+                "return": value,
+                "penalised_return": value - 0.01 * interventions,
                 "steps": steps,
                 "interventions": interventions,
                 "intervention_rate": interventions / steps,
@@ -178,7 +182,7 @@ def build_training(rng) -> pd.DataFrame:
                                 "step": step,
                                 "episode": episode,
                                 "return": episode_return,
-                                "raw_return": episode_return,
+                                "penalised_return": episode_return,
                                 "steps": length,
                                 "interventions": round(ep_rate * length),
                                 "intervention_rate": ep_rate,
@@ -213,17 +217,36 @@ def write_table(path: Path, table: pd.DataFrame) -> None:
     write_atomic(path, lambda tmp: table.to_parquet(tmp, index=False))
 
 
+def old_episode_layout(table: pd.DataFrame) -> pd.DataFrame:
+    """Per-episode rows (evaluations, training) as written before ``penalised_return``."""
+    old = table.rename(columns={"return": "raw_return", "penalised_return": "return"})
+    return old.assign(outcome=old["outcome"].replace("off_pad", "crash"))
+
+
+def old_copilot_layout(table: pd.DataFrame) -> pd.DataFrame:
+    """Per-copilot rows as written before ``off_pad`` (the returns were named as now)."""
+    return table.assign(crash=table["crash"] + table["off_pad"]).drop(columns="off_pad")
+
+
 def write_results_folder(
-    folder: str | Path, positions: bool = True, training: bool = True, cross: bool = True
+    folder: str | Path,
+    positions: bool = True,
+    training: bool = True,
+    cross: bool = True,
+    old_layout: bool = False,
 ) -> Path:
     """Write the fixed synthetic results into ``folder`` (optional tables can be left out)."""
     folder = Path(folder)
     rng = np.random.default_rng(2021)
     episodes = build_episodes(rng, cross)
-    write_table(folder / "episodes.parquet", episodes)
-    write_table(folder / "copilots.parquet", build_copilots(episodes))
+    copilots = build_copilots(episodes)
     position_rows = build_positions(rng)
     training_rows = build_training(rng)
+    if old_layout:
+        episodes, copilots = old_episode_layout(episodes), old_copilot_layout(copilots)
+        training_rows = old_episode_layout(training_rows)
+    write_table(folder / "episodes.parquet", episodes)
+    write_table(folder / "copilots.parquet", copilots)
     if positions:
         write_table(folder / "positions.parquet", position_rows)
     if training:

@@ -18,11 +18,12 @@ class Clock:
 
 
 def feed(kept: BestTrainingMean, member: int, episodes: list[tuple[float, float, float]]) -> Clock:
-    """Episodes of (return, raw return, intervention rate); episode k ends at step 10 * (k + 1)."""
+    """Episodes of (penalised return, task return, intervention rate); episode k ends at
+    step 10 * (k + 1)."""
     clock = Clock()
     for k, (ret, raw, rate) in enumerate(episodes):
         clock.now = 10 * (k + 1)
-        row = {"step": clock.now, "return": ret, "raw_return": raw, "intervention_rate": rate}
+        row = {"step": clock.now, "penalised_return": ret, "return": raw, "intervention_rate": rate}
         kept.on_episode(member, row, clock, penalty=0.1 * k)
     return clock
 
@@ -64,14 +65,14 @@ def test_adaptive_keeps_the_best_task_return_within_its_target_rate() -> None:
 
 
 def feed_greedy(kept: BestTrainingMean, episodes: list[tuple[float, float]]) -> None:
-    """Episodes of (raw return, greedy rate); the executed rate is always 0.9."""
+    """Episodes of (task return, greedy rate); the executed rate is always 0.9."""
     clock = Clock()
     for k, (raw, greedy) in enumerate(episodes):
         clock.now = 10 * (k + 1)
         row = {
             "step": clock.now,
-            "return": -1.0,
-            "raw_return": raw,
+            "penalised_return": -1.0,
+            "return": raw,
             "intervention_rate": 0.9,
             "greedy_rate": greedy,
         }

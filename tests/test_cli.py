@@ -1,15 +1,31 @@
-"""The ``iasa`` command in a subprocess: tiny train/evaluate smoke runs and clear user errors."""
+"""The ``iasa`` command in a subprocess: every command once on a tiny budget, clear user errors.
+
+``rollout`` runs in a subprocess in ``test_no_copilot.py``; the others run here.
+"""
 
 from __future__ import annotations
 
+import importlib.metadata
+import re
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
+from run_names import folder_of, labels_in
 
+import iasa
+from iasa.experiments.presets import tiny
 from iasa.models import load_model
+from iasa.schema import (
+    CHECKPOINT_EVALUATIONS_FILE,
+    CURVE_FILE,
+    EVALUATION_FILE,
+    SWEEP_FILE,
+    SWEEP_TABLES,
+)
 
 IASA = [sys.executable, "-m", "iasa.cli"]
 TIMEOUT = 300
@@ -26,11 +42,52 @@ def squeeze(text: str) -> str:
     return "".join(text.split())
 
 
-def test_help_lists_the_commands(tmp_path: Path) -> None:
+def listed_commands(help_text: str) -> list[str]:
+    """The command names of ``--help``'s command list, in order (Rich panel or plain Click).
+
+    A name starts its row (after the panel's border); wrapped descriptions do not.
+    """
+    lines = help_text.splitlines()
+    start = next(i for i, line in enumerate(lines) if "Commands" in line)
+    names = []
+    for line in lines[start + 1 :]:
+        if not line.strip() or line.startswith(("╰", "+")):  # the end of the list
+            break
+        if match := re.match(r"^[│|]? {1,2}([a-z][\w-]*)(\s|$)", line):
+            names.append(match.group(1))
+    return names
+
+
+def test_listed_commands_reads_whole_names_not_descriptions() -> None:
+    panel = "\n".join(
+        [
+            "╭─ Commands ─────╮",
+            "│ train-pilot   Train the optimal pilot and   │",
+            "│               train it again.               │",
+            "│ version       Print the version.            │",
+            "╰────────────────╯",
+        ]
+    )
+    assert listed_commands(panel) == ["train-pilot", "version"]  # not "train"
+    plain = (
+        "Commands:\n  sweep      Train and evaluate\n             every seed.\n  report  Write\n"
+    )
+    assert listed_commands(plain) == ["sweep", "report"]
+
+
+def test_help_lists_every_command_by_its_whole_name(tmp_path: Path) -> None:
+    import typer
+
+    from iasa.cli import app
+
     result = run_iasa("--help", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
-    for command in ("rollout", "train", "evaluate", "train-pilot"):
-        assert command in result.stdout
+    listed = listed_commands(result.stdout)
+    assert {"rollout", "train", "evaluate", "train-pilot", "sweep", "reproduce", "version"} <= set(
+        listed
+    )
+    registered = typer.main.get_command(app).commands
+    assert sorted(listed) == sorted(registered)  # each once, none missing, none made up
 
 
 # -- smoke runs ----------------------------------------------------------------------------
@@ -39,7 +96,7 @@ TRAIN = [
     *("--seeds", "0-1", "--steps", "600", "--learning-starts", "100"),
     *("--checkpoint-window", "3", "--workers", "1", "--no-tensorboard"),
 ]
-RUN_NAMES = {f"sensor__penalty-{v}__center__s{s}" for v in ("0.1", "1") for s in (0, 1)}
+RUN_LABELS = {f"sensor__penalty-{v}__center__s{s}" for v in ("0.1", "1") for s in (0, 1)}
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +112,7 @@ def test_train_writes_one_model_per_seed_and_value(
     out, result = trained
     assert result.returncode == 0, result.stderr
     assert "Traceback" not in result.stderr
-    assert {p.name for p in out.iterdir()} == RUN_NAMES
+    assert labels_in(out) == RUN_LABELS
     for folder in out.iterdir():
         for name in ("model.safetensors", "model.json", "training.csv", "evaluations.csv"):
             assert (folder / name).is_file()
@@ -92,8 +149,123 @@ def test_evaluate_writes_a_parquet_episode_table(
     assert len(table) == 15  # 4 copilots x 3 episodes + the pilot alone x 3
     assert table.groupby("model").size().to_dict() == {**dict.fromkeys(models, 3), "none": 3}
     assert set(table["method"]) == {"penalty", "none"}
-    assert {"return", "raw_return", "intervention_rate", "outcome", "seed"} <= set(table.columns)
+    assert {"return", "penalised_return", "intervention_rate", "outcome"} <= set(table.columns)
+    assert "raw_return" not in table
     assert "evaluation: mean over seeds" in result.stdout
+
+
+def test_version_prints_the_installed_package_version(tmp_path: Path) -> None:
+    result = run_iasa("version", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == iasa.__version__ == importlib.metadata.version("iasa")
+
+
+PILOT_SEEDS = (0, 1)
+
+
+@pytest.fixture(scope="module")
+def trained_pilots(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[Path, subprocess.CompletedProcess]:
+    root = tmp_path_factory.mktemp("pilot")
+    args = ["train-pilot", "--seeds", "0,1", "--steps", "400", "--eval-every", "200"]
+    args += ["--eval-episodes", "2", "--workers", "1", "--out", "pilots"]
+    return root / "pilots", run_iasa(*args, cwd=root)
+
+
+def test_train_pilot_writes_a_run_per_seed_and_the_best(
+    trained_pilots: tuple[Path, subprocess.CompletedProcess],
+) -> None:
+    out, result = trained_pilots
+    assert result.returncode == 0, result.stderr
+    assert "Traceback" not in result.stderr
+    assert (out / "best").is_dir()
+    assert labels_in(out) == {f"pilot__center__s{s}" for s in PILOT_SEEDS}
+    for seed in PILOT_SEEDS:
+        folder = folder_of(out, f"pilot__center__s{seed}")
+        run = load_model(folder).run
+        assert run.pilot is None and run.intervention is None and run.seed == seed
+        assert run.steps == 400 and run.eval_every == 200 and run.eval_episodes == 2
+        assert len(pd.read_csv(folder / CURVE_FILE)) > 0
+        evaluations = pd.read_csv(folder / CHECKPOINT_EVALUATIONS_FILE)
+        assert evaluations["step"].tolist() == [200, 400]  # every --eval-every steps
+        assert any((folder / "tensorboard").iterdir())
+    best = load_model(out / "best")
+    assert best.meta["kind"] == "pilot"
+    assert best.meta["command"].startswith("iasa train-pilot --seeds 0,1")
+    assert best.meta["score"]["selected_from_seeds"] == list(PILOT_SEEDS)
+
+
+def test_train_pilot_keeps_the_seed_with_the_best_checkpoint_evaluation(
+    trained_pilots: tuple[Path, subprocess.CompletedProcess],
+) -> None:
+    out, result = trained_pilots
+    assert result.returncode == 0, result.stderr
+    best = load_model(out / "best")
+    scores = {
+        seed: load_model(folder_of(out, f"pilot__center__s{seed}")).meta["score"]
+        for seed in PILOT_SEEDS
+    }
+    chosen = best.meta["score"]["selected_seed"]
+    assert scores[chosen]["best_eval_penalised_return"] == max(
+        score["best_eval_penalised_return"] for score in scores.values()
+    )
+    kept = load_model(folder_of(out, f"pilot__center__s{chosen}"))
+    assert best.state.keys() == kept.state.keys()
+    for name, weights in best.state.items():
+        np.testing.assert_array_equal(weights, kept.state[name])
+    assert f"bestpilot:seed{chosen}," in squeeze(result.stdout)
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """``iasa sweep --preset tiny``, then ``iasa reproduce --preset tiny`` on its folder."""
+    root = tmp_path_factory.mktemp("sweep")
+    out = root / "results"
+    common = ["--preset", "tiny", "--out", str(out), "--workers", "1"]
+    sweep = run_iasa("sweep", *common, cwd=root)
+    weights = {p.parent.name: p.read_bytes() for p in out.glob("runs/*/model.safetensors")}
+    reproduce = run_iasa("reproduce", *common, cwd=root)
+    return {"out": out, "sweep": sweep, "weights": weights, "reproduce": reproduce}
+
+
+def test_sweep_trains_and_evaluates_every_run_and_writes_the_tables(swept: dict) -> None:
+    out, result = swept["out"], swept["sweep"]
+    assert result.returncode == 0, result.stderr
+    config = tiny()
+    runs = config.runs()
+    assert {p.name for p in (out / "runs").iterdir()} == {run.name for run in runs}
+    for run in runs:
+        folder = out / "runs" / run.name
+        assert load_model(folder).run == run
+        for name in (EVALUATION_FILE, CURVE_FILE):
+            assert (folder / name).is_file()
+    assert (out / SWEEP_FILE).is_file()
+    tables = {name: pd.read_parquet(out / file) for name, file in SWEEP_TABLES.items()}
+    episodes = tables["episodes"]
+    trained = episodes[episodes["method"] != "none"]
+    assert len(trained) == len(runs) * config.eval_episodes
+    assert len(episodes) == len(trained) + config.eval_episodes  # and the pilot alone
+    assert len(tables["copilots"]) == len(runs) + 1
+    assert set(tables["training"]["seed"]) == set(config.seeds)
+    assert f"{len(runs) + 1}copilot/baselinerows" in squeeze(result.stdout)
+
+
+def test_reproduce_resumes_the_finished_sweep_and_writes_the_report(swept: dict) -> None:
+    out, result = swept["out"], swept["reproduce"]
+    assert swept["sweep"].returncode == 0, swept["sweep"].stderr
+    assert result.returncode == 0, result.stderr
+    runs = tiny().runs()
+    assert f"{len(runs)} already done" in result.stdout  # nothing trained again
+    after = {p.parent.name: p.read_bytes() for p in out.glob("runs/*/model.safetensors")}
+    assert after == swept["weights"] and len(after) == len(runs)
+    report = out / "report"
+    html = (report / "report.html").read_text()
+    assert "<img" in html and "data:image/png;base64," in html  # self-contained figures
+    markdown = (report / "summary.md").read_text()
+    figures = re.findall(r"\]\(([\w-]+\.png)\)", markdown)
+    assert figures and all((report / name).is_file() for name in figures)
+    assert "wrote" in result.stdout and "report.html" in squeeze(result.stdout)
 
 
 # -- user errors ------------------------------------------------------------------------------
@@ -255,9 +427,10 @@ def test_a_conditioned_copilot_trains_and_is_evaluated_at_a_lambda_and_a_rate(
         *("--no-tensorboard", "--out", "runs"),
     ]
     assert run_iasa(*train, cwd=tmp_path).returncode == 0
-    model = load_model(tmp_path / "runs" / "sensor__penalty-0.1to10__center__s0")
+    folder = folder_of(tmp_path / "runs", "sensor__penalty-0.1to10__center__s0")
+    model = load_model(folder)
     assert model.conditioned and model.meta["penalty_range"] == [0.1, 10.0]
-    args = ["evaluate", "runs/sensor__penalty-0.1to10__center__s0", "--episodes", "2"]
+    args = ["evaluate", str(folder), "--episodes", "2"]
     at = run_iasa(*args, "--penalty", "0.5", "--out", "at.csv", cwd=tmp_path)
     assert at.returncode == 0, at.stderr
     assert (pd.read_csv(tmp_path / "at.csv")["penalty"] == 0.5).all()

@@ -12,14 +12,15 @@ from fake_lander import FakeLander
 
 import iasa.evaluation as evaluation
 import iasa.learning.population as population
-from iasa.calibration import CALIBRATION_SEED, at_penalty, calibrate
+from iasa.calibration import at_penalty, calibrate
 from iasa.copilot_env import CopilotBatch, penalty_feature
 from iasa.errors import ConfigError
-from iasa.evaluation import CONDITIONED, EVAL_SEED, evaluate_models
+from iasa.evaluation import CONDITIONED, evaluate_models
 from iasa.interventions import InterventionConfig, InterventionRule
 from iasa.learning.config import DDQNConfig, RunConfig
 from iasa.learning.network import StackedMLP
 from iasa.models import Model, load_model, model_meta, observation_layout, save_model
+from iasa.seeding import CALIBRATION_SEED, EVAL_SEED
 
 RANGE = (0.01, 10.0)
 
@@ -58,7 +59,7 @@ def test_config_observation_and_names() -> None:
     assert config.label == "penalty-0.01to10"
     assert InterventionConfig.from_dict(config.to_dict()) == config
     run = conditioned_run()
-    assert run.conditioned and run.name == "noop__penalty-0.01to10__center__s0"
+    assert run.conditioned and run.label == "noop__penalty-0.01to10__center__s0"
     assert observation_layout("center", "penalty", conditioned=True)[-1] == "log10_penalty"
     batch = CopilotBatch(2, "noop", config)
     batch.rule.set_penalty([0.1, 10.0])

@@ -17,7 +17,8 @@ import iasa
 from iasa.copilot_env import CopilotBatch, CopilotLunarLander, CopilotVectorEnv
 from iasa.interventions import InterventionConfig
 from iasa.lander import OUTCOMES
-from iasa.pilots import NoopPilot, make_pilot, pilot_rng
+from iasa.pilot_factory import make_pilot
+from iasa.pilots import NoopPilot, pilot_rng
 from iasa.rollout import pilot_alone, run_episodes
 
 METHODS = {
@@ -63,12 +64,30 @@ def test_env_checkers_pass_for_every_method_and_pad(pilot: str, method: str, pad
 
 def test_registered_envs_build_with_defaults() -> None:
     assert iasa.__version__
-    env = gym.make("iasa/CopilotLunarLander-v0")
+    env = gym.make("iasa/CopilotLunarLander-v0", penalty=0.1)  # only the method's parameter
     obs, info = env.reset(seed=0)
     assert obs.shape == (14,)
     assert "pilot_action" in info
     lander = gym.make("iasa/LunarLander-v0", pad="random")
     assert lander.reset(seed=0)[0].shape == (9,)
+
+
+@pytest.mark.parametrize("method", list(METHODS))
+def test_missing_method_parameter_is_refused_by_the_single_and_the_vector_env(
+    method: str,
+) -> None:
+    (parameter,) = METHODS[method]
+    builders = {
+        "single": lambda: CopilotLunarLander(pilot="noop", method=method),
+        "registered": lambda: gym.make("iasa/CopilotLunarLander-v0", method=method),
+        "vector": lambda: CopilotVectorEnv(2, pilot="noop", method=method),
+    }
+    for name, build in builders.items():
+        with pytest.raises(iasa.errors.ConfigError) as raised:
+            build()
+        message = str(raised.value)
+        assert parameter in message and "missing" in message, name
+        assert repr(method) in message, name
 
 
 # -- observation -----------------------------------------------------------------
@@ -484,6 +503,100 @@ def test_inactive_environments_are_not_stepped() -> None:
     assert reward[1] == 0.0 and not terminated[1] and not truncated[1]
 
 
+def test_idle_environments_spend_no_budget_and_are_neither_charged_nor_counted() -> None:
+    # budget 1 and budget 0 (every attempt charged), each once active and once idle
+    budgets = [1, 1, 0, 0]
+    active = np.array([True, False, True, False])
+    landers = [FakeLander(10) for _ in budgets]
+    configs = [InterventionConfig("budget", budget=b) for b in budgets]
+    batch = CopilotBatch(4, cycling_pilot(4), configs, landers=landers)
+    obs = batch.reset([0, 1, 2, 3])
+    for _ in range(3):
+        differing = np.array([other_action(pilot_action_in(o)) for o in obs])
+        reward, _, _, infos = batch.step(differing, active)
+        obs = batch.observations()
+    np.testing.assert_array_equal(infos["budget_left"], [0, 1, 0, 0])
+    np.testing.assert_array_equal(infos["intervened"], [False] * 4)  # budgets spent
+    np.testing.assert_array_equal(infos["charged"], active)
+    np.testing.assert_allclose(reward, [RAW_REWARD - 1.0, 0.0, RAW_REWARD - 1.0, 0.0])
+    np.testing.assert_array_equal(infos["interventions"], [1, 0, 0, 0])
+    np.testing.assert_array_equal(batch.episode_steps, [3, 0, 3, 0])
+    np.testing.assert_allclose(infos["intervention_rate"], [1 / 3, 0.0, 0.0, 0.0])
+    np.testing.assert_allclose(obs[:, -1], [0.0, 1.0, 0.0, 0.0])  # budget fraction seen
+    assert landers[1].executed == [] and landers[3].executed == []
+
+
+def test_idle_environments_are_not_charged_the_penalty() -> None:
+    batch = CopilotBatch(
+        2,
+        cycling_pilot(2),
+        InterventionConfig("penalty", penalty=0.5),
+        landers=[FakeLander(10), FakeLander(10)],
+    )
+    obs = batch.reset([0, 1])
+    differing = np.array([other_action(pilot_action_in(o)) for o in obs])
+    reward, _, _, infos = batch.step(differing, np.array([True, False]))
+    np.testing.assert_allclose(reward, [RAW_REWARD - 0.5, 0.0])
+    np.testing.assert_array_equal(infos["intervened"], [True, False])
+    np.testing.assert_array_equal(infos["charged"], [True, False])
+    np.testing.assert_array_equal(infos["interventions"], [1, 0])
+
+
+def test_the_lambda_of_idle_environments_takes_no_dual_step() -> None:
+    config = InterventionConfig("adaptive", target_rate=0.5, dual_lr=0.1, dual="paper")
+    batch = CopilotBatch(2, cycling_pilot(2), config, landers=[FakeLander(10), FakeLander(10)])
+    obs = batch.reset([0, 1])
+    for _ in range(3):
+        differing = np.array([other_action(pilot_action_in(o)) for o in obs])
+        _, _, _, infos = batch.step(differing, np.array([True, False]))
+        obs = batch.observations()
+    # env 0: lambda - 0.1 * (0.5 - 1) per step; env 1 idle: untouched
+    np.testing.assert_allclose(batch.rule.penalty, [1.15, 1.0])
+    np.testing.assert_allclose(infos["penalty"], [1.1, 1.0])
+
+
+def test_idle_steps_do_not_count_in_the_episode_level_dual_step() -> None:
+    # window rule: after the episode, lambda += dual_lr * (interventions - target * steps)
+    config = InterventionConfig("adaptive", target_rate=0.5, dual_lr=0.1, dual="window")
+    batch = CopilotBatch(1, cycling_pilot(1), config, landers=[FakeLander(4)])
+    batch.reset([0])
+    for active in (True, False, False, True, True, True):  # 4 steps taken, 2 idle
+        _, terminated, truncated, _ = batch.step(batch.pilot_actions.copy(), np.array([active]))
+    assert truncated[0] and not terminated[0]
+    assert batch.episode_steps[0] == 4
+    assert batch.rule.penalty[0] == pytest.approx(1.0 + 0.1 * (0 - 0.5 * 4))
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        InterventionConfig("budget", budget=3),
+        InterventionConfig("adaptive", target_rate=0.3, dual_lr=0.05, dual="paper"),
+        InterventionConfig("adaptive", target_rate=0.3),
+    ],
+    ids=["budget", "adaptive-paper", "adaptive-pid"],
+)
+def test_an_all_active_mask_steps_exactly_as_no_mask(config: InterventionConfig) -> None:
+    batches = [CopilotBatch(3, "noisy", config, max_episode_steps=25) for _ in range(2)]
+    for batch in batches:
+        batch.reset([5, 6, 7])
+    actions = np.random.default_rng(1).integers(0, 6, size=(70, 3))
+    for t, step_actions in enumerate(actions):
+        masked = batches[0].step(step_actions, np.ones(3, dtype=bool))
+        unmasked = batches[1].step(step_actions)
+        np.testing.assert_array_equal(masked[0], unmasked[0])
+        for key, value in unmasked[3].items():
+            np.testing.assert_array_equal(masked[3][key], value, err_msg=f"step {t} {key}")
+        for batch in batches:
+            finished = np.flatnonzero(masked[1] | masked[2])
+            for index in finished:
+                batch.reset_one(int(index), seed=100 + t)
+            batch.observe_pilot(finished)
+    np.testing.assert_array_equal(batches[0].rule.penalty, batches[1].rule.penalty)
+    np.testing.assert_array_equal(batches[0].rule.budget_left, batches[1].rule.budget_left)
+    np.testing.assert_array_equal(batches[0].episode_steps, batches[1].episode_steps)
+
+
 def test_episodes_run_without_stepping_idle_environments() -> None:
     landers = [FakeLander(3), FakeLander(20)]  # env 0 finishes its only episode first
     batch = CopilotBatch(
@@ -574,22 +687,3 @@ def test_vector_env_spaces_are_batched() -> None:
     assert obs in vector.observation_space
     obs, *_ = vector.step(vector.action_space.sample())
     assert obs in vector.observation_space
-
-
-# -- training --------------------------------------------------------------------
-def test_stable_baselines3_dqn_trains_briefly_on_the_copilot_env() -> None:
-    from stable_baselines3 import DQN
-
-    env = CopilotLunarLander(pilot="noisy", method="penalty", penalty=0.1, max_episode_steps=100)
-    model = DQN(
-        "MlpPolicy",
-        env,
-        learning_starts=100,
-        buffer_size=1000,
-        seed=0,
-        policy_kwargs={"net_arch": [16]},
-    )
-    model.learn(total_timesteps=400)
-    obs, _ = env.reset(seed=0)
-    action, _ = model.predict(obs, deterministic=True)
-    assert env.action_space.contains(int(action))

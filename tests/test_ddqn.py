@@ -9,13 +9,14 @@ import pytest
 import torch
 
 from iasa.errors import ConfigError
-from iasa.interventions import InterventionConfig
+from iasa.interventions import InterventionConfig, penalised_reward
 from iasa.learning.config import DDQNConfig, RunConfig
 from iasa.learning.ddqn import (
     FlatAdam,
     PopulationLearner,
     clip_grad_norm_per_member,
     double_dqn_targets,
+    learning_rewards,
 )
 from iasa.learning.network import StackedMLP
 from iasa.learning.replay import Batch, PopulationReplay
@@ -61,6 +62,19 @@ def hand_made_batch() -> Batch:
         next_obs=one_hot_states(next_states),
         terminated=torch.tensor([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0]]),
     )
+
+
+def test_learning_rewards_are_the_envs_penalised_reward_bit_for_bit() -> None:
+    rng = np.random.default_rng(0)
+    raw = (rng.normal(0, 50, (4, 64)) * 10.0 ** rng.uniform(-6, 3, (4, 64))).astype(np.float32)
+    charged = (rng.random((4, 64)) < 0.5).astype(np.float32)
+    for penalty in (10.0 ** rng.uniform(-3, 2, (4, 64)), 10.0 ** rng.uniform(-3, 2, (4, 1))):
+        penalty = torch.from_numpy(penalty.astype(np.float32))
+        rewards = learning_rewards(torch.from_numpy(raw), torch.from_numpy(charged), penalty)
+        expected = torch.from_numpy(raw) - penalty * torch.from_numpy(charged)  # in float32
+        assert rewards.dtype == torch.float32 and torch.equal(rewards, expected)
+        same = penalised_reward(raw, charged, penalty.numpy()).astype(np.float32)
+        np.testing.assert_array_equal(rewards.numpy(), same)
 
 
 def test_double_dqn_target_uses_online_argmax_valued_by_target_network() -> None:
@@ -351,4 +365,4 @@ def test_run_config_round_trips_through_a_dict() -> None:
         ddqn=DDQNConfig(hidden=(8,), batch_size=4),
     )
     assert RunConfig.from_dict(run.to_dict()) == run
-    assert run.name == "noisy__adaptive-0.3-pid__random__s4"  # the default dual rule
+    assert run.label == "noisy__adaptive-0.3-pid__random__s4"  # the default dual rule

@@ -173,11 +173,11 @@ def test_adaptive_kept_by_evaluation_has_the_best_return_among_evaluations_near_
         target = result.run.intervention.target_rate
         near = evaluations[(evaluations["intervention_rate"] - target).abs() <= BAND]
         if len(near):
-            expected = near.loc[near["return"].idxmax(), "step"]
+            expected = near.loc[near["penalised_return"].idxmax(), "step"]
         else:
             distance = (evaluations["intervention_rate"] - target).abs()
             expected = evaluations.loc[distance.idxmin(), "step"]
-        assert result.extra["checkpoint"] == "evaluation"
-        assert result.extra["checkpoint_step"] == expected
-        assert result.extra["checkpoints"]["evaluation"][2] == expected
-        assert set(result.extra["checkpoints"]) == {"within", "band", "final", "evaluation"}
+        assert result.checkpoint == "evaluation"
+        assert result.checkpoint_step == expected
+        assert result.alternatives["evaluation"].step == expected
+        assert set(result.alternatives) == {"within", "band", "final", "evaluation"}

@@ -24,11 +24,12 @@ from iasa.learning.config import DDQNConfig, RunConfig
 from iasa.learning.network import StackedMLP
 from iasa.models import Model, load_model, observation_layout, save_model
 from iasa.rollout import EPISODE_COLUMNS
-from iasa.stats import bootstrap_ci
+from iasa.schema import OUTCOMES
+from iasa.stats import bootstrap_ci, interquartile_mean
 
 CONFIG_COLUMNS = ("pilot", "trained_pilot", "method", "parameter", "value", "seed", "pad", "model")
 HIDDEN = (16,)
-SAME_EPISODE = ["episode", "episode_seed", "raw_return", "steps", "outcome"]
+SAME_EPISODE = ["episode", "episode_seed", "return", "steps", "outcome"]
 
 
 def make_model(folder: Path, method: str, seed: int, lam: float, **params: float) -> Model:
@@ -74,14 +75,14 @@ def test_one_row_per_episode_per_model_with_its_config_columns(models: dict[str,
         assert (rows["parameter"] == run.intervention.parameter_name).all()
         assert (rows["value"] == run.intervention.parameter).all()
         assert (rows["seed"] == run.seed).all()
-        assert set(rows["outcome"]) <= {"success", "crash", "timeout"}
+        assert set(rows["outcome"]) <= set(OUTCOMES)
 
 
 def test_episode_seeds_follow_the_given_first_seed(models: dict[str, Model]) -> None:
     table = evaluate_models([models["penalty0"]], episodes=2, seed=42).episodes
     assert list(table["episode_seed"]) == [42, 43]
     default = evaluate_models([models["penalty0"]], episodes=2).episodes
-    assert not np.array_equal(table["raw_return"], default["raw_return"])
+    assert not np.array_equal(table["return"], default["return"])
 
 
 def test_results_do_not_depend_on_envs_per_model(models: dict[str, Model]) -> None:
@@ -100,15 +101,25 @@ def test_a_model_scores_the_same_whatever_is_evaluated_beside_it(
     pd.testing.assert_frame_equal(alone, beside)
 
 
-def test_returns_use_the_saved_lambda_frozen(models: dict[str, Model]) -> None:
+def test_penalised_returns_use_the_saved_lambda_frozen(models: dict[str, Model]) -> None:
     table = evaluate_models([models["adaptive"], models["penalty0"]], episodes=4).episodes
     for key, lam in (("adaptive", 0.7), ("penalty0", 0.5)):
         rows = table[table["model"] == str(models[key].path)]
         assert (rows["penalty"] == lam).all()
         assert rows["interventions"].sum() > 0  # otherwise lambda would not matter
         np.testing.assert_allclose(
-            rows["return"], rows["raw_return"] - lam * rows["interventions"], atol=1e-9
+            rows["penalised_return"], rows["return"] - lam * rows["interventions"], atol=1e-9
         )
+
+
+def test_return_is_the_task_return_summed_from_the_step_rewards(
+    models: dict[str, Model],
+) -> None:
+    result = evaluate_models([models["penalty0"]], episodes=2, record_steps=True)
+    task = result.steps.groupby("episode")["raw_reward"].sum()
+    np.testing.assert_allclose(result.episodes["return"], task)
+    assert "raw_return" not in result.episodes
+    assert (result.episodes["penalised_return"] < result.episodes["return"]).all()
 
 
 def test_a_deferring_tolerance_copilot_flies_the_same_episodes_as_its_pilot_alone(
@@ -127,7 +138,7 @@ def test_cross_evaluation_flies_with_the_given_pilot(models: dict[str, Model]) -
     noop = evaluate_pilot_alone("noop", episodes=4).episodes
     sensor = evaluate_pilot_alone("sensor", episodes=4).episodes
     pd.testing.assert_frame_equal(table[SAME_EPISODE], noop[SAME_EPISODE])
-    assert not table["raw_return"].equals(sensor["raw_return"])
+    assert not table["return"].equals(sensor["return"])
 
 
 def test_step_rows_add_up_to_the_episode_rows(models: dict[str, Model]) -> None:
@@ -138,7 +149,7 @@ def test_step_rows_add_up_to_the_episode_rows(models: dict[str, Model]) -> None:
         intervened=("intervened", "sum"), raw=("raw_reward", "sum")
     )
     np.testing.assert_array_equal(per_episode["intervened"], episodes["interventions"])
-    np.testing.assert_allclose(per_episode["raw"], episodes["raw_return"])
+    np.testing.assert_allclose(per_episode["raw"], episodes["return"])
 
 
 def test_evaluating_a_pilot_model_as_a_copilot_is_refused(tmp_path: Path) -> None:
@@ -156,7 +167,7 @@ def test_pilot_alone_rows_have_method_none() -> None:
     assert (table["method"] == "none").all() and (table["trained_pilot"] == "none").all()
     assert (table["model"] == "none").all() and (table["seed"] == -1).all()
     assert (table["interventions"] == 0).all()
-    np.testing.assert_array_equal(table["return"], table["raw_return"])
+    np.testing.assert_array_equal(table["penalised_return"], table["return"])
 
 
 def test_pilot_alone_does_not_depend_on_the_number_of_envs() -> None:
@@ -188,7 +199,7 @@ def hand_made_table() -> pd.DataFrame:
     rows = (
         episode_rows("penalty", 0.5, 0, [10.0, 20.0], ["success", "crash"])  # 15, 0.5
         + episode_rows("penalty", 0.5, 1, [30.0, 50.0], ["success", "success"])  # 40, 1.0
-        + episode_rows("penalty", 0.5, 2, [-5.0, 5.0], ["timeout", "crash"])  # 0, 0.0
+        + episode_rows("penalty", 0.5, 2, [-5.0, 5.0], ["timeout", "off_pad"])  # 0, 0.0
         + episode_rows("none", np.nan, -1, [1.0, 2.0, 6.0], ["crash"] * 3)
     )
     return pd.DataFrame(rows)
@@ -199,7 +210,8 @@ def test_per_seed_means_each_copilots_episodes() -> None:
     penalty = seeds[seeds["method"] == "penalty"].set_index("seed")
     np.testing.assert_allclose(penalty["return"], [15.0, 40.0, 0.0])
     np.testing.assert_allclose(penalty["success"], [0.5, 1.0, 0.0])
-    np.testing.assert_allclose(penalty["crash"], [0.5, 0.0, 0.5])
+    np.testing.assert_allclose(penalty["crash"], [0.5, 0.0, 0.0])
+    np.testing.assert_allclose(penalty["off_pad"], [0.0, 0.0, 0.5])  # apart from crashes
     np.testing.assert_allclose(penalty["timeout"], [0.0, 0.0, 0.5])
 
 
@@ -215,6 +227,8 @@ def test_summary_over_seeds_gives_means_and_cis_around_them() -> None:
         assert row[f"{metric}_low"] <= row[metric] <= row[f"{metric}_high"]
     assert row["return_low"] >= 0.0 and row["return_high"] <= 40.0  # within the seed means
     assert row["return_high"] - row["return_low"] > 0
+    assert row["return_iqm"] == pytest.approx(interquartile_mean([15.0, 40.0, 0.0]))
+    assert row["return_iqm_low"] <= row["return_iqm"] <= row["return_iqm_high"]
     none = summary[summary["method"] == "none"].iloc[0]
     assert none["seeds"] == 1 and none["return"] == pytest.approx(3.0)
     assert none["return_low"] == none["return_high"] == pytest.approx(3.0)  # one seed: no spread
@@ -228,6 +242,21 @@ def test_bootstrap_ci_on_tiny_arrays() -> None:
     assert np.isnan(low) and np.isnan(high)
     # two values: resampled means are 0, 0.5 or 1, so the 95% interval spans [0, 1]
     assert bootstrap_ci(np.array([0.0, 1.0])) == (0.0, 1.0)
+
+
+def test_interquartile_mean_drops_a_quarter_from_each_end() -> None:
+    assert interquartile_mean(np.array([1.0, 2.0, 3.0, 100.0])) == pytest.approx(2.5)
+    assert interquartile_mean(np.array([0.0, 10.0, 20.0])) == pytest.approx(10.0)  # n < 4: mean
+    values = np.array([-500.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 900.0])
+    assert interquartile_mean(values) == pytest.approx(3.5)
+
+
+def test_bootstrap_ci_of_the_iqm_ignores_an_outlying_seed() -> None:
+    values = np.append(np.arange(10.0, 29.0), 1000.0)  # 19 seeds near 20, one far off
+    low, high = bootstrap_ci(values, statistic=interquartile_mean)
+    assert 10.0 <= low < high <= 28.0
+    assert bootstrap_ci(values)[1] > 100.0  # the mean's interval is pulled by the outlier
+    assert np.isnan(bootstrap_ci(np.array([1.0, np.nan]))).all()  # unknown stays unknown
 
 
 def test_bootstrap_ci_is_reproducible_and_widens_with_confidence() -> None:

@@ -217,6 +217,37 @@ def test_rule_adapt_leaves_lambda_alone_for_other_methods() -> None:
     assert rule.penalty[0] == 0.4
 
 
+def test_rule_apply_leaves_idle_environments_budget_and_flags_alone() -> None:
+    configs = [InterventionConfig("budget", budget=b) for b in (1, 1, 0, 0)]
+    rule = InterventionRule(configs, num_envs=4)
+    active = np.array([True, False, True, False])
+    decision = rule.apply(np.zeros(4, dtype=np.int64), np.ones(4, dtype=np.int64), active)
+    np.testing.assert_array_equal(decision.intervened, [True, False, False, False])
+    np.testing.assert_array_equal(decision.charged, [False, False, True, False])
+    np.testing.assert_array_equal(rule.budget_left, [0, 1, 0, 0])
+
+
+def test_rule_adapt_does_not_move_the_lambda_of_idle_environments() -> None:
+    config = InterventionConfig("adaptive", target_rate=0.0, dual_lr=0.5, dual="paper")
+    rule = InterventionRule(config, 2)
+    rule.adapt(np.array([True, True]), active=np.array([True, False]))
+    np.testing.assert_allclose(rule.penalty, [1.5, 1.0])
+    rule.adapt(np.array([True, True]))  # no mask: both move, from where they are
+    np.testing.assert_allclose(rule.penalty, [2.0, 1.5])
+
+
+def test_the_pilot_alone_is_one_config_that_never_charges() -> None:
+    config = InterventionConfig.pilot_alone()
+    assert config == InterventionConfig.pilot_alone()
+    rule = InterventionRule(config, 2)
+    decision = rule.apply(np.array([0, 3]), np.array([0, 3]))  # the copilot agrees
+    np.testing.assert_array_equal(decision.intervened, [False, False])
+    np.testing.assert_array_equal(decision.charged, [False, False])
+    np.testing.assert_array_equal(rule.penalty, [0.0, 0.0])
+    rule.adapt(np.array([True, True]))
+    np.testing.assert_array_equal(rule.penalty, [0.0, 0.0])  # and lambda never moves
+
+
 # -- config validation ---------------------------------------------------------
 BAD_CONFIGS = [
     ({"method": "shouting"}, ["method", "shouting", "tolerance", "budget"]),
@@ -234,8 +265,9 @@ BAD_CONFIGS = [
     ({"method": "tolerance", "alpha": -0.2}, ["alpha", "-0.2"]),
     ({"method": "tolerance", "alpha": True}, ["alpha", "True"]),
     ({"method": "tolerance"}, ["alpha", "missing", "tolerance"]),
-    ({"method": "budget"}, ["budget", "missing"]),
-    ({"method": "adaptive"}, ["target_rate", "missing"]),
+    ({"method": "budget"}, ["budget", "missing", "'budget'"]),
+    ({"method": "penalty"}, ["penalty", "missing", "'penalty'"]),
+    ({"method": "adaptive"}, ["target_rate", "missing", "'adaptive'"]),
     ({"method": "penalty", "penalty": 0.1, "budget": 5}, ["budget", "5", "penalty"]),
     ({"method": "tolerance", "alpha": 0.5, "dual_lr": 0.1}, ["dual_lr", "0.1", "tolerance"]),
     ({"method": "budget", "budget": 5, "target_rate": 0.5}, ["target_rate", "0.5", "budget"]),

@@ -9,7 +9,7 @@ import pytest
 from gymnasium.envs.box2d.lunar_lander import SCALE, VIEWPORT_W
 
 from iasa.errors import ConfigError
-from iasa.lander import OUTCOMES, make_lander, pad_x_of
+from iasa.lander import OUTCOMES, landing_outcome, make_lander, pad_x_of
 from iasa.pilots import heuristic_policy
 
 PAD_VALUES = np.round(np.arange(-0.8, 0.81, 0.2), 6)  # chunks 1..9 of 11
@@ -161,7 +161,15 @@ def test_noop_crashes() -> None:
         assert infos[-1]["outcome"] == "crash"
 
 
-def test_coming_to_rest_off_the_pad_is_a_crash() -> None:
+def test_landing_outcome_keeps_resting_off_the_pad_apart_from_crashes() -> None:
+    assert landing_outcome(at_rest=True, crashed=False, on_pad=True) == "success"
+    assert landing_outcome(at_rest=True, crashed=False, on_pad=False) == "off_pad"
+    assert landing_outcome(at_rest=True, crashed=True, on_pad=True) == "crash"
+    assert landing_outcome(at_rest=False, crashed=True, on_pad=False) == "crash"
+    assert OUTCOMES == ("success", "off_pad", "crash", "timeout")
+
+
+def test_coming_to_rest_off_the_pad_is_off_pad_not_a_crash() -> None:
     def aim_beside_the_pad(obs: np.ndarray) -> int:
         shifted = obs.copy()
         shifted[0] -= 0.5  # the heuristic then aims at x = 0.5, right of the flags
@@ -172,14 +180,16 @@ def test_coming_to_rest_off_the_pad_is_a_crash() -> None:
         env = make_lander("center")
         obs, _ = env.reset(seed=seed)
         while True:
-            obs, _, terminated, truncated, info = env.step(aim_beside_the_pad(obs))
+            obs, reward, terminated, truncated, info = env.step(aim_beside_the_pad(obs))
             if terminated or truncated:
                 break
         lander = env.unwrapped
         if terminated and not lander.lander.awake and not lander.game_over:
             on_pad = lander.helipad_x1 <= lander.lander.position.x <= lander.helipad_x2
-            assert info["outcome"] == ("success" if on_pad else "crash")
+            assert info["outcome"] == ("success" if on_pad else "off_pad")
             rested_off_pad += not on_pad
+            # the stock centre-pad reward pays the +100 landing bonus for it
+            assert on_pad or reward == pytest.approx(100.0)
     assert rested_off_pad >= 1
 
 

@@ -7,6 +7,7 @@ import pytest
 
 from iasa.actions import NOOP, lateral_engine, main_engine
 from iasa.errors import ConfigError
+from iasa.pilot_factory import make_pilot
 from iasa.pilots import (
     LaggyPilot,
     NoisyPilot,
@@ -14,7 +15,6 @@ from iasa.pilots import (
     Pilot,
     SensorPilot,
     heuristic_policy,
-    make_pilot,
     pilot_rng,
 )
 

@@ -174,7 +174,7 @@ def test_solo_flight_executes_the_persons_action_every_step(tmp_path: Path) -> N
     assert not steps["intervened"].any()
     assert steps["pilot_action"].nunique() == NUM_ACTIONS
     assert set(episodes["method"]) == {"none"} and set(episodes["pilot"]) == {"human"}
-    assert (episodes["return"] == episodes["raw_return"]).all()
+    assert (episodes["return"] == episodes["penalised_return"]).all()
 
 
 def test_budget_copilot_stops_intervening_at_the_budget(tmp_path: Path, budget_copilot) -> None:
@@ -232,7 +232,8 @@ def test_recorded_table_matches_what_was_executed(tmp_path: Path, budget_copilot
         assert terminated or truncated
         assert info["outcome"] == episode["outcome"] == rows["outcome"].iloc[-1]
         assert episode["steps"] == len(rows)
-        assert episode["return"] == pytest.approx(rows["reward"].sum())
+        assert episode["return"] == pytest.approx(rows["raw_reward"].sum())
+        assert episode["penalised_return"] == pytest.approx(rows["reward"].sum())
 
 
 @pytest.mark.parametrize(

@@ -20,7 +20,6 @@ from iasa.learning.ddqn import PopulationLearner
 from iasa.learning.network import StackedMLP
 from iasa.learning.population import (
     CURVE_COLUMNS,
-    TRAINING_EVAL_SEED,
     TrainResult,
     evaluate_members,
     train,
@@ -28,6 +27,7 @@ from iasa.learning.population import (
 )
 from iasa.learning.runner import plan_units, train_runs
 from iasa.models import load_model
+from iasa.seeding import TRAINING_EVAL_SEED
 
 DDQN = DDQNConfig(learning_starts=200, buffer_size=2000, target_update=300)
 SHORT = DDQNConfig(learning_starts=100, buffer_size=2000, target_update=300)
@@ -111,11 +111,13 @@ def test_training_curve_has_one_row_per_episode_with_the_penalised_return(
         # consecutive episodes tile the training steps
         assert curve["step"].iloc[0] == curve["steps"].iloc[0]
         np.testing.assert_array_equal(np.diff(curve["step"]), curve["steps"].iloc[1:])
-        assert set(curve["outcome"]) <= {"success", "crash", "timeout"}
+        assert set(curve["outcome"]) <= {"success", "off_pad", "crash", "timeout"}
         penalty = run.intervention.penalty
         assert (curve["penalty"] == penalty).all() and result.penalty == penalty
         np.testing.assert_allclose(
-            curve["return"], curve["raw_return"] - penalty * curve["interventions"], atol=1e-9
+            curve["penalised_return"],
+            curve["return"] - penalty * curve["interventions"],
+            atol=1e-9,
         )
         np.testing.assert_allclose(
             curve["intervention_rate"], curve["interventions"] / curve["steps"], atol=1e-12
@@ -143,15 +145,16 @@ def test_periodic_evaluation_keeps_the_best_checkpoint() -> None:
     result = train(run)
     evaluations = result.evaluations
     assert list(evaluations["step"]) == [200, 400, 600]
-    best = int(evaluations["return"].idxmax())
+    best = int(evaluations["penalised_return"].idxmax())
     assert best != len(evaluations) - 1  # here the best weights are not the final ones
-    assert result.extra["checkpoint"] == "evaluation"
-    assert result.extra["checkpoint_step"] == evaluations["step"][best]
-    assert result.best_eval_return == evaluations["return"].max()
+    assert result.checkpoint == "evaluation"
+    assert result.checkpoint_step == evaluations["step"][best]
+    assert result.best_eval_penalised_return == evaluations["penalised_return"].max()
     # the kept weights score exactly the best evaluation on the same episodes
     network = StackedMLP.from_states([result.state])
     again = evaluate_members(network, [run], np.array([0.5]), 2, TRAINING_EVAL_SEED)
-    assert again["return"].mean() == pytest.approx(evaluations["return"][best], abs=1e-9)
+    kept = evaluations["penalised_return"][best]
+    assert again["penalised_return"].mean() == pytest.approx(kept, abs=1e-9)
 
 
 def test_training_mean_keeps_the_weights_that_flew_the_best_window() -> None:
@@ -159,14 +162,14 @@ def test_training_mean_keeps_the_weights_that_flew_the_best_window() -> None:
     ddqn = replace(SHORT, exploration_fraction=0.0, checkpoint_window=5)
     run = copilot("penalty", seed=3, steps=1500, ddqn=ddqn, penalty=0.5)
     result = train(run)
-    means = result.curve["return"].rolling(5).mean()
+    means = result.curve["penalised_return"].rolling(5).mean()
     best = int(means.idxmax())
     assert best != len(means) - 1  # here the best window is not the last one
     kept_step = int(result.curve["step"][best])
-    assert result.extra == {"checkpoint": "training-mean", "checkpoint_step": kept_step}
+    assert (result.checkpoint, result.checkpoint_step) == ("training-mean", kept_step)
     # the weights that acted on the window's last step: a run stopped just before it
     prefix = train(replace(run, steps=kept_step - 1, ddqn=replace(ddqn, checkpoint_window=0)))
-    assert prefix.extra["checkpoint"] == "final"
+    assert prefix.checkpoint == "final"
     for name in result.state:
         np.testing.assert_array_equal(result.state[name], prefix.state[name])
 
@@ -174,7 +177,7 @@ def test_training_mean_keeps_the_weights_that_flew_the_best_window() -> None:
 def test_a_run_with_too_few_episodes_keeps_its_final_weights() -> None:
     run = copilot("penalty", steps=300, ddqn=replace(SHORT, checkpoint_window=1000), penalty=0.5)
     result = train(run)
-    assert result.extra == {"checkpoint": "final", "checkpoint_step": 300}
+    assert (result.checkpoint, result.checkpoint_step) == ("final", 300)
 
 
 # -- the adaptive method: lambda's dual step ----------------------------------------

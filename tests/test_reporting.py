@@ -41,7 +41,7 @@ FIGURES = (
     "figure2_success",
     "figure3_positions",
     "adaptive_target",
-    "training_raw_return",
+    "training_return",
     "training_intervention_rate",
 )
 
@@ -63,8 +63,9 @@ def copilot_rows(pilot, method, parameter, value, returns, rates, pad="center", 
             "return": r,
             "intervention_rate": rate,
             "success": float(r > 150),
+            "off_pad": float(100 < r <= 150),
             "crash": float(r < 0),
-            "timeout": float(0 <= r <= 150),
+            "timeout": float(0 <= r <= 100),
         }
         for seed, (r, rate) in enumerate(zip(returns, rates, strict=True))
     ]
@@ -278,6 +279,33 @@ def test_load_results_rejects_a_sweep_file_that_is_not_an_object(tmp_path):
     (folder / "sweep.json").write_text("[1, 2]")
     with pytest.raises(ConfigError, match="JSON object"):
         load_results(folder)
+
+
+def test_an_old_layout_folder_is_read_by_meaning_and_its_unknowns_are_said(
+    tmp_path, results_folder
+):
+    old = load_results(write_results_folder(tmp_path / "old", old_layout=True))
+    new = load_results(results_folder)
+    for name in ("episodes", "training"):
+        for column in ("return", "penalised_return"):
+            pd.testing.assert_series_equal(
+                getattr(old, name)[column], getattr(new, name)[column], check_names=False
+            )
+    assert "raw_return" not in old.episodes and "raw_return" not in old.training
+    assert old.copilots["off_pad"].isna().all()
+    assert (old.copilots["crash"] >= new.copilots["crash"]).all()
+    assert any("written before off_pad" in note for note in old.notes)
+    assert not any("off_pad" in note for note in new.notes)
+    text = build_report(old, tmp_path / "report").markdown.read_text()
+    assert "written before off_pad" in text
+
+
+def test_figure2_table_keeps_off_pad_landings_apart_from_crashes(report, results_folder):
+    copilots = pd.read_parquet(results_folder / "copilots.parquet")
+    assert copilots["off_pad"].sum() > 0 and copilots["crash"].sum() > 0
+    text = report.markdown.read_text()
+    header = next(line for line in text.splitlines() if line.startswith("| pilot | method |"))
+    assert "| return IQM |" in header and "| off pad | crash |" in header
 
 
 def test_report_writes_html_markdown_and_every_figure(report, results_folder):

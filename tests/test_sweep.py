@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from run_names import folder_of
 
 from iasa.errors import ConfigError
 from iasa.experiments.presets import PRESETS, paper, preset, quick, tiny
@@ -250,7 +251,7 @@ def test_a_sweep_trains_conditioned_copilots_and_flies_each_at_every_lambda_and_
     path.write_text(DIAL)
     config = SweepConfig.from_toml(path)
     assert SweepConfig.from_dict(config.to_dict()) == config
-    names = {run.name for run in config.runs()}
+    names = {run.label for run in config.runs()}
     assert names == {
         f"sensor__{label}__center__s{s}"
         for label in ("adaptive-0.2-pid", "penalty-0.1to10")
@@ -265,7 +266,7 @@ def test_a_sweep_trains_conditioned_copilots_and_flies_each_at_every_lambda_and_
     calibrated = conditioned[conditioned["parameter"] == "target_rate"]
     assert calibrated["saved_penalty"].between(0.1, 10).all()  # the lambda calibrated to
     for seed in (0, 1):
-        folder = tmp_path / "s" / "runs" / f"sensor__penalty-0.1to10__center__s{seed}"
+        folder = folder_of(tmp_path / "s" / "runs", f"sensor__penalty-0.1to10__center__s{seed}")
         calibration = pd.read_parquet(folder / "calibration.parquet")
         assert set(calibration["target_rate"]) == {0.3} and len(calibration) >= 9
     training = tables["training"]
@@ -303,7 +304,7 @@ def test_a_sweep_of_conditioned_copilots_alone_needs_no_settings(tmp_path: Path)
         "[conditioned]\npenalty_range = [0.1, 100]\ntarget_rates = [0.2]\n"
     )
     config = SweepConfig.from_toml(path)
-    assert [run.name for run in config.runs()] == ["sensor__penalty-0.1to100__center__s0"]
+    assert [run.label for run in config.runs()] == ["sensor__penalty-0.1to100__center__s0"]
     path.write_text('pilots = ["sensor"]\nseeds = [0]\nsteps = 10\n')
     with pytest.raises(ConfigError, match="missing setting"):
         SweepConfig.from_toml(path)

@@ -22,8 +22,8 @@ import pandas as pd
 from iasa.errors import ConfigError, check_range
 from iasa.evaluation import evaluate_models
 from iasa.models import Model
+from iasa.seeding import CALIBRATION_SEED
 
-CALIBRATION_SEED = 3_000_000  # evaluation uses 1,000,000 + k and training checks 2,000,000 + k
 GRID = 9  # lambdas per round
 ROUNDS = 2
 

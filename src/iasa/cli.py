@@ -3,17 +3,26 @@
 from __future__ import annotations
 
 import os
+import signal
 import sys
-import time
 from typing import Annotated
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from iasa import __version__
+from iasa.console import (
+    USER_ERROR,
+    Terminated,
+    console,
+    handle_interrupts,
+    print_error,
+    print_interrupted,
+)
 from iasa.errors import ConfigError, check_choice
 from iasa.interventions import InterventionConfig, parse_penalty_range
+from iasa.progress import TrainingProgress
+from iasa.schema import METHODS, OUTCOMES
 
 app = typer.Typer(
     help="Intervention-Aware Shared Autonomy: copilots that assist a pilot on Lunar Lander.",
@@ -21,8 +30,9 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-console = Console(width=None if sys.stdout.isatty() else 160)
 
+ExecutorOpt = Annotated[str, typer.Option(help="local (process pool) or ray.")]
+AddressOpt = Annotated[str | None, typer.Option(help="Address of an existing Ray cluster.")]
 PilotOpt = Annotated[str, typer.Option(help="optimal, heuristic, noop, laggy, noisy or sensor.")]
 PadOpt = Annotated[str, typer.Option(help="Landing pad: center or random.")]
 MethodOpt = Annotated[str, typer.Option(help="tolerance, budget, penalty or adaptive.")]
@@ -71,17 +81,17 @@ def intervention_config(
 def print_summary(title: str, rows: list[tuple[str, dict[str, float]]]) -> None:
     """A table of episode summaries, one row per run."""
     table = Table(title=title)
-    for column in ("run", "episodes", "return", "interventions", "success", "crash", "timeout"):
+    columns = ("run", "episodes", "return", "penalised return", "interventions")
+    for column in (*columns, "success", "off pad", "crash", "timeout"):
         table.add_column(column, justify="left" if column == "run" else "right")
     for name, s in rows:
         table.add_row(
             name,
             f"{s['episodes']:.0f}",
             f"{s['return']:.1f}",
+            f"{s['penalised_return']:.1f}",
             f"{s['intervention_rate']:.1%}",
-            f"{s['success']:.0%}",
-            f"{s['crash']:.0%}",
-            f"{s['timeout']:.0%}",
+            *(f"{s[outcome]:.0%}" for outcome in OUTCOMES),
         )
     console.print(table)
 
@@ -113,11 +123,9 @@ def rollout(
 
     check_choice("copilot", copilot, ("none", "heuristic"))
     if copilot == "none":
-        config = InterventionConfig(method="penalty", penalty=0.0)
+        config = InterventionConfig.pilot_alone()
         policy = pilot_alone
     else:
-        if method == "penalty" and penalty is None:
-            penalty = 0.0
         config = intervention_config(
             method, alpha, budget, penalty, target_rate, dual_lr, initial_penalty, exhausted_penalty
         )
@@ -163,61 +171,6 @@ def parse_floats(name: str, text: str | None) -> list[float | None]:
         return [float(part) for part in text.split(",")]
     except ValueError:
         raise ConfigError(f"{name}: {text!r} is not allowed; give numbers like 0.05,0.1") from None
-
-
-class TrainingProgress:
-    """A rich progress bar over all work units: aggregate steps/s, return, interventions, lambda."""
-
-    def __init__(self, total: int, description: str) -> None:
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
-        self.progress = Progress(
-            TextColumn("[bold]{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("{task.fields[rate]:>7.0f} steps/s"),
-            TextColumn("{task.fields[stats]}"),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            console=console,
-            disable=not console.is_terminal,
-        )
-        self.task = self.progress.add_task(description, total=total, rate=0.0, stats="")
-        self.done: dict[int, int] = {}
-        self.latest: dict[int, dict] = {}
-        self.total = total
-        self.started = self.last_line = time.perf_counter()
-
-    def __enter__(self) -> TrainingProgress:
-        self.progress.__enter__()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.progress.__exit__(*exc)
-
-    def update(self, unit: int, info: dict) -> None:
-        self.done[unit] = info["step"] * info["members"]
-        self.latest[unit] = info
-        completed = sum(self.done.values())
-        rate = completed / max(1e-9, time.perf_counter() - self.started)
-        infos = list(self.latest.values())
-        mean = lambda key: sum(i[key] for i in infos) / len(infos)  # noqa: E731
-        stats = (
-            f"return {mean('return'):7.1f}  interventions {mean('intervention_rate'):5.1%}"
-            f"  lambda {mean('penalty'):.3g}"
-        )
-        self.progress.update(self.task, completed=completed, rate=rate, stats=stats)
-        now = time.perf_counter()
-        if not console.is_terminal and now - self.last_line >= 30:  # logs get a line now and then
-            self.last_line = now
-            console.print(f"{completed:,}/{self.total:,} steps  {rate:,.0f} steps/s  {stats}")
 
 
 DDQN_FIELDS = ("batch_size", "buffer_size", "learning_starts", "target_update", "learning_rate")
@@ -267,13 +220,21 @@ def train(
         ),
     ] = "evaluation",
     tensorboard: Annotated[bool, typer.Option(help="Write TensorBoard scalars.")] = True,
+    overwrite: Annotated[
+        bool, typer.Option(help="Retrain runs already trained in OUT and replace them.")
+    ] = False,
+    executor: ExecutorOpt = "local",
+    address: AddressOpt = None,
 ) -> None:
-    """Train copilots: every seed x every value of the method's parameter, at once."""
+    """Train copilots: every seed x every value of the method's parameter, at once.
+
+    Runs already trained in OUT are kept (run the same command again to resume).
+    """
     from iasa.learning.config import DDQNConfig, RunConfig
     from iasa.learning.runner import train_runs
 
     values = {"alpha": alpha, "budget": budget, "penalty": penalty, "target_rate": target_rate}
-    check_choice("method", method, ("tolerance", "budget", "penalty", "adaptive"))
+    check_choice("method", method, METHODS)
     from iasa.interventions import MAIN_PARAMETER
 
     main_name = MAIN_PARAMETER[method]
@@ -324,27 +285,27 @@ def train(
         ]
     console.print(f"training {len(runs)} copilot(s) x {steps} steps -> {out}")
     with TrainingProgress(len(runs) * steps, f"{pilot}/{method}") as bar:
-        results = train_runs(runs, out, workers, bar.update, tensorboard)
+        results = train_runs(
+            runs,
+            out,
+            workers,
+            bar.update,
+            tensorboard,
+            executor=executor,
+            address=address,
+            log=console.print,
+            overwrite=overwrite,
+        )
     seconds = max(r.seconds for r in results)
     console.print(
         f"done: {len(runs) * steps / seconds:,.0f} aggregate steps/s over the slowest unit"
     )
-    rows = []
-    for result in results:
-        curve = result.curve.tail(100)
-        rows.append(
-            (
-                result.run.name,
-                {
-                    "episodes": float(len(result.curve)),
-                    "return": float(curve["return"].mean()),
-                    "intervention_rate": float(curve["intervention_rate"].mean()),
-                    "success": float((curve["outcome"] == "success").mean()),
-                    "crash": float((curve["outcome"] == "crash").mean()),
-                    "timeout": float((curve["outcome"] == "timeout").mean()),
-                },
-            )
-        )
+    from iasa.rollout import summarize
+
+    rows = [
+        (r.run.name, {**summarize(r.curve.tail(100)), "episodes": float(len(r.curve))})
+        for r in results
+    ]
     print_summary("training: last 100 episodes per copilot", rows)
 
 
@@ -382,13 +343,9 @@ def evaluate(
     """
     import pandas as pd
 
-    from iasa.evaluation import (
-        EVAL_SEED,
-        evaluate_models,
-        evaluate_pilot_alone,
-        summarize_over_seeds,
-    )
+    from iasa.evaluation import evaluate_models, evaluate_pilot_alone, summarize_over_seeds
     from iasa.models import load_model
+    from iasa.seeding import EVAL_SEED
 
     if out is not None:
         table_format(out)  # refuse a bad file name before spending time evaluating
@@ -459,8 +416,10 @@ def show_summary(summary) -> None:
         "copilot",
         "seeds",
         "return",
+        "return IQM",
         "interventions",
         "success",
+        "off pad",
         "crash",
         "timeout",
     ):
@@ -480,8 +439,10 @@ def show_summary(summary) -> None:
             copilot,
             str(row["seeds"]),
             ci("return", ".1f"),
+            ci("return_iqm", ".1f"),
             ci("intervention_rate", ".1%"),
             ci("success", ".0%"),
+            f"{row['off_pad']:.0%}",
             f"{row['crash']:.0%}",
             f"{row['timeout']:.0%}",
         )
@@ -512,8 +473,9 @@ def train_pilot(
         )
     console.print(
         f"best pilot: seed {best.run.seed}, step {score['checkpoint_step']}: mean return "
-        f"{score['mean_return']:.1f}, success {score['success_rate']:.0%}, crash "
-        f"{score['crash_rate']:.0%} over {score['episodes']} fresh episodes -> {out}/best"
+        f"{score['mean_return']:.1f}, success {score['success_rate']:.0%}, off pad "
+        f"{score['off_pad_rate']:.0%}, crash {score['crash_rate']:.0%} over "
+        f"{score['episodes']} fresh episodes -> {out}/best"
     )
 
 
@@ -527,10 +489,18 @@ def load_sweep_config(preset: str | None, config: str | None):
     return named_preset(preset) if preset is not None else SweepConfig.from_toml(config)
 
 
+def _run_sweep(sweep_config, out: str, workers: int, executor: str, address: str | None):
+    """Run a sweep with a progress bar (plain lines in a log) over its unfinished runs."""
+    from iasa.experiments.sweep import pending_runs, run_sweep
+
+    pending = pending_runs(sweep_config, out)
+    total = sum(run.steps for run in pending)
+    with TrainingProgress(total, f"sweep {sweep_config.name}", len(pending)) as bar:
+        return run_sweep(sweep_config, out, workers, executor, address, console.print, bar.update)
+
+
 SweepPresetOpt = Annotated[str | None, typer.Option(help="paper, quick or tiny.")]
 SweepFileOpt = Annotated[str | None, typer.Option(help="A sweep TOML file instead of a preset.")]
-ExecutorOpt = Annotated[str, typer.Option(help="local (process pool) or ray.")]
-AddressOpt = Annotated[str | None, typer.Option(help="Address of an existing Ray cluster.")]
 
 
 @app.command()
@@ -545,10 +515,8 @@ def sweep(
     address: AddressOpt = None,
 ) -> None:
     """Train and evaluate pilots x methods x settings x seeds; killed, it resumes where it was."""
-    from iasa.experiments.sweep import run_sweep
-
     sweep_config = load_sweep_config(preset, config)
-    tables = run_sweep(sweep_config, out, workers, executor, address, console.print)
+    tables = _run_sweep(sweep_config, out, workers, executor, address)
     copilots = tables["copilots"]
     console.print(f"{len(copilots)} copilot/baseline rows -> {out}/copilots.parquet")
 
@@ -562,10 +530,9 @@ def reproduce(
     address: AddressOpt = None,
 ) -> None:
     """The main job: the quick sweep (resumable), then its figures and report."""
-    from iasa.experiments.sweep import run_sweep
-
-    run_sweep(load_sweep_config(preset, None), out, workers, executor, address, console.print)
     from iasa.reporting.report import build_report
+
+    _run_sweep(load_sweep_config(preset, None), out, workers, executor, address)
 
     written = build_report(out)
     console.print(f"wrote {written.html}\nwrote {written.markdown}")
@@ -593,11 +560,16 @@ def main() -> None:
     # The networks are tiny: intra-op threads only add synchronisation (milliseconds
     # per matmul when the other core is busy). Cores are used as processes instead.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    handle_interrupts()
     try:
         app()
     except ConfigError as error:
-        Console(stderr=True, soft_wrap=True).print(f"error: {error}", markup=False, highlight=False)
-        sys.exit(2)
+        print_error(error)
+        sys.exit(USER_ERROR)
+    except KeyboardInterrupt:
+        sys.exit(print_interrupted(signal.SIGINT))
+    except Terminated:
+        sys.exit(print_interrupted(signal.SIGTERM))
 
 
 if __name__ == "__main__":

@@ -24,7 +24,8 @@ from iasa.actions import NUM_ACTIONS, one_hot
 from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig, InterventionRule, penalised_reward
 from iasa.lander import MAX_EPISODE_STEPS, make_lander, observation_size
-from iasa.pilots import Pilot, make_pilot, make_pilots, pilot_rng
+from iasa.pilot_factory import make_pilot, make_pilots
+from iasa.pilots import Pilot, pilot_rng
 
 _INTERVENTION_KEYS = (
     "alpha",
@@ -177,14 +178,17 @@ class CopilotBatch:
         The pilot then acts on the new states, so :meth:`observations` gives the
         copilot's next observations (for finished episodes: their last one).
         ``infos`` holds one array per key. With an ``active`` mask, the other
-        environments' physics is not stepped (reward 0, not done, state kept):
-        for envs whose results are no longer wanted.
+        environments are idle, for envs whose results are no longer wanted: their
+        physics is not stepped (reward 0, not done, state kept) and nothing of
+        theirs is counted (no intervention, charge, budget spent, step, or dual step).
         """
         copilot_actions = np.asarray(copilot_actions, dtype=np.int64)
+        if active is not None:
+            active = np.asarray(active, dtype=bool)
         pilot_actions = copilot_actions if self.pilot is None else self.pilot_actions
         positions = self.states[:, :2].copy()
         penalty_in_force = self.rule.penalty.copy()
-        decision = self.rule.apply(copilot_actions, pilot_actions)
+        decision = self.rule.apply(copilot_actions, pilot_actions, active)
         raw = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
@@ -199,8 +203,8 @@ class CopilotBatch:
         self.observe_pilot()
         reward = penalised_reward(raw, decision.charged, penalty_in_force)
         if self.adapt_penalty:
-            self.rule.adapt(decision.intervened)
-        self.episode_steps += 1
+            self.rule.adapt(decision.intervened, active=active)
+        self.episode_steps += 1 if active is None else active
         self.episode_interventions += decision.intervened
         if self.adapt_penalty:
             for i in np.flatnonzero(terminated | truncated):
@@ -220,7 +224,12 @@ class CopilotBatch:
             "outcome": outcomes,
             "next_pilot_action": self.pilot_actions,
             "interventions": self.episode_interventions.copy(),
-            "intervention_rate": self.episode_interventions / self.episode_steps,
+            "intervention_rate": np.divide(  # 0 for an idle env not yet stepped this episode
+                self.episode_interventions,
+                self.episode_steps,
+                out=np.zeros(self.num_envs),
+                where=self.episode_steps > 0,
+            ),
         }
         if self.rule.uses_budget:
             infos["budget_left"] = self.rule.budget_left.copy()
@@ -239,6 +248,9 @@ def _intervention_from_kwargs(method: str, kwargs: dict[str, Any]) -> Interventi
 
 class CopilotLunarLander(gym.Env):
     """The copilot's view of one assisted lander (``iasa/CopilotLunarLander-v0``).
+
+    The keyword arguments are the method's parameters (see
+    :class:`~iasa.interventions.InterventionConfig`); its main one has no default.
 
     >>> env = CopilotLunarLander(pilot="sensor", method="penalty", penalty=0.1)
     >>> obs, info = env.reset(seed=0)
@@ -260,8 +272,6 @@ class CopilotLunarLander(gym.Env):
         render_mode: str | None = None,
         **intervention: Any,
     ) -> None:
-        if not intervention and method == "penalty":
-            intervention = {"penalty": 0.0}
         config = _intervention_from_kwargs(method, intervention)
         self.batch = CopilotBatch(
             1, pilot, config, pad, pilot_params, adapt_penalty, max_episode_steps, render_mode
@@ -325,7 +335,8 @@ class CopilotVectorEnv(gym.vector.VectorEnv):
     On a finished episode the returned observation is the next episode's first
     and ``infos["final_obs"]`` holds the finished one's last (rows of finished
     environments only are meaningful). ``reset(seed=s)`` seeds environment
-    ``i`` with ``s + i``, so it matches single envs seeded that way.
+    ``i`` with ``s + i``, so it matches single envs seeded that way. It takes
+    the single env's arguments, or a built config as ``intervention=``.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}

@@ -1,18 +1,36 @@
-"""User-facing errors: each names the argument, the bad value and what is allowed."""
+"""User-facing errors and the checks that raise them.
+
+Every check names the field, the bad value and what is allowed
+(``name: value is not allowed; it must be ...``). The configs call them when
+they are constructed, so a config is checked the same way whether it comes from
+a TOML file, a model sidecar, Python or command-line options.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import math
+import numbers
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import MISSING, fields
+from typing import Any, NoReturn, TypeVar
+
+T = TypeVar("T")
 
 
 class ConfigError(ValueError):
     """A bad argument or input file, reported to the user without a traceback."""
 
 
+def refuse(name: str, value: object, allowed: str) -> NoReturn:
+    """Raise the one error format: ``name: value is not allowed; it must be <allowed>``."""
+    raise ConfigError(f"{name}: {value!r} is not allowed; it must be {allowed}")
+
+
 def check_choice(name: str, value: object, allowed: Iterable[object]) -> None:
     """Raise :class:`ConfigError` unless ``value`` is one of ``allowed``."""
     allowed = tuple(allowed)
-    if value not in allowed:
+    if isinstance(value, bool) or value not in allowed:
         options = ", ".join(repr(a) for a in allowed)
         raise ConfigError(f"{name}: {value!r} is not allowed; choose one of {options}")
 
@@ -27,10 +45,113 @@ def check_range(
     bad_low = low is not None and not value >= low
     bad_high = high is not None and not value <= high
     if bad_low or bad_high:
-        if low is not None and high is not None:
-            allowed = f"a number in [{low}, {high}]"
-        elif low is not None:
-            allowed = f"a number >= {low}"
-        else:
-            allowed = f"a number <= {high}"
-        raise ConfigError(f"{name}: {value!r} is not allowed; it must be {allowed}")
+        refuse(name, value, "a number" + _bounds(low, high))
+
+
+def _bounds(low: float | None, high: float | None, low_open: bool = False) -> str:
+    if low is not None and high is not None:
+        return f" in {'(' if low_open else '['}{low}, {high}]"
+    if low is not None:
+        return f" {'>' if low_open else '>='} {low}"
+    return "" if high is None else f" <= {high}"
+
+
+def check_whole(name: str, value: Any, low: int | None = None, high: int | None = None) -> int:
+    """``value`` as an ``int``: an integer (not a bool, not a float) in ``[low, high]``."""
+    allowed = "a whole number" + _bounds(low, high)
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        refuse(name, value, allowed)
+    value = int(value)
+    if (low is not None and value < low) or (high is not None and value > high):
+        refuse(name, value, allowed)
+    return value
+
+
+def check_number(
+    name: str,
+    value: Any,
+    low: float | None = None,
+    high: float | None = None,
+    low_open: bool = False,
+) -> float:
+    """``value`` if it is a finite real number (not a bool) in ``[low, high]``
+    (``(low, high]`` if ``low_open``); NumPy scalars become Python numbers."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        refuse(name, value, "a finite number" + _bounds(low, high, low_open))
+    if type(value) not in (int, float):  # NumPy scalars, fractions
+        value = value.item() if hasattr(value, "item") else float(value)
+    too_low = low is not None and (value <= low if low_open else value < low)
+    if not math.isfinite(value) or too_low or (high is not None and value > high):
+        refuse(name, value, "a finite number" + _bounds(low, high, low_open))
+    return value
+
+
+def check_flag(name: str, value: Any) -> bool:
+    """``value`` if it is ``True`` or ``False`` (not 0 or 1, not a string)."""
+    if not isinstance(value, bool):
+        refuse(name, value, "true or false")
+    return value
+
+
+def check_list(
+    name: str,
+    values: Any,
+    item: Callable[[str, Any], T],
+    empty: bool = False,
+    distinct: bool = True,
+) -> tuple[T, ...]:
+    """``values`` as a tuple: a list (not a string or a table) of items that pass
+    ``item(name, value)``; not empty unless ``empty``; no repeats if ``distinct``."""
+    if isinstance(values, (str, bytes, Mapping)) or not isinstance(values, Sequence):
+        refuse(name, values, "a list")
+    checked = tuple(item(name, value) for value in values)
+    if not checked and not empty:
+        refuse(name, list(values), "a list of at least one")
+    seen: set[Any] = set()
+    for value in checked if distinct else ():
+        if value in seen:
+            refuse(name, list(values), f"a list without repeats ({value!r} is repeated)")
+        seen.add(value)
+    return checked
+
+
+def check_instance(name: str, value: Any, kind: type, optional: bool = False) -> None:
+    """Raise unless ``value`` is a ``kind`` (or ``None`` if ``optional``)."""
+    if not (isinstance(value, kind) or (optional and value is None)):
+        refuse(name, value, f"a {kind.__name__}{' or None' if optional else ''}")
+
+
+def check_table(what: str, data: Any, kind: type) -> dict[str, Any]:
+    """``data`` as a dict: a table of the fields of dataclass ``kind``, none unknown,
+    none missing that has no default."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{what}: {data!r} is not allowed; it must be a table of settings")
+    known = [f.name for f in fields(kind)]
+    unknown = sorted(str(key) for key in data if key not in known)
+    if unknown:
+        raise ConfigError(
+            f"unknown {what} setting(s): {', '.join(unknown)}; allowed: {', '.join(known)}"
+        )
+    required = [
+        f.name for f in fields(kind) if f.default is MISSING and f.default_factory is MISSING
+    ]
+    missing = [key for key in required if key not in data]
+    if missing:
+        raise ConfigError(f"missing {what} setting(s): {', '.join(missing)}")
+    return dict(data)
+
+
+@contextmanager
+def within(prefix: str) -> Iterator[None]:
+    """Prefix the message of a :class:`ConfigError` raised inside (``ddqn.``, ``file.toml: ``)."""
+    try:
+        yield
+    except ConfigError as error:
+        raise ConfigError(f"{prefix}{error}") from None
+
+
+def from_table(what: str, kind: type[T], data: Any) -> T:
+    """``kind(**data)`` for a table of its fields; errors name the field as ``what.field``."""
+    table = check_table(what, data, kind)
+    with within(f"{what}."):
+        return kind(**table)

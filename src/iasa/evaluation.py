@@ -1,7 +1,8 @@
 """Greedy evaluation of saved copilots (many at once) and of pilots alone.
 
-One row per episode: return, raw return, steps, interventions, intervention
-rate, outcome, plus the run's config columns. Episode ``k`` is seeded
+One row per episode (:data:`~iasa.schema.EPISODE_COLUMNS`: return, the task's;
+penalised return; steps, interventions, intervention rate, outcome) plus the
+run's config columns. Episode ``k`` is seeded
 ``EVAL_SEED + k`` for every model, so all copilots face the same episodes.
 Lambda is frozen at the value saved with the model.
 """
@@ -17,17 +18,15 @@ import pandas as pd
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig
-from iasa.learning.network import StackedMLP
 from iasa.learning.policy import PopulationPolicy
 from iasa.models import Model, observation_layout
-from iasa.rollout import pilot_alone, run_episodes
-from iasa.stats import bootstrap_ci
+from iasa.rollout import outcome_shares, pilot_alone, run_episodes
+from iasa.schema import CONDITIONED, GROUP_COLUMNS, PENALISED_RETURN, SUMMARY_METRICS
+from iasa.seeding import EVAL_SEED
+from iasa.stats import bootstrap_ci, interquartile_mean
 
-EVAL_SEED = 1_000_000
-#: The method label of a penalty-conditioned copilot in result tables (its own curve).
-CONDITIONED = "conditioned"
-SUMMARY_METRICS = ("return", "intervention_rate", "success", "crash", "timeout")
-GROUP_COLUMNS = ("pilot", "trained_pilot", "pad", "method", "parameter", "value")
+#: Metrics whose interquartile mean over seeds is summarised beside the mean.
+IQM_METRICS = ("return", "intervention_rate")
 
 
 @dataclass
@@ -114,7 +113,7 @@ def evaluate_models(
         groups.setdefault(key, []).append(model)
     k = max(1, min(envs_per_model, episodes))
     tables, step_tables = [], []
-    for (flown_by, params, pad, method, _), members in groups.items():
+    for (flown_by, params, pad, _, _), members in groups.items():
         configs = [m.run.intervention for m in members for _ in range(k)]
         batch = CopilotBatch(
             len(configs),
@@ -125,13 +124,9 @@ def evaluate_models(
             adapt_penalty=False,
         )
         batch.rule.set_penalty(np.repeat([m.penalty for m in members], k))
-        network = StackedMLP.from_states([m.state for m in members])
-        alpha = (
-            np.array([m.run.intervention.alpha for m in members]) if method == "tolerance" else None
-        )
         result = run_episodes(
             batch,
-            PopulationPolicy(network, k, alpha),
+            PopulationPolicy.from_models(members, k),
             episodes,
             seed,
             record_steps,
@@ -159,7 +154,7 @@ def evaluate_pilot_alone(
     batch = CopilotBatch(
         max(1, min(envs, episodes)),
         pilot,
-        InterventionConfig("penalty", penalty=0.0),
+        InterventionConfig.pilot_alone(),
         pad=pad,
         pilot_params=pilot_params,
         adapt_penalty=False,
@@ -172,28 +167,22 @@ def evaluate_pilot_alone(
 
 
 def per_seed(episodes: pd.DataFrame) -> pd.DataFrame:
-    """One row per copilot (group columns + seed): mean metrics over its episodes.
-
-    ``return`` here is the task's return, before intervention penalties (what
-    the paper plots, comparable across methods); ``penalised_return`` is what
-    the copilot maximised (return minus lambda per charged step).
+    """One row per copilot (group columns + seed): the means over its episodes of
+    :data:`~iasa.schema.SUMMARY_METRICS` (return, the task's; intervention rate; the
+    share of each outcome) and, when the episodes have it, ``penalised_return``.
     """
-    table = episodes.assign(
-        penalised_return=episodes["return"],
-        success=episodes["outcome"] == "success",
-        crash=episodes["outcome"] == "crash",
-        timeout=episodes["outcome"] == "timeout",
-    )
-    if "raw_return" in episodes:
-        table["return"] = episodes["raw_return"]
+    table = episodes.assign(**outcome_shares(episodes["outcome"]))
     keys = [*GROUP_COLUMNS, "seed"]
-    metrics = [*SUMMARY_METRICS, "penalised_return"]
+    metrics = [m for m in (*SUMMARY_METRICS, PENALISED_RETURN) if m in table.columns]
     return table.groupby(keys, dropna=False)[metrics].mean().reset_index()
 
 
 def summarize_settings(copilots: pd.DataFrame, confidence: float = 0.95) -> pd.DataFrame:
     """One row per setting (group columns): ``seeds``, and per metric its mean over seeds
-    with a percentile-bootstrap CI over seeds (``{metric}_low``, ``{metric}_high``).
+    with a percentile-bootstrap CI over seeds (``{metric}_low``, ``{metric}_high``); for
+    :data:`IQM_METRICS` also the interquartile mean over seeds with its own CI
+    (``{metric}_iqm``, ``{metric}_iqm_low``, ``{metric}_iqm_high``), as rliable reports
+    them (:mod:`iasa.stats`). CIs are seeded: the same table gives the same numbers.
 
     ``saved_penalty`` (the lambda saved with the model), when present, is averaged too.
     """
@@ -206,17 +195,25 @@ def summarize_settings(copilots: pd.DataFrame, confidence: float = 0.95) -> pd.D
             values = group[metric].to_numpy(dtype=float)
             row[metric] = float(values.mean())
             row[f"{metric}_low"], row[f"{metric}_high"] = bootstrap_ci(values, confidence)
+            if metric in IQM_METRICS:
+                iqm = f"{metric}_iqm"
+                row[iqm] = float(interquartile_mean(values))
+                row[f"{iqm}_low"], row[f"{iqm}_high"] = bootstrap_ci(
+                    values, confidence, statistic=interquartile_mean
+                )
         if "saved_penalty" in group:
             row["saved_penalty"] = float(group["saved_penalty"].astype(float).mean())
         rows.append(row)
     columns = [*GROUP_COLUMNS, "seeds"]
     for metric in metrics:
         columns += [metric, f"{metric}_low", f"{metric}_high"]
+        if metric in IQM_METRICS:
+            columns += [f"{metric}_iqm", f"{metric}_iqm_low", f"{metric}_iqm_high"]
     if "saved_penalty" in copilots.columns:
         columns.append("saved_penalty")
     return pd.DataFrame(rows, columns=columns)
 
 
 def summarize_over_seeds(episodes: pd.DataFrame, confidence: float = 0.95) -> pd.DataFrame:
-    """Per setting: mean over seeds of each metric, with a bootstrap CI over seeds."""
+    """Per setting: mean (and IQM) over seeds of each metric, with bootstrap CIs over seeds."""
     return summarize_settings(per_seed(episodes), confidence)

@@ -20,6 +20,10 @@ learner and the play mode.
 A step's reward is ``raw_reward - penalty * charged`` (:func:`penalised_reward`);
 ``charged`` is the intervention flag for penalty/adaptive and the
 exhausted-budget attempt for budget.
+
+Every method needs its main parameter (:data:`MAIN_PARAMETER`); there is no
+default, so a missing one is a :class:`~iasa.errors.ConfigError`. "The pilot
+flies alone" (no copilot) is one config, :meth:`InterventionConfig.pilot_alone`.
 """
 
 from __future__ import annotations
@@ -32,7 +36,14 @@ import numpy as np
 
 from iasa.actions import compose, lateral_engine, main_engine
 from iasa.dual import DUAL_RULES, DualState
-from iasa.errors import ConfigError, check_choice, check_range
+from iasa.errors import (
+    ConfigError,
+    check_choice,
+    check_number,
+    check_table,
+    check_whole,
+    refuse,
+)
 
 METHODS = ("tolerance", "budget", "penalty", "adaptive")
 DEFAULT_DUAL = "pid"  # the adaptive method's dual rule when none is given (measured: README)
@@ -101,29 +112,7 @@ class InterventionConfig:
             if getattr(self, name) is None:
                 object.__setattr__(self, name, default)
         for name in allowed:
-            value = getattr(self, name)
-            if isinstance(value, (bool, np.bool_)) or not isinstance(
-                value, (int, float, np.number)
-            ):
-                raise ConfigError(f"{name}: {value!r} is not allowed; it must be a number")
-            object.__setattr__(self, name, value.item() if isinstance(value, np.number) else value)
-            if not math.isfinite(value):
-                raise ConfigError(f"{name}: {value!r} is not allowed; it must be finite")
-        if self.method in ("tolerance",):
-            check_range("alpha", self.alpha, 0.0, 1.0)
-        if self.method == "budget":
-            if int(self.budget) != self.budget or self.budget < 0:
-                raise ConfigError(
-                    f"budget: {self.budget!r} is not allowed; it must be a whole number >= 0"
-                )
-            object.__setattr__(self, "budget", int(self.budget))
-            check_range("exhausted_penalty", self.exhausted_penalty, 0.0)
-        if self.method == "penalty" and not self.conditioned:
-            check_range("penalty", self.penalty, 0.0)
-        if self.method == "adaptive":
-            check_range("target_rate", self.target_rate, 0.0, 1.0)
-            check_range("dual_lr", self.dual_lr, 0.0)
-            check_range("initial_penalty", self.initial_penalty, 0.0)
+            object.__setattr__(self, name, _check_parameter(name, getattr(self, name)))
 
     def _check_dual(self) -> None:
         if self.method != "adaptive":
@@ -151,8 +140,18 @@ class InterventionConfig:
                 f"penalty: {self.penalty!r} cannot be given with penalty_range; "
                 "a conditioned copilot is flown at a penalty chosen when it is deployed"
             )
-        object.__setattr__(self, "penalty_range", parse_penalty_range(self.penalty_range))
+        object.__setattr__(self, "penalty_range", check_penalty_range(self.penalty_range))
         return True
+
+    @classmethod
+    def pilot_alone(cls) -> InterventionConfig:
+        """The rule under which the pilot flies alone: penalty 0, so nothing is ever charged.
+
+        The one way "no copilot" is encoded (rollouts, evaluation, play, training the
+        optimal pilot). Pair it with a copilot that always agrees
+        (:func:`iasa.rollout.pilot_alone`) or with ``pilot=None``.
+        """
+        return cls(method="penalty", penalty=0.0)
 
     @property
     def conditioned(self) -> bool:
@@ -190,36 +189,60 @@ class InterventionConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> InterventionConfig:
-        unknown = set(data) - {"method", "dual", "penalty_range", *_ALL_PARAMETERS}
-        if unknown:
-            raise ConfigError(f"unknown intervention parameter(s): {', '.join(sorted(unknown))}")
+        data = check_table("intervention", data, cls)
         if data.get("method") == "adaptive" and "dual" not in data:
-            data = {**data, "dual": "paper"}  # recorded before there was a choice of rule
+            data["dual"] = "paper"  # recorded before there was a choice of rule
         return cls(**data)
 
 
-def parse_penalty_range(value: Any) -> tuple[float, float]:
-    """``(low, high)`` from a pair or a ``"LOW,HIGH"`` string; ``0 < low < high``, finite."""
-    text = value
-    if isinstance(value, str):
-        value = value.split(",")
+#: What each parameter allows: ``(low, high)``, ``None`` for no bound.
+PARAMETER_BOUNDS: dict[str, tuple[float, float | None]] = {
+    "alpha": (0.0, 1.0),
+    "budget": (0, None),
+    "penalty": (0.0, None),
+    "target_rate": (0.0, 1.0),
+    "dual_lr": (0.0, None),  # > 0: at 0 lambda never moves
+    "initial_penalty": (0.0, None),
+    "exhausted_penalty": (0.0, None),
+}
+
+
+def _check_parameter(name: str, value: Any) -> float | int:
+    """A method parameter checked against :data:`PARAMETER_BOUNDS` (a budget made an int)."""
+    low, high = PARAMETER_BOUNDS[name]
+    if name != "budget":
+        return check_number(name, value, low, high, low_open=name == "dual_lr")
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)  # a sweep keeps its grid of settings as floats
+    return check_whole(name, value, 0)
+
+
+_RANGE_RULE = "with finite 0 < LOW < HIGH (lambda is observed on a log scale)"
+
+
+def check_penalty_range(value: Any, text: Any = None) -> tuple[float, float]:
+    """``(low, high)`` from a pair of numbers with finite ``0 < low < high``."""
+    text = value if text is None else text
+    form = "two numbers LOW,HIGH" if isinstance(text, str) else "a list of two numbers [LOW, HIGH]"
+    if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)) or len(value) != 2:
+        refuse("penalty_range", text, f"{form} {_RANGE_RULE}")
     try:
-        low, high = (float(v) for v in value)
-        if isinstance(text, (list, tuple)) and any(
-            isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.number))
-            for v in text
-        ):
-            raise TypeError
-    except (TypeError, ValueError):
-        raise ConfigError(
-            f"penalty_range: {text!r} is not allowed; give two numbers LOW,HIGH"
-        ) from None
-    if not (math.isfinite(low) and math.isfinite(high) and 0 < low < high):
-        raise ConfigError(
-            f"penalty_range: {text!r} is not allowed; it needs finite 0 < LOW < HIGH "
-            "(lambda is observed on a log scale)"
-        )
+        low, high = (check_number("penalty_range", v, 0.0, low_open=True) for v in value)
+    except ConfigError:
+        refuse("penalty_range", text, f"{form} {_RANGE_RULE}")
+    if not low < high:
+        refuse("penalty_range", text, f"{form} {_RANGE_RULE}")
     return (low, high)
+
+
+def parse_penalty_range(value: Any) -> tuple[float, float]:
+    """``(low, high)`` from a ``"LOW,HIGH"`` option or a pair; ``0 < low < high``, finite."""
+    if not isinstance(value, str):
+        return check_penalty_range(value)
+    try:
+        return check_penalty_range([float(part) for part in value.split(",")], value)
+    except ValueError:
+        refuse("penalty_range", value, f"two numbers LOW,HIGH {_RANGE_RULE}")
 
 
 # -- pure rules over arrays ----------------------------------------------------
@@ -392,9 +415,22 @@ class InterventionRule:
         """Remaining budget as a fraction of the budget (0 when the budget is 0)."""
         return (self.budget_left / np.maximum(self.budget, 1)).astype(np.float32)
 
-    def apply(self, copilot_actions: np.ndarray, pilot_actions: np.ndarray) -> Decision:
-        """Decide one step for every environment and spend budget."""
+    def apply(
+        self,
+        copilot_actions: np.ndarray,
+        pilot_actions: np.ndarray,
+        active: np.ndarray | None = None,
+    ) -> Decision:
+        """Decide one step for every environment and spend budget.
+
+        Environments outside an ``active`` mask are idle: they neither intervene
+        nor are charged, so they spend no budget.
+        """
         decision = decide(copilot_actions, pilot_actions, self.budget_left, self.method)
+        if active is not None:
+            decision = decision._replace(
+                intervened=decision.intervened & active, charged=decision.charged & active
+            )
         if self.uses_budget:
             self.budget_left -= decision.intervened
         return decision
@@ -404,15 +440,21 @@ class InterventionRule:
         intervened: np.ndarray,
         greedy: np.ndarray | None = None,
         settled: bool = True,
+        active: np.ndarray | None = None,
     ) -> None:
         """A step's dual update (adaptive only): executed and greedy intervention flags;
         ``settled``: exploration has reached its floor. Without ``greedy`` every action
-        is taken as the copilot's greedy choice (a standalone environment cannot tell)."""
+        is taken as the copilot's greedy choice (a standalone environment cannot tell).
+        The lambda of environments outside an ``active`` mask (idle) does not move."""
         if self.dual is None:
             return
+        before = self.penalty.copy()
         self.dual.penalty = self.penalty
         self.dual.on_step(intervened, intervened if greedy is None else greedy, settled)
         self.penalty = self.dual.penalty
+        if active is not None:
+            self.penalty = np.where(active, self.penalty, before)
+            self.dual.penalty = self.penalty
 
     def end_episode(
         self, index: int, greedy_interventions: int, steps: int, settled: bool = True

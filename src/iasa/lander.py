@@ -6,9 +6,10 @@ does not copy it): with ``pad="center"`` it is the stock environment; with
 chunk drawn from the env's own seeded generator (chunks 1..9 of 11, as Reddy et
 al. 2018), the pad's x is appended to the observation, and the distance shaping
 and the landing bonus are measured from the pad. Every episode's last ``info``
-carries ``outcome``: ``"success"`` (at rest between the flags), ``"crash"``
-(body contact, leaving the screen, or coming to rest off the pad) or
-``"timeout"`` (``max_episode_steps`` reached).
+carries ``outcome`` (:func:`landing_outcome`): ``"success"`` (at rest between the
+flags), ``"off_pad"`` (at rest elsewhere: a landing, which the stock centre-pad
+reward pays +100 for, but not on the pad), ``"crash"`` (body contact or leaving
+the screen) or ``"timeout"`` (``max_episode_steps`` reached).
 """
 
 from __future__ import annotations
@@ -22,9 +23,10 @@ from gymnasium.envs.box2d.lunar_lander import SCALE, VIEWPORT_H, VIEWPORT_W, Lun
 
 from iasa.actions import CONTINUOUS_COMMANDS, NUM_ACTIONS
 from iasa.errors import ConfigError, check_choice
+from iasa.schema import CRASH, OFF_PAD, SUCCESS, TIMEOUT
+from iasa.schema import OUTCOMES as OUTCOMES  # what ``outcome`` can be
 
 PAD_MODES = ("center", "random")
-OUTCOMES = ("success", "crash", "timeout")
 MAX_EPISODE_STEPS = 1000
 CHUNKS = 11
 FIRST_PAD_CHUNK, LAST_PAD_CHUNK = 1, CHUNKS - 2
@@ -36,6 +38,14 @@ _H = VIEWPORT_H / SCALE
 def observation_size(pad: str) -> int:
     """Length of the full (pilot's) observation for a pad mode."""
     return 9 if pad == "random" else 8
+
+
+def landing_outcome(at_rest: bool, crashed: bool, on_pad: bool) -> str:
+    """How a terminated episode ended: a crash (body contact or leaving the screen),
+    else, the lander being at rest, success between the flags and off_pad elsewhere."""
+    if crashed or not at_rest:
+        return CRASH
+    return SUCCESS if on_pad else OFF_PAD
 
 
 def pad_x_of(observations: np.ndarray) -> np.ndarray:
@@ -159,10 +169,9 @@ class PadLunarLander(LunarLander):
             state = np.append(state, np.float32(self.pad_x))
         truncated = not terminated and self._steps >= self.max_episode_steps
         if terminated:
-            success = at_rest and not crashed and self.on_pad()
-            info["outcome"] = "success" if success else "crash"
+            info["outcome"] = landing_outcome(at_rest, crashed, self.on_pad())
         elif truncated:
-            info["outcome"] = "timeout"
+            info["outcome"] = TIMEOUT
         return state, float(reward), terminated, truncated, info
 
 

@@ -7,7 +7,8 @@ the environment at ``reset(seed=...)`` (see :func:`pilot_rng`); a pilot never
 draws from global randomness.
 
 Pilots built on the optimal pilot (``laggy``, ``noisy``) take any *policy*: a
-callable from a ``[N, obs]`` array of full observations to ``N`` actions.
+callable from a ``[N, obs]`` array of full observations to ``N`` actions. Pilots
+by name, with the shipped optimal policy, are built by :mod:`iasa.pilot_factory`.
 """
 
 from __future__ import annotations
@@ -26,6 +27,16 @@ from iasa.lander import pad_x_of
 Policy = Callable[[np.ndarray], np.ndarray]
 
 PILOT_NAMES = ("optimal", "heuristic", "noop", "laggy", "noisy", "sensor")
+#: the parameters each pilot takes (``base``: the policy under laggy/noisy)
+PILOT_PARAMS: dict[str, tuple[str, ...]] = {
+    "optimal": (),
+    "heuristic": (),
+    "noop": (),
+    "sensor": ("deadband",),
+    "laggy": ("p", "base"),
+    "noisy": ("p", "mode", "burst_on", "burst_off", "base"),
+}
+BASE_POLICIES = ("optimal", "heuristic")
 NOISE_MODES = ("independent", "burst")
 _PILOT_STREAM = 0x9170  # separates the pilot's stream from the environment's
 
@@ -247,75 +258,3 @@ class PilotGroup(Pilot):
             local = None if whole else self.local[rows[selected]]
             actions[selected] = pilot.act(observations[selected], local)
         return actions
-
-
-def make_pilots(names: list[str], pad: str = "center", **params: Any) -> Pilot:
-    """One pilot per environment, by name: a single batched pilot, or a group of them."""
-    blocks: list[tuple[str, int]] = []
-    for name in names:
-        if blocks and blocks[-1][0] == name:
-            blocks[-1] = (name, blocks[-1][1] + 1)
-        else:
-            blocks.append((name, 1))
-    pilots = [make_pilot(name, count, pad=pad, **params) for name, count in blocks]
-    return pilots[0] if len(pilots) == 1 else PilotGroup(pilots)
-
-
-_OPTIMAL_CACHE: dict[str, Policy] = {}
-
-
-def optimal_policy(pad: str = "center") -> Policy:
-    """The policy behind ``pilot="optimal"``: the Double DQN pilot shipped for ``pad``.
-
-    Its weights live in ``iasa/pilot_models/{pad}/`` (see the ``PROVENANCE.md``
-    there for the command that trained them and their measured score).
-    """
-    check_choice("pad", pad, ("center", "random"))
-    if pad not in _OPTIMAL_CACHE:
-        from importlib.resources import files
-
-        from iasa.learning.policy import NetworkPolicy
-        from iasa.models import load_model
-
-        folder = files("iasa") / "pilot_models" / pad
-        model = load_model(str(folder))
-        if model.meta.get("kind") != "pilot" or model.meta.get("pad") != pad:
-            raise ConfigError(f"optimal pilot {folder}: not a {pad}-pad pilot model")
-        _OPTIMAL_CACHE[pad] = NetworkPolicy(model.state)
-    return _OPTIMAL_CACHE[pad]
-
-
-_PARAMS: dict[str, tuple[str, ...]] = {
-    "optimal": (),
-    "heuristic": (),
-    "noop": (),
-    "sensor": ("deadband",),
-    "laggy": ("p", "base"),
-    "noisy": ("p", "mode", "burst_on", "burst_off", "base"),
-}
-_BASES = ("optimal", "heuristic")
-
-
-def make_pilot(name: str, num_envs: int = 1, pad: str = "center", **params: Any) -> Pilot:
-    """Build a named pilot; ``base`` picks the policy under laggy/noisy (optimal or heuristic)."""
-    check_choice("pilot", name, PILOT_NAMES)
-    for key in params:
-        if key not in _PARAMS[name]:
-            allowed = ", ".join(_PARAMS[name]) or "none"
-            raise ConfigError(
-                f"pilot parameter {key!r} does not belong to pilot {name!r}; allowed: {allowed}"
-            )
-    base = params.pop("base", "optimal")
-    check_choice("base", base, _BASES)
-    if name == "noop":
-        return NoopPilot(num_envs)
-    if name == "sensor":
-        return SensorPilot(num_envs, **params)
-    if name == "heuristic":
-        return PolicyPilot(heuristic_policy, num_envs, name="heuristic")
-    if name == "optimal":
-        return PolicyPilot(optimal_policy(pad), num_envs, name="optimal")
-    policy = heuristic_policy if base == "heuristic" else optimal_policy(pad)
-    if name == "laggy":
-        return LaggyPilot(policy, num_envs, **params)
-    return NoisyPilot(policy, num_envs, **params)

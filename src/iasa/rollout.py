@@ -17,30 +17,9 @@ import pandas as pd
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError
 from iasa.interventions import tolerance_action
+from iasa.schema import EPISODE_COLUMNS, OUTCOMES, PENALISED_RETURN, RETURN, STEP_COLUMNS
 
 CopilotPolicy = Callable[[np.ndarray, np.ndarray], np.ndarray]
-
-#: What is measured of every finished episode (training curves and evaluations alike).
-EPISODE_METRICS = (
-    "return",
-    "raw_return",
-    "steps",
-    "interventions",
-    "intervention_rate",
-    "outcome",
-)
-EPISODE_COLUMNS = ("episode", "episode_seed", *EPISODE_METRICS)
-STEP_COLUMNS = (
-    "episode",
-    "step",
-    "x",
-    "y",
-    "pilot_action",
-    "copilot_action",
-    "executed_action",
-    "intervened",
-    "raw_reward",
-)
 
 
 def pilot_alone(observations: np.ndarray, pilot_actions: np.ndarray) -> np.ndarray:
@@ -72,13 +51,15 @@ def episode_metrics(
     batch: CopilotBatch,
     info: dict[str, np.ndarray],
     index: int,
+    penalised_returns: np.ndarray,
     returns: np.ndarray,
-    raw_returns: np.ndarray,
 ) -> dict[str, float | int | str]:
-    """The :data:`EPISODE_METRICS` of environment ``index``'s episode that just ended."""
+    """The :data:`~iasa.schema.EPISODE_METRICS` of environment ``index``'s episode that just
+    ended, from the sums of the rewards it was given (after intervention penalties) and of
+    the task's rewards (``info["raw_reward"]``)."""
     return {
-        "return": float(returns[index]),
-        "raw_return": float(raw_returns[index]),
+        RETURN: float(returns[index]),
+        PENALISED_RETURN: float(penalised_returns[index]),
         "steps": int(batch.episode_steps[index]),
         "interventions": int(info["interventions"][index]),
         "intervention_rate": float(info["intervention_rate"][index]),
@@ -132,8 +113,8 @@ def run_episodes(
     for index in range(n):
         start(index)
     batch.observe_pilot()
-    returns = np.zeros(n)
-    raw_returns = np.zeros(n)
+    returns = np.zeros(n)  # the task's
+    penalised_returns = np.zeros(n)
     rows: list[dict] = []
     step_rows: list[dict[str, np.ndarray]] = []
     while (running >= 0).any():
@@ -141,8 +122,8 @@ def run_episodes(
         obs = batch.observations()
         actions = np.where(active, copilot(obs, batch.pilot_actions), batch.pilot_actions)
         reward, terminated, truncated, info = batch.step(actions, active)
-        returns += reward
-        raw_returns += info["raw_reward"]
+        returns += info["raw_reward"]
+        penalised_returns += reward
         if record_steps:
             step_rows.append(
                 {
@@ -160,10 +141,10 @@ def run_episodes(
                     "member": int(member[index]),
                     "episode": episode,
                     "episode_seed": seed + episode,
-                    **episode_metrics(batch, info, index, returns, raw_returns),
+                    **episode_metrics(batch, info, index, penalised_returns, returns),
                 }
             )
-            returns[index] = raw_returns[index] = 0.0
+            returns[index] = penalised_returns[index] = 0.0
         restarted = [int(i) for i in done if start(int(i))]
         if restarted:
             batch.observe_pilot(np.array(restarted))
@@ -178,16 +159,20 @@ def run_episodes(
     return RolloutResult(table.reset_index(drop=True), steps)
 
 
+def outcome_shares(outcomes: pd.Series) -> dict[str, pd.Series]:
+    """One boolean column per :data:`~iasa.schema.OUTCOMES`: whether each episode ended so."""
+    return {outcome: outcomes == outcome for outcome in OUTCOMES}
+
+
 def summarize(episodes: pd.DataFrame) -> dict[str, float]:
-    """Mean return, raw return, intervention rate and outcome rates of an episode table."""
-    outcome = episodes["outcome"]
+    """Means of an episode table: return, penalised return, intervention rate, each
+    outcome's rate (success, off_pad, crash, timeout) and steps; and its ``episodes``."""
+    rates = {k: float(v.mean()) for k, v in outcome_shares(episodes["outcome"]).items()}
     return {
         "episodes": float(len(episodes)),
-        "return": float(episodes["return"].mean()),
-        "raw_return": float(episodes["raw_return"].mean()),
+        RETURN: float(episodes[RETURN].mean()),
+        PENALISED_RETURN: float(episodes[PENALISED_RETURN].mean()),
         "intervention_rate": float(episodes["intervention_rate"].mean()),
-        "success": float((outcome == "success").mean()),
-        "crash": float((outcome == "crash").mean()),
-        "timeout": float((outcome == "timeout").mean()),
+        **rates,
         "steps": float(episodes["steps"].mean()),
     }

@@ -20,3 +20,10 @@ def member_seed(seed: int, stream: str) -> int:
 def member_rng(seed: int, stream: str) -> np.random.Generator:
     """A NumPy generator for ``stream`` of the run seeded ``seed``."""
     return np.random.default_rng(np.random.SeedSequence([int(seed), _stream_id(stream)]))
+
+
+# Held-out episode seeds, disjoint from each other and from training episodes
+# (which draw from each run's own "env" stream): episode k uses BASE + k.
+EVAL_SEED = 1_000_000  # evaluation: every model faces the same episodes
+TRAINING_EVAL_SEED = 2_000_000  # periodic evaluations during training (checkpoints)
+CALIBRATION_SEED = 3_000_000  # finding a conditioned copilot's lambda for a target rate

@@ -21,33 +21,52 @@ import json
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 
 from iasa import __version__
 from iasa.calibration import at_penalty, calibrate
-from iasa.errors import ConfigError
-from iasa.evaluation import CONDITIONED, EVAL_SEED, evaluate_models, evaluate_pilot_alone, per_seed
+from iasa.errors import ConfigError, check_choice
+from iasa.evaluation import evaluate_models, evaluate_pilot_alone, per_seed
 from iasa.experiments.sweep_config import ConditionedConfig, SweepConfig
-from iasa.io import write_atomic, write_json_atomic
+from iasa.io import check_writable, remove_leftovers, write_atomic, write_json_atomic
 from iasa.learning.config import RunConfig
-from iasa.learning.population import train_population
-from iasa.learning.runner import plan_units, result_files, write_files
+from iasa.learning.runner import (
+    EXECUTORS,
+    ProgressFn,
+    plan_units,
+    result_files,
+    run_units,
+    train_unit,
+    write_files,
+)
 from iasa.models import SIDECAR_FILE, Model
-
-EVALUATION_FILE = "evaluation.parquet"
-POSITIONS_FILE = "positions.parquet"
-CALIBRATION_FILE = "calibration.parquet"  # a conditioned copilot's lambdas tried per target
-#: Figure 3's reference settings: evaluation positions are recorded for these.
-FIGURE3_SETTINGS = {"tolerance": 0.7, "penalty": 5.0, "budget": 50.0, "adaptive": 0.7}
+from iasa.schema import (
+    CALIBRATION_FILE,
+    CONDITIONED,
+    CURVE_FILE,
+    EVALUATION_FILE,
+    FIGURE3_SETTINGS,
+    GROUP_COLUMNS,
+    POSITIONS_FILE,
+    RESULTS_LAYOUT,
+    SWEEP_FILE,
+    SWEEP_TABLES,
+    read_table,
+)
+from iasa.seeding import EVAL_SEED
 
 
 def _write_parquet(path: Path, table: pd.DataFrame) -> None:
     write_atomic(path, lambda tmp: table.to_parquet(tmp, index=False))
 
 
+RUNS_FOLDER = "runs"
+
+
 def run_folder(out: Path, run: RunConfig) -> Path:
-    return out / "runs" / run.name
+    return out / RUNS_FOLDER / run.name
 
 
 def is_finished(out: Path, run: RunConfig) -> bool:
@@ -89,19 +108,26 @@ def train_and_evaluate_unit(
     eval_episodes: int,
     positions_for: list[str],
     cross_pilots: list[str],
-    conditioned: ConditionedConfig | None = None,
+    conditioned: ConditionedConfig | None,
+    tensorboard: str | None,
+    progress: Any = None,
+    unit: int = 0,
 ) -> dict[str, dict[str, bytes]]:
-    """One work unit: train a population and evaluate each copilot.
+    """One work unit: train a population (:func:`train_unit`) and evaluate each copilot.
 
     Returns each run's files (relative folder -> file name -> bytes) for the
     caller to write, so workers need no shared filesystem (a Ray cluster).
     The evaluation file comes last: it marks the run finished.
     """
-    results = train_population(runs)
-    files = {f"runs/{r.run.name}": result_files(r) for r in results}
+    trained = train_unit(runs, tensorboard, progress, unit)
+    results = [result for result, _ in trained]
+    files = {
+        f"{RUNS_FOLDER}/{r.run.name}": {**(logs if tensorboard == "" else {}), **result_files(r)}
+        for r, logs in trained
+    }
     models = []
     for result in results:
-        folder = f"runs/{result.run.name}"
+        folder = f"{RUNS_FOLDER}/{result.run.name}"
         meta = json.loads(files[folder][SIDECAR_FILE])
         models.append(Model(Path(folder), meta, result.state))
     models, calibrations = deployments(models, conditioned)
@@ -137,16 +163,25 @@ def save_unit(out: Path, files: dict[str, dict[str, bytes]]) -> list[str]:
 
 def check_or_write_config(out: Path, config: SweepConfig) -> None:
     """Refuse a folder that holds a different sweep; record the config in a new one."""
-    path = out / "sweep.json"
+    path = out / SWEEP_FILE
     wanted = config.to_dict()
     if path.is_file():
         try:
-            found = json.loads(path.read_text()).get("config")
+            meta = json.loads(path.read_text())
         except json.JSONDecodeError:
-            raise ConfigError(f"sweep folder {out}: sweep.json is not valid JSON") from None
-        if found != wanted:
+            raise ConfigError(f"sweep folder {out}: {SWEEP_FILE} is not valid JSON") from None
+        if meta.get("results_layout") != RESULTS_LAYOUT:
+            raise ConfigError(
+                f"sweep folder {out}: written by an older iasa (results layout "
+                f"{meta.get('results_layout', 1)}, this one writes {RESULTS_LAYOUT}: return "
+                "after penalties, off-pad landings counted as crashes); resume it with that "
+                "version or use another --out folder"
+            )
+        # the name is the config file's: a renamed copy of the same sweep resumes it
+        found = {k: v for k, v in (meta.get("config") or {}).items() if k != "name"}
+        if found != {k: v for k, v in wanted.items() if k != "name"}:
             differ = sorted(
-                k for k in set(found or {}) | set(wanted) if (found or {}).get(k) != wanted.get(k)
+                k for k in set(found) | set(wanted) if k != "name" and found.get(k) != wanted.get(k)
             )
             raise ConfigError(
                 f"sweep folder {out} holds a different sweep (differs in: {', '.join(differ)}); "
@@ -154,11 +189,22 @@ def check_or_write_config(out: Path, config: SweepConfig) -> None:
             )
         return
     if out.exists() and any(out.iterdir()):
-        raise ConfigError(f"sweep folder {out}: exists, is not empty and holds no sweep.json")
+        raise ConfigError(f"sweep folder {out}: exists, is not empty and holds no {SWEEP_FILE}")
     write_json_atomic(
         path,
-        {"preset": config.name, "config": wanted, "package_version": __version__, "timings": {}},
+        {
+            "preset": config.name,
+            "config": wanted,
+            "package_version": __version__,
+            "results_layout": RESULTS_LAYOUT,
+            "timings": {},
+        },
     )
+
+
+def pending_runs(config: SweepConfig, out: str | Path) -> list[RunConfig]:
+    """The runs of the sweep not yet finished in folder ``out``."""
+    return [run for run in config.runs() if not is_finished(Path(out), run)]
 
 
 def run_sweep(
@@ -168,34 +214,40 @@ def run_sweep(
     executor: str = "local",
     address: str | None = None,
     log: Callable[[str], None] = print,
+    progress: ProgressFn | None = None,
 ) -> dict[str, pd.DataFrame]:
-    """Train and evaluate every unfinished run, then (re)build the tidy tables."""
-    from iasa.experiments.executors import run_units
+    """Train and evaluate every unfinished run, then (re)build the tidy tables.
 
+    ``progress(unit, info)`` receives the training summaries of each work unit.
+    """
     out = Path(out)
     started = time.perf_counter()
+    check_choice("executor", executor, EXECUTORS)
+    check_writable(out)
     check_or_write_config(out, config)
+    remove_leftovers(out)
     runs = config.runs()
-    pending = [run for run in runs if not is_finished(out, run)]
+    pending = pending_runs(config, out)
     log(f"sweep {config.name}: {len(runs)} copilots, {len(runs) - len(pending)} already done")
     cross = list(config.cross_eval.pilots) if config.cross_eval else []
     units = plan_units(pending, workers)
-    args = (config.eval_episodes, list(config.positions_for), cross, config.conditioned)
+    tensorboard = "" if executor == "ray" else str(out / RUNS_FOLDER)
+    args = (
+        config.eval_episodes,
+        list(config.positions_for),
+        cross,
+        config.conditioned,
+        tensorboard,
+    )
+    save = lambda files: save_unit(out, files)  # noqa: E731
     run_units(
-        units,
-        train_and_evaluate_unit,
-        args,
-        lambda files: save_unit(out, files),
-        executor,
-        workers,
-        address,
-        log,
+        units, train_and_evaluate_unit, args, save, executor, workers, address, log, progress
     )
     baselines = pilot_baselines(config, out)
     tables = collect(config, out, baselines)
     for name, table in tables.items():
-        _write_parquet(out / f"{name}.parquet", table)
-    meta = json.loads((out / "sweep.json").read_text())
+        _write_parquet(out / SWEEP_TABLES[name], table)
+    meta = json.loads((out / SWEEP_FILE).read_text())
     seconds = time.perf_counter() - started
     timings = meta.get("timings", {})
     meta["timings"] = {
@@ -208,7 +260,7 @@ def run_sweep(
         "workers": workers,
         "executor": executor,
     }
-    write_json_atomic(out / "sweep.json", meta)
+    write_json_atomic(out / SWEEP_FILE, meta)
     return tables
 
 
@@ -223,12 +275,13 @@ def pilot_baselines(config: SweepConfig, out: Path) -> pd.DataFrame:
         if not path.is_file():
             table = evaluate_pilot_alone(pilot, pad, config.eval_episodes, EVAL_SEED).episodes
             _write_parquet(path, table)
-        tables.append(pd.read_parquet(path))
+        tables.append(read_table(path, refuse_old=True))
     return pd.concat(tables, ignore_index=True)
 
 
 def _read_all(out: Path, runs: list[RunConfig], file: str) -> list[pd.DataFrame]:
-    return [pd.read_parquet(p) for run in runs if (p := run_folder(out, run) / file).is_file()]
+    paths = [run_folder(out, run) / file for run in runs]
+    return [read_table(p, refuse_old=True) for p in paths if p.is_file()]
 
 
 def collect(config: SweepConfig, out: Path, baselines: pd.DataFrame) -> dict[str, pd.DataFrame]:
@@ -237,18 +290,18 @@ def collect(config: SweepConfig, out: Path, baselines: pd.DataFrame) -> dict[str
     episodes = pd.concat([*_read_all(out, runs, EVALUATION_FILE), baselines], ignore_index=True)
     copilots = per_seed(episodes)
     saved_penalty = episodes.groupby(
-        ["pilot", "trained_pilot", "pad", "method", "parameter", "value", "seed"], dropna=False
+        [*GROUP_COLUMNS, "seed"], dropna=False
     )["penalty"].first()
     copilots = copilots.merge(saved_penalty.rename("saved_penalty").reset_index(), how="left")
     positions = _read_all(out, runs, POSITIONS_FILE)
     positions_table = pd.concat(positions, ignore_index=True) if positions else pd.DataFrame()
     curves = []
     for run in runs:
-        path = run_folder(out, run) / "training.csv"
+        path = run_folder(out, run) / CURVE_FILE
         if path.is_file():
             intervention = run.intervention
             curves.append(
-                pd.read_csv(path).assign(
+                read_table(path, refuse_old=True).assign(
                     pilot=run.pilot,
                     pad=run.pad,
                     method=CONDITIONED if run.conditioned else run.method,

@@ -90,7 +90,7 @@ class BestTrainingMean:
         constrained = self.target_rates is not None
         band = constrained and self.rule == "band"
         scores, rates = self.scores[member], self.rates[member]
-        scores.append(row["raw_return"] if constrained else row["return"])
+        scores.append(row["return"] if constrained else row["penalised_return"])
         rates.append(row["greedy_rate"] if band else row["intervention_rate"])
         if len(scores) < self.window:
             return

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
@@ -103,11 +105,22 @@ class RunConfig:
         return self.intervention is not None and self.intervention.conditioned
 
     @property
-    def name(self) -> str:
-        """A folder name that identifies the run: ``{pilot}__{method}-{value}__{pad}__s{seed}``."""
+    def label(self) -> str:
+        """The readable part of the name: ``{pilot}__{method}-{value}__{pad}__s{seed}``."""
         if self.intervention is None:
             return f"pilot__{self.pad}__s{self.seed}"
         return f"{self.pilot}__{self.intervention.label}__{self.pad}__s{self.seed}"
+
+    @property
+    def name(self) -> str:
+        """The run's folder name, unique for its whole configuration: ``{label}__{hash}``.
+
+        The hash (8 hex digits of SHA-256) covers every setting (steps, DDQN,
+        pilot parameters, evaluation, the method's other parameters), so runs
+        that differ in anything never share a folder.
+        """
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return f"{self.label}__{hashlib.sha256(text.encode()).hexdigest()[:8]}"
 
     def population_key(self) -> tuple:
         """Runs with equal keys can train together in one batched population.

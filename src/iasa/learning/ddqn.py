@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
+from iasa.interventions import penalised_reward
 from iasa.learning.config import DDQNConfig
 from iasa.learning.network import StackedMLP
 from iasa.learning.replay import Batch
@@ -18,16 +20,30 @@ def double_dqn_targets(
 ) -> torch.Tensor:
     """``r + gamma * (1 - terminated) * Q_target(s', argmax_a Q_online(s', a))``, ``[P, B]``.
 
-    ``r = raw_reward - penalty * charged`` with ``penalty`` ``[P]`` the lambda
-    in force now (learning time), not when the transition was collected, or
-    ``[P, B]`` (or ``[P, 1]``), one per transition (a conditioned copilot).
+    ``r`` is :func:`~iasa.interventions.penalised_reward` (the rule the
+    environment pays by) with ``penalty`` ``[P]`` the lambda in force now
+    (learning time), not when the transition was collected, or ``[P, B]`` (or
+    ``[P, 1]``), one per transition (a conditioned copilot).
     """
     with torch.no_grad():
         next_actions = online(batch.next_obs).argmax(dim=2, keepdim=True)
         next_values = target(batch.next_obs).gather(2, next_actions).squeeze(2)
         penalty = penalty[:, None] if penalty.dim() == 1 else penalty
-        rewards = batch.raw_rewards - penalty * batch.charged
+        rewards = learning_rewards(batch.raw_rewards, batch.charged, penalty)
         return rewards + gamma * (1.0 - batch.terminated) * next_values
+
+
+def learning_rewards(
+    raw_rewards: torch.Tensor, charged: torch.Tensor, penalty: torch.Tensor
+) -> torch.Tensor:
+    """:func:`~iasa.interventions.penalised_reward` of sampled transitions, as float32 tensors.
+
+    It computes in float64; rounding that to float32 gives the float32 difference
+    exactly (a double holds more than twice a float's digits), so learning is
+    bit-identical to subtracting in float32.
+    """
+    rewards = penalised_reward(raw_rewards.numpy(), charged.numpy(), penalty.numpy())
+    return torch.from_numpy(np.asarray(rewards, dtype=np.float32))
 
 
 def clip_grad_norm_per_member(params: list[torch.Tensor], max_norm: float) -> torch.Tensor:

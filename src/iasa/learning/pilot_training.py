@@ -7,13 +7,13 @@ from typing import Any
 
 import numpy as np
 
-from iasa.evaluation import EVAL_SEED
 from iasa.learning.config import DDQNConfig, RunConfig
 from iasa.learning.network import StackedMLP
 from iasa.learning.population import TrainResult, evaluate_members
 from iasa.learning.runner import ProgressFn, train_runs
 from iasa.models import save_model
 from iasa.rollout import summarize
+from iasa.seeding import EVAL_SEED
 
 
 def pilot_runs(
@@ -50,6 +50,7 @@ def score_pilot(result: TrainResult, episodes: int = 100, seed: int = EVAL_SEED)
         "first_episode_seed": seed,
         "mean_return": summary["return"],
         "success_rate": summary["success"],
+        "off_pad_rate": summary["off_pad"],
         "crash_rate": summary["crash"],
         "timeout_rate": summary["timeout"],
     }
@@ -76,14 +77,14 @@ def train_pilots(
     best = max(
         results,
         key=lambda r: (
-            r.best_eval_return
-            if r.best_eval_return is not None
+            r.best_eval_penalised_return
+            if r.best_eval_penalised_return is not None
             else r.curve["return"].tail(100).mean()
         ),
     )
     score = score_pilot(best)
     score["selected_from_seeds"] = seeds
     score["selected_seed"] = best.run.seed
-    score["checkpoint_step"] = best.extra.get("checkpoint_step")
+    score["checkpoint_step"] = best.checkpoint_step
     save_model(Path(out) / "best", best.run, best.state, 0.0, score, {"command": command})
     return best, score

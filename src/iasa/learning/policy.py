@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
 import numpy as np
 import torch
 
 from iasa.interventions import tolerance_action
 from iasa.learning.network import StackedMLP
+
+if TYPE_CHECKING:
+    from iasa.learning.config import RunConfig
+    from iasa.models import Model
 
 
 def greedy_actions(
@@ -16,6 +23,13 @@ def greedy_actions(
     if alpha is None:
         return q_values.argmax(axis=1)
     return tolerance_action(q_values, pilot_actions, alpha)
+
+
+def tolerance_alphas(runs: Sequence[RunConfig]) -> np.ndarray | None:
+    """Each run's alpha when the method is tolerance (its cascade needs it), else ``None``."""
+    if runs[0].method != "tolerance":
+        return None
+    return np.array([run.intervention.alpha for run in runs])
 
 
 class PopulationPolicy:
@@ -31,6 +45,19 @@ class PopulationPolicy:
         self.network = network
         self.envs_per_member = envs_per_member
         self.alpha = None if alpha is None else np.repeat(np.asarray(alpha), envs_per_member)
+
+    @classmethod
+    def of_runs(
+        cls, network: StackedMLP, runs: Sequence[RunConfig], envs_per_member: int = 1
+    ) -> PopulationPolicy:
+        """The policy of ``network``'s members, trained as ``runs`` (one method)."""
+        return cls(network, envs_per_member, tolerance_alphas(runs))
+
+    @classmethod
+    def from_models(cls, models: Sequence[Model], envs_per_member: int = 1) -> PopulationPolicy:
+        """The policy of saved copilots of one method, one member each, in order."""
+        network = StackedMLP.from_states([model.state for model in models])
+        return cls.of_runs(network, [model.run for model in models], envs_per_member)
 
     def q_values(self, observations: np.ndarray) -> np.ndarray:
         """``[P * k, 6]`` Q-values, each row from its own member's network."""

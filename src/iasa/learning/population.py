@@ -6,14 +6,15 @@ all members and updates all members with one forward/backward. Each member's
 random streams (weights, exploration, replay sampling, environment, pilot)
 derive from its own seed alone, so a member trains the same whatever else
 trains beside it. ``train(run)`` is the population of one.
+
+The loop (:class:`TrainingLoop`) collects, learns and steps the dual variable;
+which weights are kept, periodic evaluation, progress and logging are
+callbacks (:mod:`iasa.learning.callbacks`).
 """
 
 from __future__ import annotations
 
-import ctypes
 import time
-from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -25,46 +26,34 @@ from iasa.actions import NUM_ACTIONS
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig, decide
-from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS, BestTrainingMean, keep_near_target
+from iasa.learning.callbacks import (
+    Callback,
+    CheckpointRule,
+    EpisodeFn,
+    EpisodeHook,
+    EvaluationCheckpoint,
+    Kept,
+    MemoryTrim,
+    ProgressFn,
+    ProgressReport,
+    TrainingMeanCheckpoint,
+)
+from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS, BestTrainingMean
 from iasa.learning.config import RunConfig
 from iasa.learning.ddqn import PopulationLearner
-from iasa.learning.policy import PopulationPolicy, greedy_actions
+from iasa.learning.policy import PopulationPolicy, greedy_actions, tolerance_alphas
 from iasa.learning.replay import PopulationReplay
-from iasa.rollout import EPISODE_METRICS, episode_metrics, run_episodes
+from iasa.rollout import episode_metrics, run_episodes
+from iasa.schema import EPISODE_METRICS
 from iasa.seeding import member_rng, member_seed
 
 # greedy_rate: share of the episode's steps where the greedy choice would have
 # intervened (what the deployed copilot does), exploration aside
 CURVE_COLUMNS = ("step", "episode", *EPISODE_METRICS, "greedy_rate", "epsilon", "penalty")
-TRAINING_EVAL_SEED = 2_000_000  # episodes used to pick the best checkpoint
 # an adaptive copilot kept by evaluation: its greedy episodes this often, this many
 ADAPTIVE_EVAL_EVERY = 10_000
 ADAPTIVE_EVAL_EPISODES = 20
 _EXPLORE_CHUNK = 1024
-_TRIM_EVERY = 1_000  # steps between returns of freed heap memory to the OS
-
-
-def _glibc() -> ctypes.CDLL | None:
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        return libc if hasattr(libc, "malloc_trim") else None
-    except OSError:  # not glibc (macOS, musl): nothing to do
-        return None
-
-
-_LIBC = _glibc()
-
-
-def release_freed_memory() -> None:
-    """Give freed heap memory back to the OS.
-
-    glibc keeps what the training loop's temporaries free: a quick-preset
-    worker of 36 copilots grew to 7.9 GB, and in a 36-copilot test the process
-    held 942 MB after 1,000 steps, 628 MB after ``malloc_trim``; trimming every
-    1,000 steps keeps it there (a fraction of a millisecond per call).
-    """
-    if _LIBC is not None:
-        _LIBC.malloc_trim(0)
 
 
 @dataclass
@@ -77,13 +66,17 @@ class TrainResult:
     curve: pd.DataFrame  # one row per training episode
     evaluations: pd.DataFrame  # one row per periodic evaluation (may be empty)
     seconds: float
-    extra: dict[str, Any] = field(default_factory=dict)  # checkpoint, checkpoint_step
+    checkpoint: str  # the rule that kept the weights: evaluation, training-mean or final
+    checkpoint_step: int  # the step at which they were taken
+    #: with ``alternative_checkpoints``: what every adaptive rule would have kept
+    alternatives: dict[str, Kept] = field(default_factory=dict)
 
     @property
-    def best_eval_return(self) -> float | None:
+    def best_eval_penalised_return(self) -> float | None:
+        """The best periodic evaluation's mean return after penalties (what it was kept by)."""
         if self.evaluations.empty:
             return None
-        return float(self.evaluations["return"].max())
+        return float(self.evaluations["penalised_return"].max())
 
 
 def env_seed(seed: int) -> int:
@@ -108,7 +101,7 @@ def make_batch(
     if first.intervention is not None:
         configs = [run.intervention for run in runs for _ in range(envs_per_member)]
     else:  # a pilot flies alone: its action is always executed, never charged
-        configs = InterventionConfig(method="tolerance", alpha=0.0)
+        configs = InterventionConfig.pilot_alone()
     pilots = [run.pilot for run in runs for _ in range(envs_per_member)]
     return CopilotBatch(
         len(runs) * envs_per_member,
@@ -118,13 +111,6 @@ def make_batch(
         pilot_params=dict(first.pilot_params) or None,
         adapt_penalty=adapt,
     )
-
-
-def tolerance_alphas(runs: list[RunConfig]) -> np.ndarray | None:
-    """Each member's alpha when the method is tolerance, else ``None``."""
-    if runs[0].method != "tolerance":
-        return None
-    return np.array([run.intervention.alpha for run in runs])
 
 
 class _Exploration:
@@ -153,12 +139,8 @@ def evaluate_members(
     envs_per_member = max(1, min(envs_per_member, episodes))
     batch = make_batch(runs, envs_per_member, adapt=False)
     batch.rule.set_penalty(np.repeat(penalty, envs_per_member))
-    policy = PopulationPolicy(network, envs_per_member, tolerance_alphas(runs))
+    policy = PopulationPolicy.of_runs(network, runs, envs_per_member)
     return run_episodes(batch, policy, episodes, seed, groups=len(runs)).episodes
-
-
-ProgressFn = Callable[[dict[str, Any]], None]
-EpisodeFn = Callable[[int, dict[str, Any]], None]
 
 
 def learning_penalty(
@@ -174,6 +156,167 @@ def learning_penalty(
     return torch.from_numpy(penalty.astype(np.float32))[:, None]
 
 
+class TrainingLoop:
+    """Collect, learn and step lambda for a population, one environment step at a time.
+
+    Callbacks read its state: ``step`` (steps done), ``steps``, ``members``,
+    ``epsilon``, ``batch`` (the environments and the rule), ``learner``.
+    """
+
+    def __init__(self, runs: list[RunConfig]) -> None:
+        check_population(runs)
+        first = runs[0]
+        self.runs, self.config, self.steps = runs, first.ddqn, first.steps
+        self.members = len(runs)
+        seeds = [run.seed for run in runs]
+        self.batch = make_batch(runs)
+        self.conditioned = self.batch.rule.conditioned
+        if self.conditioned:
+            self.batch.rule.sample_penalties([member_rng(seed, "penalty") for seed in seeds])
+        obs_size = self.batch.observation_space.shape[0]
+        self.learner = PopulationLearner(
+            [obs_size, *self.config.hidden, NUM_ACTIONS], seeds, self.config
+        )
+        self.replay = PopulationReplay(
+            self.config.buffer_size, obs_size, seeds, self.config.batch_size
+        )
+        self.exploration = _Exploration(seeds)
+        self.alpha = tolerance_alphas(runs)
+        self.explores = np.ones(self.members, dtype=bool)
+        if self.alpha is not None and not self.config.tolerance_exploration:
+            self.explores = self.alpha == 0.0
+        self.obs = self.batch.reset([env_seed(seed) for seed in seeds])
+        self.penalised_returns = np.zeros(self.members)
+        self.returns = np.zeros(self.members)  # the task's
+        self.episode_counts = np.zeros(self.members, dtype=np.int64)
+        self.greedy_counts = np.zeros(self.members, dtype=np.int64)
+        self.curves: list[list[dict[str, Any]]] = [[] for _ in runs]
+        self.step, self.epsilon = 0, self.config.epsilon(0, self.steps)
+
+    def run(self, callbacks: list[Callback]) -> None:
+        """Train for every step, calling the callbacks."""
+        for step in range(self.steps):
+            self.epsilon = self.config.epsilon(step, self.steps)
+            settled = self.config.settled(step, self.steps)
+            info, greedy_intervened = self._collect(step, settled, callbacks)
+            self._learn(step, info, greedy_intervened, settled)
+            self.step = step + 1
+            for callback in callbacks:
+                callback.on_step(self)
+
+    def _collect(
+        self, step: int, settled: bool, callbacks: list[Callback]
+    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """Act (epsilon-greedy), step the environments, store, end finished episodes."""
+        batch, obs = self.batch, self.obs
+        q = self.learner.q_values(torch.from_numpy(obs).unsqueeze(1)).squeeze(1).numpy()
+        greedy = greedy_actions(q, batch.pilot_actions, self.alpha)
+        greedy_intervened = decide(
+            greedy, batch.pilot_actions, batch.rule.budget_left, batch.rule.method
+        ).intervened
+        self.greedy_counts += greedy_intervened
+        explore_u, random_actions = self.exploration.draws()
+        explore = self.explores & (explore_u < self.epsilon)
+        actions = np.where(explore, random_actions, greedy)
+        reward, terminated, truncated, info = batch.step(actions)
+        next_obs = batch.observations()
+        self.replay.add(obs, actions, info["raw_reward"], info["charged"], next_obs, terminated)
+        self.penalised_returns += reward
+        self.returns += info["raw_reward"]
+        done = np.flatnonzero(terminated | truncated)
+        for index in done:
+            self._end_episode(int(index), step, info, settled, callbacks)
+        if len(done):
+            batch.observe_pilot(done)
+            next_obs = batch.observations()
+        self.obs = next_obs
+        return info, greedy_intervened
+
+    def _end_episode(
+        self,
+        index: int,
+        step: int,
+        info: dict[str, np.ndarray],
+        settled: bool,
+        callbacks: list[Callback],
+    ) -> None:
+        batch = self.batch
+        row = {
+            "step": step + 1,
+            "episode": int(self.episode_counts[index]),
+            **episode_metrics(batch, info, index, self.penalised_returns, self.returns),
+            "greedy_rate": float(self.greedy_counts[index] / batch.episode_steps[index]),
+            "epsilon": self.epsilon,
+            "penalty": float(batch.rule.penalty[index]),
+        }
+        self.curves[index].append(row)
+        for callback in callbacks:
+            callback.on_episode(self, index, row)
+        self.episode_counts[index] += 1
+        self.penalised_returns[index] = self.returns[index] = 0.0
+        # the episode-level dual rules step on the episode just finished
+        batch.rule.end_episode(
+            index, int(self.greedy_counts[index]), int(batch.episode_steps[index]), settled
+        )
+        self.greedy_counts[index] = 0
+        batch.reset_one(index)
+
+    def _learn(
+        self, step: int, info: dict[str, np.ndarray], greedy_intervened: np.ndarray, settled: bool
+    ) -> None:
+        """One Double DQN update, then the dual step, then the target copy when due."""
+        config, rule = self.config, self.batch.rule
+        if step >= config.learning_starts and step % config.train_freq == 0:
+            sample = self.replay.sample()
+            penalty = learning_penalty(sample.obs, rule.penalty, self.conditioned)
+            self.learner.update(sample, penalty)
+        rule.adapt(info["intervened"], greedy_intervened, settled)  # after the policy update
+        if (step + 1) % config.target_update == 0:
+            self.learner.sync_target()
+
+    def evaluate(self, episodes: int, seed: int) -> pd.DataFrame:
+        """Greedy episodes of every member with lambda frozen now; rows carry ``member``."""
+        penalty = self.batch.rule.penalty
+        return evaluate_members(self.learner.online, self.runs, penalty, episodes, seed)
+
+    def final(self, member: int) -> Kept:
+        """The member's weights and lambda now."""
+        penalty = float(self.batch.rule.penalty[member])
+        return Kept(self.learner.online.member_state(member), penalty, self.steps)
+
+
+def checkpoint_rules(
+    runs: list[RunConfig], alternative_checkpoints: bool = False
+) -> tuple[list[CheckpointRule], dict[str, CheckpointRule]]:
+    """The rules that keep weights, in order of precedence, and (when asked) the adaptive
+    rules to compare, by name (see :mod:`iasa.learning.checkpoint`)."""
+    first, members = runs[0], len(runs)
+    config = first.ddqn
+    targets = None
+    if first.method == "adaptive":
+        targets = np.array([run.intervention.target_rate for run in runs])
+    eval_every, eval_episodes = first.eval_every, first.eval_episodes
+    if targets is not None and config.adaptive_checkpoint == "evaluation" and not eval_every:
+        eval_every, eval_episodes = ADAPTIVE_EVAL_EVERY, ADAPTIVE_EVAL_EPISODES
+    rules: list[CheckpointRule] = []
+    if eval_every:  # periodic evaluations decide; training windows are not used
+        rules.append(EvaluationCheckpoint(eval_every, eval_episodes, members, targets))
+    else:
+        window = config.checkpoint_window
+        mean = BestTrainingMean(window, members, targets, config.adaptive_checkpoint)
+        rules.append(TrainingMeanCheckpoint(mean))
+    compared: dict[str, CheckpointRule] = {}
+    if alternative_checkpoints and targets is not None:
+        for name in ADAPTIVE_CHECKPOINTS:
+            if name == "evaluation":
+                if eval_every:
+                    compared[name] = rules[0]
+                continue
+            mean = BestTrainingMean(config.checkpoint_window, members, targets, name)
+            compared[name] = TrainingMeanCheckpoint(mean)
+    return rules, compared
+
+
 def train_population(
     runs: list[RunConfig],
     progress: ProgressFn | None = None,
@@ -186,195 +329,44 @@ def train_population(
     ``progress`` receives a summary every ``progress_every`` steps;
     ``on_episode(member, row)`` each finished training episode. With
     ``alternative_checkpoints`` an adaptive run also returns, in
-    ``extra["checkpoints"]``, the weights and lambda every rule of
-    :data:`ADAPTIVE_CHECKPOINTS` would keep (to compare them).
+    ``alternatives``, what every rule of :data:`ADAPTIVE_CHECKPOINTS` would keep.
     """
-    check_population(runs)
     torch.set_num_threads(1)
     started = time.perf_counter()
-    first = runs[0]
-    config, steps = first.ddqn, first.steps
-    seeds = [run.seed for run in runs]
-    members = len(runs)
-
-    batch = make_batch(runs)
-    conditioned = batch.rule.conditioned
-    if conditioned:
-        batch.rule.sample_penalties([member_rng(seed, "penalty") for seed in seeds])
-    obs_size = batch.observation_space.shape[0]
-    learner = PopulationLearner([obs_size, *config.hidden, NUM_ACTIONS], seeds, config)
-    replay = PopulationReplay(config.buffer_size, obs_size, seeds, config.batch_size)
-    exploration = _Exploration(seeds)
-    alpha = tolerance_alphas(runs)
-    explores = np.ones(members, dtype=bool)
-    if alpha is not None and not config.tolerance_exploration:
-        explores = alpha == 0.0
-
-    obs = batch.reset([env_seed(seed) for seed in seeds])
-    returns = np.zeros(members)
-    raw_returns = np.zeros(members)
-    episode_counts = np.zeros(members, dtype=np.int64)
-    curves: list[list[dict[str, Any]]] = [[] for _ in runs]
-    evaluations: list[list[dict[str, Any]]] = [[] for _ in runs]
-    best_states = [None] * members
-    best_returns = np.full(members, -np.inf)
-    best_steps: list[int | None] = [None] * members
-    best_penalties = np.zeros(members)
-    targets = None
-    if first.method == "adaptive":
-        targets = np.array([run.intervention.target_rate for run in runs])
-    eval_every, eval_episodes = first.eval_every, first.eval_episodes
-    if targets is not None and config.adaptive_checkpoint == "evaluation" and not eval_every:
-        eval_every, eval_episodes = ADAPTIVE_EVAL_EVERY, ADAPTIVE_EVAL_EPISODES
-    window = 0 if eval_every else config.checkpoint_window
-    kept = BestTrainingMean(window, members, targets, config.adaptive_checkpoint)
-    compared = ADAPTIVE_CHECKPOINTS if alternative_checkpoints and targets is not None else ()
-    alternatives = {
-        rule: BestTrainingMean(config.checkpoint_window, members, targets, rule)
-        for rule in compared
-        if rule != "evaluation"
-    }
-    closest = np.full(members, np.inf)  # adaptive: distance of the evaluation kept to the target
-    greedy_counts = np.zeros(members, dtype=np.int64)
-    recent: deque[dict[str, Any]] = deque(maxlen=max(20, members))  # for progress
-
-    for step in range(steps):
-        epsilon = config.epsilon(step, steps)
-        settled = config.settled(step, steps)
-        q = learner.q_values(torch.from_numpy(obs).unsqueeze(1)).squeeze(1).numpy()
-        greedy = greedy_actions(q, batch.pilot_actions, alpha)
-        greedy_intervened = decide(
-            greedy, batch.pilot_actions, batch.rule.budget_left, batch.rule.method
-        ).intervened
-        greedy_counts += greedy_intervened
-        explore_u, random_actions = exploration.draws()
-        actions = np.where(explores & (explore_u < epsilon), random_actions, greedy)
-        reward, terminated, truncated, info = batch.step(actions)
-        next_obs = batch.observations()
-        replay.add(obs, actions, info["raw_reward"], info["charged"], next_obs, terminated)
-        returns += reward
-        raw_returns += info["raw_reward"]
-        done = np.flatnonzero(terminated | truncated)
-        for index in done:
-            row = {
-                "step": step + 1,
-                "episode": int(episode_counts[index]),
-                **episode_metrics(batch, info, index, returns, raw_returns),
-                "greedy_rate": float(greedy_counts[index] / batch.episode_steps[index]),
-                "epsilon": epsilon,
-                "penalty": float(batch.rule.penalty[index]),
-            }
-            curves[index].append(row)
-            recent.append(row)
-            kept.on_episode(int(index), row, learner.online, row["penalty"])
-            for alternative in alternatives.values():
-                alternative.on_episode(int(index), row, learner.online, row["penalty"])
-            if on_episode is not None:
-                on_episode(int(index), row)
-            episode_counts[index] += 1
-            returns[index] = raw_returns[index] = 0.0
-            # the episode-level dual rules step on the episode just finished
-            batch.rule.end_episode(
-                int(index), int(greedy_counts[index]), int(batch.episode_steps[index]), settled
-            )
-            greedy_counts[index] = 0
-            batch.reset_one(int(index))
-        if len(done):
-            batch.observe_pilot(done)
-            next_obs = batch.observations()
-        obs = next_obs
-
-        if step >= config.learning_starts and step % config.train_freq == 0:
-            sample = replay.sample()
-            learner.update(sample, learning_penalty(sample.obs, batch.rule.penalty, conditioned))
-        # the dual step follows the policy update
-        batch.rule.adapt(info["intervened"], greedy_intervened, settled)
-        if (step + 1) % config.target_update == 0:
-            learner.sync_target()
-        if (step + 1) % _TRIM_EVERY == 0:
-            release_freed_memory()
-
-        if eval_every and (step + 1) % eval_every == 0:
-            table = evaluate_members(
-                learner.online, runs, batch.rule.penalty, eval_episodes, TRAINING_EVAL_SEED
-            )
-            means = table.groupby("member")[["return", "intervention_rate"]].mean()
-            success = table.assign(s=table["outcome"] == "success").groupby("member")["s"].mean()
-            for index in range(members):
-                mean_return = float(means.loc[index, "return"])
-                evaluations[index].append(
-                    {
-                        "step": step + 1,
-                        "return": mean_return,
-                        "intervention_rate": float(means.loc[index, "intervention_rate"]),
-                        "success": float(success.loc[index]),
-                    }
-                )
-                if targets is not None:  # adaptive: the best return near the target rate
-                    distance = abs(means.loc[index, "intervention_rate"] - targets[index])
-                    keep, best, closest[index] = keep_near_target(
-                        mean_return, distance, best_returns[index], closest[index]
-                    )
-                else:
-                    keep, best = mean_return > best_returns[index], mean_return
-                if keep:
-                    best_returns[index] = best
-                    best_states[index] = learner.online.member_state(index)
-                    best_steps[index] = step + 1
-                    best_penalties[index] = batch.rule.penalty[index]
-
-        if progress is not None and ((step + 1) % progress_every == 0 or step + 1 == steps):
-            latest = list(recent)
-            progress(
-                {
-                    "step": step + 1,
-                    "steps": steps,
-                    "members": members,
-                    "return": np.mean([r["return"] for r in latest]) if latest else float("nan"),
-                    "intervention_rate": (
-                        np.mean([r["intervention_rate"] for r in latest])
-                        if latest
-                        else float("nan")
-                    ),
-                    "penalty": float(batch.rule.penalty.mean()),
-                    "epsilon": epsilon,
-                }
-            )
+    loop = TrainingLoop(runs)
+    rules, compared = checkpoint_rules(runs, alternative_checkpoints)
+    callbacks: list[Callback] = [*rules]
+    callbacks += [rule for rule in compared.values() if rule not in rules]
+    if on_episode is not None:
+        callbacks.append(EpisodeHook(on_episode))
+    callbacks.append(MemoryTrim())
+    if progress is not None:
+        callbacks.append(ProgressReport(progress, progress_every, loop.members))
+    loop.run(callbacks)
 
     seconds = time.perf_counter() - started
+    evaluation = next((r for r in rules if isinstance(r, EvaluationCheckpoint)), None)
     results = []
     for index, run in enumerate(runs):
-        if best_states[index] is not None:
-            rule, state, step_kept = "evaluation", best_states[index], best_steps[index]
-            penalty = float(best_penalties[index])
-        elif kept.states[index] is not None:
-            rule, state, step_kept = "training-mean", kept.states[index], kept.steps[index]
-            penalty = kept.penalties[index]
-        else:  # no full window of episodes (or none within the target): the final weights
-            rule, state, step_kept = "final", learner.online.member_state(index), steps
-            penalty = float(batch.rule.penalty[index])
-        extra: dict[str, Any] = {"checkpoint": rule, "checkpoint_step": step_kept}
-        if compared:
-            final = (learner.online.member_state(index), float(batch.rule.penalty[index]), steps)
-            extra["checkpoints"] = {
-                name: (
-                    (alt.states[index], alt.penalties[index], alt.steps[index])
-                    if alt.states[index] is not None
-                    else final
-                )
-                for name, alt in alternatives.items()
-            }
-            if eval_every:
-                extra["checkpoints"]["evaluation"] = (state, penalty, step_kept)
+        final = loop.final(index)
+        name, kept = "final", final  # no full window of episodes (or none within the target)
+        for rule in rules:
+            if (found := rule.kept(index)) is not None:
+                name, kept = rule.name, found
+                break
         results.append(
             TrainResult(
                 run=run,
-                state=state,
-                penalty=penalty,
-                curve=pd.DataFrame(curves[index], columns=list(CURVE_COLUMNS)),
-                evaluations=pd.DataFrame(evaluations[index]),
+                state=kept.state,
+                penalty=kept.penalty,
+                curve=pd.DataFrame(loop.curves[index], columns=list(CURVE_COLUMNS)),
+                evaluations=pd.DataFrame() if evaluation is None else evaluation.table(index),
                 seconds=seconds,
-                extra=extra,
+                checkpoint=name,
+                checkpoint_step=kept.step,
+                alternatives={
+                    rule_name: rule.kept(index) or final for rule_name, rule in compared.items()
+                },
             )
         )
     return results

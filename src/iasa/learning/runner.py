@@ -1,28 +1,48 @@
-"""Train many runs: group them into populations, spread them over processes, save each run.
+"""Run many trainings: plan work units, run them in processes or on Ray, write run folders.
 
-Each work unit is part of one population (compatible runs, see
-:meth:`RunConfig.population_key`) trained by :func:`train_population` in its
-own process, so two workers use both cores. Because a member's streams derive
-from its own seed alone, splitting a population over workers changes no
-result. Each finished run is written atomically under ``out/{run.name}/``:
-the model, ``training.csv`` (one row per training episode), ``evaluations.csv``
-and TensorBoard scalars.
+This is the one way runs are trained, by ``iasa train``, ``iasa train-pilot``
+and every sweep. Each work unit is part of one population (compatible runs,
+see :meth:`RunConfig.population_key`) trained by :func:`train_population` in
+its own process, so two workers use both cores. Because a member's streams
+derive from its own seed alone, splitting a population over workers changes
+no result.
+
+A run folder holds, each file written atomically and the sidecar last but
+for a sweep's evaluation (which marks a sweep's run finished): ``training.csv``
+(one row per training episode), ``evaluations.csv`` (periodic evaluations),
+``tensorboard/`` (scalars per episode), ``model.safetensors`` and ``model.json``.
+Workers return files as bytes, so a Ray cluster needs no shared filesystem;
+with the local executor TensorBoard files are written live.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import queue
+import shutil
+import signal
+import tempfile
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from multiprocessing.managers import SyncManager
 from pathlib import Path
 from typing import Any
 
-from iasa.errors import ConfigError
-from iasa.io import write_atomic
+import pandas as pd
+
+from iasa.errors import ConfigError, check_choice
+from iasa.io import check_writable, remove_leftovers, write_atomic
 from iasa.learning.config import RunConfig
 from iasa.learning.population import TrainResult, train_population
-from iasa.models import model_files, model_meta
+from iasa.models import SIDECAR_FILE, load_model, model_files, model_meta
+from iasa.schema import CHECKPOINT_EVALUATIONS_FILE, CURVE_FILE
+
+EXECUTORS = ("local", "ray")
+TENSORBOARD_FOLDER = "tensorboard"
+
+#: ``progress(unit, info)``: the summaries of work unit ``unit`` (see :func:`train_population`)
+ProgressFn = Callable[[int, dict[str, Any]], None]
+RunFiles = dict[str, bytes]  # file name (may hold a subfolder) -> bytes
 
 
 def plan_units(
@@ -51,25 +71,39 @@ def plan_units(
     return sorted(units, key=len, reverse=True)  # the longest start first
 
 
-class _RunLogger:
-    """TensorBoard scalars per run (namespaced as in CleanRL), opened lazily."""
+def check_unique(runs: list[RunConfig]) -> None:
+    """Raise if a run is listed twice (two trainings would write one folder)."""
+    names = [run.name for run in runs]
+    if len(set(names)) != len(names):
+        duplicated = sorted({n for n in names if names.count(n) > 1})
+        raise ConfigError(f"runs: the same run is listed twice: {', '.join(duplicated)}")
 
-    def __init__(self, out: Path | None, runs: list[RunConfig], tensorboard: bool) -> None:
+
+# -- one run folder -----------------------------------------------------------------------
+
+
+class RunLogger:
+    """TensorBoard scalars per run (namespaced as in CleanRL), opened lazily.
+
+    Writes under ``root/{run.name}/tensorboard``; :meth:`files` reads them back as bytes.
+    """
+
+    def __init__(self, root: Path, runs: list[RunConfig]) -> None:
+        self.root, self.runs = root, runs
         self.writers: dict[int, Any] = {}
-        self.out, self.runs, self.tensorboard = out, runs, tensorboard and out is not None
+
+    def folder(self, member: int) -> Path:
+        return self.root / self.runs[member].name / TENSORBOARD_FOLDER
 
     def on_episode(self, member: int, row: dict[str, Any]) -> None:
-        if not self.tensorboard:
-            return
         writer = self.writers.get(member)
         if writer is None:
             from torch.utils.tensorboard import SummaryWriter
 
-            log_dir = self.out / self.runs[member].name / "tensorboard"
-            writer = self.writers[member] = SummaryWriter(str(log_dir), flush_secs=30)
+            writer = self.writers[member] = SummaryWriter(str(self.folder(member)), flush_secs=30)
         step = row["step"]
         writer.add_scalar("charts/episodic_return", row["return"], step)
-        writer.add_scalar("charts/episodic_raw_return", row["raw_return"], step)
+        writer.add_scalar("charts/episodic_penalised_return", row["penalised_return"], step)
         writer.add_scalar("charts/intervention_rate", row["intervention_rate"], step)
         writer.add_scalar("charts/episodic_length", row["steps"], step)
         writer.add_scalar("charts/penalty", row["penalty"], step)
@@ -79,29 +113,43 @@ class _RunLogger:
         for writer in self.writers.values():
             writer.close()
 
+    def files(self, member: int) -> RunFiles:
+        """The member's TensorBoard files, by name relative to its run folder."""
+        folder = self.folder(member)
+        if not folder.is_dir():
+            return {}
+        return {
+            f"{TENSORBOARD_FOLDER}/{path.name}": path.read_bytes()
+            for path in sorted(folder.iterdir())
+            if path.is_file()
+        }
 
-def result_files(result: TrainResult) -> dict[str, bytes]:
+
+def result_files(result: TrainResult) -> RunFiles:
     """One run's files: training curve, periodic evaluations, then the model."""
     curve = result.curve.tail(100)
     score = {
         "training_mean_return_last100": float(curve["return"].mean()) if len(curve) else None,
+        "training_mean_penalised_return_last100": (
+            float(curve["penalised_return"].mean()) if len(curve) else None
+        ),
         "training_intervention_rate_last100": (
             float(curve["intervention_rate"].mean()) if len(curve) else None
         ),
-        "best_eval_return": result.best_eval_return,
-        "checkpoint": result.extra.get("checkpoint"),
-        "checkpoint_step": result.extra.get("checkpoint_step"),
+        "best_eval_penalised_return": result.best_eval_penalised_return,
+        "checkpoint": result.checkpoint,
+        "checkpoint_step": result.checkpoint_step,
         "train_seconds": result.seconds,
     }
     meta = model_meta(result.run, result.state, result.penalty, score)
     return {
-        "training.csv": result.curve.to_csv(index=False).encode(),
-        "evaluations.csv": result.evaluations.to_csv(index=False).encode(),
+        CURVE_FILE: result.curve.to_csv(index=False).encode(),
+        CHECKPOINT_EVALUATIONS_FILE: result.evaluations.to_csv(index=False).encode(),
         **model_files(meta, result.state),
     }
 
 
-def write_files(folder: Path, files: dict[str, bytes]) -> Path:
+def write_files(folder: Path, files: RunFiles) -> Path:
     """Write each file atomically, in order (the last one marks the folder complete)."""
     for name, data in files.items():
         write_atomic(folder / name, lambda tmp, data=data: tmp.write_bytes(data))
@@ -113,31 +161,248 @@ def save_result(out: Path, result: TrainResult) -> Path:
     return write_files(out / result.run.name, result_files(result))
 
 
-def _train_unit(
+def recorded_run(folder: Path) -> RunConfig | None:
+    """The run a folder holds finished (its model sidecar), or ``None`` if it holds none."""
+    if not (folder / SIDECAR_FILE).is_file():
+        return None
+    return load_model(folder).run
+
+
+def check_folder(folder: Path, run: RunConfig, overwrite: bool = False) -> bool:
+    """Whether ``run`` is already trained in ``folder``.
+
+    A folder without a finished model (absent, or left by a killed run) is
+    trained (again); one holding a different run is refused unless ``overwrite``.
+    """
+    found = recorded_run(folder)
+    if found is None or overwrite:
+        return False
+    if found != run:
+        raise ConfigError(
+            f"out: {folder} holds a different run ({found.label}, {found.steps} steps); "
+            "choose another --out folder, or pass --overwrite to replace it"
+        )
+    return True
+
+
+def load_result(folder: Path) -> TrainResult:
+    """A finished run's result, read back from its folder."""
+    model = load_model(folder)
+    score = model.meta.get("score", {})
+
+    def table(name: str) -> pd.DataFrame:
+        try:
+            return pd.read_csv(folder / name)
+        except pd.errors.EmptyDataError:  # no periodic evaluations
+            return pd.DataFrame()
+
+    return TrainResult(
+        run=model.run,
+        state=model.state,
+        penalty=model.penalty,
+        curve=table(CURVE_FILE),
+        evaluations=table(CHECKPOINT_EVALUATIONS_FILE),
+        seconds=float(score.get("train_seconds") or 0.0),
+        checkpoint=str(score.get("checkpoint", "final")),
+        checkpoint_step=int(score.get("checkpoint_step") or model.run.steps),
+    )
+
+
+# -- one work unit, in a worker -----------------------------------------------------------
+
+
+class _Direct:
+    """The progress queue of a unit run in this process: calls the function at once."""
+
+    def __init__(self, progress: ProgressFn | None) -> None:
+        self.progress = progress
+
+    def put(self, item: tuple[int, dict[str, Any]]) -> None:
+        if self.progress is not None:
+            self.progress(*item)
+
+
+def train_unit(
     runs: list[RunConfig],
-    out: str | None,
-    tensorboard: bool,
-    progress_queue: Any = None,
+    tensorboard: str | None,
+    progress: Any = None,
     unit: int = 0,
-) -> list[TrainResult]:
-    out_path = None if out is None else Path(out)
-    logger = _RunLogger(out_path, runs, tensorboard)
+) -> list[tuple[TrainResult, RunFiles]]:
+    """Train one unit; each result with its TensorBoard files (unless ``tensorboard`` is None).
 
-    def progress(info: dict[str, Any]) -> None:
-        if progress_queue is not None:
-            progress_queue.put((unit, info))
+    ``tensorboard`` is the folder holding the run folders, where TensorBoard
+    files are written live; ``""`` writes them to a temporary folder and
+    returns them only (a Ray worker). ``progress.put((unit, info))`` receives
+    the unit's summaries.
+    """
 
+    def report(info: dict[str, Any]) -> None:
+        if progress is not None:
+            progress.put((unit, info))
+
+    with tempfile.TemporaryDirectory(prefix="iasa-tb-") as scratch:
+        logger = None
+        if tensorboard is not None:
+            root = Path(tensorboard or scratch)
+            logger = RunLogger(root, runs)
+            for member in range(len(runs)):  # an earlier, killed attempt's files
+                shutil.rmtree(logger.folder(member), ignore_errors=True)
+        on_episode = None if logger is None else logger.on_episode
+        try:
+            results = train_population(runs, progress=report, on_episode=on_episode)
+        finally:
+            if logger is not None:
+                logger.close()
+        logs = [{} if logger is None else logger.files(k) for k in range(len(runs))]
+    return list(zip(results, logs, strict=True))
+
+
+# -- running units ------------------------------------------------------------------------
+
+
+def run_units(
+    units: list[list[RunConfig]],
+    function: Callable[..., Any],
+    args: tuple,
+    save: Callable[[Any], list[str]],
+    executor: str = "local",
+    workers: int = 2,
+    address: str | None = None,
+    log: Callable[[str], None] | None = print,
+    progress: ProgressFn | None = None,
+) -> None:
+    """Run ``function(unit, *args, progress_queue, unit_index)`` for every unit.
+
+    ``save(result)`` is called here with each unit's result as it comes and
+    returns the names of the runs it finished (for the log);
+    ``progress(unit_index, info)`` receives the units' summaries.
+    """
+    check_choice("executor", executor, EXECUTORS)
+    if address is not None and executor != "ray":
+        raise ConfigError("address: only used with --executor ray")
+    if not units:
+        return
+    total = sum(len(unit) for unit in units)
+    done = 0
+
+    def report(result: Any) -> None:
+        nonlocal done
+        names = save(result)
+        done += len(names)
+        if log is not None:
+            more = " ..." if len(names) > 1 else ""
+            log(f"  finished {done}/{total} copilots ({names[0]}{more})")
+
+    if executor == "ray":
+        _run_ray(units, function, args, address, report, progress)
+    elif workers <= 1 or len(units) == 1:
+        direct = _Direct(progress)
+        for index, unit in enumerate(units):
+            report(function(unit, *args, direct, index))
+    else:
+        _run_pool(units, function, args, workers, report, progress)
+
+
+def _ignore_interrupts() -> None:
+    """In a worker: Ctrl-C is for the main process, which stops the workers itself."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_pool(
+    units: list[list[RunConfig]],
+    function: Callable[..., Any],
+    args: tuple,
+    workers: int,
+    report: Callable[[Any], None],
+    progress: ProgressFn | None,
+) -> None:
+    """Units on a process pool; interrupted (Ctrl-C, SIGTERM), the workers are stopped at once.
+
+    Each unit's result is saved here as soon as it arrives, so an interrupt
+    loses only the units still training.
+    """
+    context = mp.get_context("spawn")
+    manager = SyncManager(ctx=context)
+    manager.start(_ignore_interrupts)
+    pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_ignore_interrupts)
     try:
-        results = train_population(runs, progress=progress, on_episode=logger.on_episode)
+        messages = manager.Queue()
+        pending = {
+            pool.submit(function, unit, *args, messages, index) for index, unit in enumerate(units)
+        }
+        while pending:
+            finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            _drain(messages, progress)
+            for future in finished:
+                report(future.result())
+        _drain(messages, progress)
+    except BaseException:
+        _stop(pool)
+        raise
+    else:
+        pool.shutdown()
     finally:
-        logger.close()
-    if out_path is not None:
-        for result in results:
-            save_result(out_path, result)
-    return results
+        manager.shutdown()
 
 
-ProgressFn = Callable[[int, dict[str, Any]], None]
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """Terminate a pool's workers now (their units are lost) and drop the queued units."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    for process in processes:
+        process.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.join(timeout=5)
+
+
+def _drain(messages: Any, progress: ProgressFn | None) -> None:
+    while True:
+        try:
+            unit, info = messages.get_nowait()
+        except (queue.Empty, EOFError):
+            return
+        if progress is not None:
+            progress(unit, info)
+
+
+def _run_ray(
+    units: list[list[RunConfig]],
+    function: Callable[..., Any],
+    args: tuple,
+    address: str | None,
+    report: Callable[[Any], None],
+    progress: ProgressFn | None,
+) -> None:
+    try:
+        import ray
+        from ray.util.queue import Queue
+    except ImportError:
+        raise ConfigError(
+            "executor: 'ray' needs Ray; install it with pip install 'iasa[ray]'"
+        ) from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(
+            address=address, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True
+        )
+    try:
+        messages = Queue()
+        remote = ray.remote(num_cpus=1)(function)
+        pending = [remote.remote(unit, *args, messages, i) for i, unit in enumerate(units)]
+        try:
+            while pending:
+                finished, pending = ray.wait(pending, num_returns=1, timeout=0.5)
+                _drain(messages, progress)
+                for ref in finished:
+                    report(ray.get(ref))
+            _drain(messages, progress)
+        except BaseException:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise
+    finally:
+        if started_here:
+            ray.shutdown()
 
 
 def train_runs(
@@ -147,58 +412,44 @@ def train_runs(
     progress: ProgressFn | None = None,
     tensorboard: bool = True,
     max_members: int = 64,
+    executor: str = "local",
+    address: str | None = None,
+    log: Callable[[str], None] | None = None,
+    overwrite: bool = False,
 ) -> list[TrainResult]:
-    """Train every run (in the given order of results) and save each under ``out``.
+    """Train every run (results in the given order) and save each under ``out/{run.name}``.
 
-    ``progress(unit, info)`` is called in this process with the summaries of
-    each work unit (see :func:`train_population`).
+    A run already finished in ``out`` is not trained again (its result is read
+    back) unless ``overwrite``; a folder holding a different run is refused
+    before anything is trained. ``progress(unit, info)`` is called in this
+    process with the summaries of each work unit (see :func:`train_population`).
     """
-    names = [run.name for run in runs]
-    if len(set(names)) != len(names):
-        duplicated = sorted({n for n in names if names.count(n) > 1})
-        raise ConfigError(f"runs: the same run is listed twice: {', '.join(duplicated)}")
-    units = plan_units(runs, workers, max_members)
-    out_str = None if out is None else str(out)
+    check_unique(runs)
+    check_choice("executor", executor, EXECUTORS)
+    out_path = None if out is None else Path(out)
     by_name: dict[str, TrainResult] = {}
-    if workers <= 1 or len(units) == 1:
-        for index, unit in enumerate(units):
-            callback = None if progress is None else (lambda info, i=index: progress(i, info))
-            results = _train_unit_inline(unit, out_str, tensorboard, callback)
-            by_name.update({r.run.name: r for r in results})
-    else:
-        context = mp.get_context("spawn")
-        with context.Manager() as manager, ProcessPoolExecutor(workers, mp_context=context) as pool:
-            messages = manager.Queue()
-            pending: dict[Future, int] = {
-                pool.submit(_train_unit, unit, out_str, tensorboard, messages, index): index
-                for index, unit in enumerate(units)
-            }
-            while pending:
-                done, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-                _drain(messages, progress)
-                for future in done:
-                    pending.pop(future)
-                    by_name.update({r.run.name: r for r in future.result()})
-            _drain(messages, progress)
+    if out_path is not None:
+        check_writable(out_path)
+        remove_leftovers(out_path)
+        for run in runs:
+            if check_folder(out_path / run.name, run, overwrite):
+                by_name[run.name] = load_result(out_path / run.name)
+        if by_name and log is not None:
+            log(f"{len(by_name)} of {len(runs)} runs already trained in {out_path}: kept")
+    pending = [run for run in runs if run.name not in by_name]
+    live = "" if executor == "ray" or out_path is None else str(out_path)
+
+    def save(pairs: list[tuple[TrainResult, RunFiles]]) -> list[str]:
+        for result, logs in pairs:
+            by_name[result.run.name] = result
+            if out_path is not None:
+                files = result_files(result)
+                if live == "":  # TensorBoard files came back as bytes: write them first
+                    files = {**logs, **files}
+                write_files(out_path / result.run.name, files)
+        return [result.run.name for result, _ in pairs]
+
+    units = plan_units(pending, workers, max_members)
+    args = (live if tensorboard else None,)
+    run_units(units, train_unit, args, save, executor, workers, address, log, progress)
     return [by_name[run.name] for run in runs]
-
-
-def _train_unit_inline(
-    runs: list[RunConfig], out: str | None, tensorboard: bool, progress: Callable | None
-) -> list[TrainResult]:
-    class _Direct:
-        def put(self, item: tuple[int, dict[str, Any]]) -> None:
-            if progress is not None:
-                progress(item[1])
-
-    return _train_unit(runs, out, tensorboard, _Direct())
-
-
-def _drain(messages: Any, progress: ProgressFn | None) -> None:
-    while True:
-        try:
-            unit, info = messages.get_nowait()
-        except queue.Empty:
-            return
-        if progress is not None:
-            progress(unit, info)

@@ -33,7 +33,6 @@ from iasa.errors import ConfigError, check_choice, check_range
 from iasa.evaluation import _config_columns
 from iasa.interventions import InterventionConfig
 from iasa.lander import MAX_EPISODE_STEPS, PAD_MODES
-from iasa.learning.network import StackedMLP
 from iasa.learning.policy import PopulationPolicy
 from iasa.models import Model, load_model, observation_layout
 from iasa.play.dial import AssistanceDial
@@ -125,7 +124,7 @@ def solo_flight(pilot: HumanPilot, pad: str, max_episode_steps: int) -> Flight:
     batch = CopilotBatch(
         1,
         pilot=pilot,
-        intervention=InterventionConfig("penalty", penalty=0.0),
+        intervention=InterventionConfig.pilot_alone(),
         pad=pad,
         adapt_penalty=False,
         max_episode_steps=max_episode_steps,
@@ -194,8 +193,7 @@ def copilot_flight(
         render_mode="rgb_array",
     )
     batch.rule.set_penalty(model.penalty)  # adaptive lambda frozen at its trained value
-    alpha = np.array([run.intervention.alpha]) if run.method == "tolerance" else None
-    policy = PopulationPolicy(StackedMLP.from_states([model.state]), 1, alpha)
+    policy = PopulationPolicy.from_models([model])
     title = copilot_title(run, model.penalty)
     dial = (
         AssistanceDial(run.intervention.penalty_range, model.penalty) if model.conditioned else None

@@ -2,36 +2,14 @@
 
 from __future__ import annotations
 
-import sys
-from collections.abc import Callable
-from functools import wraps
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
+from iasa.console import console, reported
 from iasa.errors import ConfigError
-
-
-def _console() -> Console:
-    """Standard output; wide enough for the summary table when it is not a terminal."""
-    return Console(width=None if sys.stdout.isatty() else 160)
-
-
-def _reported(command: Callable[..., Any]) -> Callable[..., Any]:
-    """User mistakes and a missing display: one line on stderr and exit status 2."""
-
-    @wraps(command)
-    def run(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return command(*args, **kwargs)
-        except ConfigError as error:
-            message = f"[bold red]error:[/] {error}"
-            Console(stderr=True).print(message, highlight=False, soft_wrap=True)
-            raise typer.Exit(2) from None
-
-    return run
 
 
 def play(
@@ -91,7 +69,6 @@ def play(
         target_rate=target_rate,
     )
     folder = PlayApp(config).run()
-    console = _console()
     console.print(f"session recorded in {folder}")
     episodes_table, _ = load_session(folder)
     if not episodes_table.empty:
@@ -114,7 +91,7 @@ def session_summary(
     show_session_summary(summarize_session(episodes), title)
 
 
-def show_session_summary(summary, title: str, console: Console | None = None) -> None:
+def show_session_summary(summary, title: str, out: Console | None = None) -> None:
     """A table: one row per condition (finished episodes), partial ones counted aside."""
     table = Table(title=f"{title}: finished episodes per condition")
     columns = (
@@ -122,9 +99,10 @@ def show_session_summary(summary, title: str, console: Console | None = None) ->
         "episodes",
         "partial",
         "return",
-        "raw return",
+        "penalised return",
         "interventions",
         "success",
+        "off pad",
         "crash",
         "timeout",
     )
@@ -132,23 +110,24 @@ def show_session_summary(summary, title: str, console: Console | None = None) ->
         table.add_column(column, justify="left" if column == "condition" else "right")
     for _, row in summary.iterrows():
         if row["episodes"] == 0:
-            table.add_row(row["condition"], "0", str(row["partial"]), *["-"] * 6)
+            table.add_row(row["condition"], "0", str(row["partial"]), *["-"] * (len(columns) - 3))
             continue
         table.add_row(
             row["condition"],
             f"{row['episodes']:.0f}",
             str(row["partial"]),
             f"{row['return']:.1f}",
-            f"{row['raw_return']:.1f}",
+            f"{row['penalised_return']:.1f}",
             f"{row['intervention_rate']:.1%}",
             f"{row['success']:.0%}",
+            f"{row['off_pad']:.0%}",
             f"{row['crash']:.0%}",
             f"{row['timeout']:.0%}",
         )
-    (console or _console()).print(table)
+    (out or console).print(table)
 
 
 def register(app: typer.Typer) -> None:
     """Add ``play`` and ``session-summary`` to the ``iasa`` command line."""
-    app.command("play")(_reported(play))
-    app.command("session-summary")(_reported(session_summary))
+    app.command("play")(reported(play))
+    app.command("session-summary")(reported(session_summary))

@@ -13,8 +13,8 @@ Legend (see ``docs/play.md``):
   engine on; a box drawn orange is an engine the copilot changed;
 - an orange frame around the whole picture, and a caption saying which engine
   was changed, on every frame where the copilot overrode the person;
-- at the end of an episode a banner with the outcome (landed, crashed, timed
-  out), the score and the intervention rate; "PAUSED" while paused;
+- at the end of an episode a banner with the outcome (landed, landed off the
+  pad, crashed, timed out), the score and the intervention rate; "PAUSED" while paused;
 - the key reminder at the bottom.
 """
 
@@ -33,6 +33,7 @@ OVERRIDE_COLOUR = (255, 140, 0)  # the copilot changed the person's action
 PANEL_FILL = (10, 10, 30, 190)
 OUTCOME_STYLE = {
     "success": ("LANDED", (70, 220, 90)),
+    "off_pad": ("LANDED OFF THE PAD", (170, 210, 80)),
     "crash": ("CRASHED", (240, 70, 60)),
     "timeout": ("TIMED OUT", (240, 200, 60)),
 }

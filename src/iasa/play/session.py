@@ -184,8 +184,8 @@ def _episode_row(steps: pd.DataFrame, status: str) -> dict[str, Any]:
     return {
         "episode": int(last["episode"]),
         "episode_seed": int(last["episode_seed"]),
-        "return": float(steps["reward"].sum()),
-        "raw_return": float(steps["raw_reward"].sum()),
+        "return": float(steps["raw_reward"].sum()),
+        "penalised_return": float(steps["reward"].sum()),
         "steps": len(steps),
         "interventions": interventions,
         "intervention_rate": interventions / len(steps),
@@ -260,8 +260,8 @@ def summarize_session(episodes: pd.DataFrame) -> pd.DataFrame:
     """One row per condition (solo, assisted) of finished episodes: means and outcome rates.
 
     Columns: condition, the metrics of :func:`iasa.rollout.summarize`
-    (episodes, return, raw_return, intervention_rate, success, crash, timeout,
-    steps) and ``partial`` (episodes that did not end by the lander, left out).
+    (episodes, return, penalised_return, intervention_rate, success, off_pad, crash,
+    timeout, steps) and ``partial`` (episodes that did not end by the lander, left out).
     """
     rows = []
     for condition in CONDITIONS:

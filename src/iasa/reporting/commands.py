@@ -27,7 +27,7 @@ def report(
     target_rate: TargetRateOpt = None,
 ) -> None:
     """Write a self-contained HTML report and a Markdown summary of a results folder."""
-    from iasa.cli import console
+    from iasa.console import console
     from iasa.errors import check_range
     from iasa.reporting.report import DEFAULT_TARGET_RATES, DEFAULT_TARGET_RETURNS, build_report
 
@@ -50,7 +50,7 @@ def figures(
     ] = None,
 ) -> None:
     """Draw the figures of a results folder as PNG and SVG (reads tables; never trains)."""
-    from iasa.cli import console
+    from iasa.console import console
     from iasa.reporting.figures import make_figures
     from iasa.reporting.results import load_results
 

@@ -2,8 +2,9 @@
 
 Input everywhere is a *copilots* table: one row per copilot with the group
 columns (pilot, trained_pilot, pad, method, parameter, value), ``seed`` and
-the per-copilot means of return, intervention_rate, success, crash, timeout
-(``iasa.evaluation.per_seed``). The pilot alone has method "none".
+the per-copilot means of return (the task's), intervention_rate and each outcome's
+share, success, off_pad, crash, timeout (``iasa.evaluation.per_seed``). The pilot
+alone has method "none".
 
 The *main* copilots are those flown by the pilot they were trained with, on one
 pad (the centre by default); cross-evaluations (random pad) are the rest.
@@ -17,7 +18,8 @@ import numpy as np
 import pandas as pd
 
 from iasa.evaluation import summarize_settings
-from iasa.reporting.results import SETTING_COLUMNS, order_methods, order_pilots
+from iasa.reporting.results import order_methods, order_pilots
+from iasa.schema import SETTING_COLUMNS
 
 #: Slack for comparing means of floats with a target (0.1 averaged twice is not 0.1).
 _TOLERANCE = 1e-9
@@ -143,13 +145,14 @@ def _cross_order(names: object) -> list[str]:
 @dataclass
 class CrossMatrix:
     """One copilot setting's cross-evaluation: rows trained_pilot ("none" = pilot alone),
-    columns the pilot flown with; mean over seeds of return, success and crash."""
+    columns the pilot flown with; mean over seeds of return, success, off_pad and crash."""
 
     method: str
     parameter: str
     value: float
     returns: pd.DataFrame
     success: pd.DataFrame
+    off_pad: pd.DataFrame
     crash: pd.DataFrame
     seeds: pd.DataFrame
 
@@ -166,6 +169,7 @@ def cross_evaluation(copilots: pd.DataFrame, pad: str = "random") -> list[CrossM
         means = rows.groupby(["trained_pilot", "pilot"]).agg(
             returns=("return", "mean"),
             success=("success", "mean"),
+            off_pad=("off_pad", "mean"),
             crash=("crash", "mean"),
             seeds=("seed", "size"),
         )
@@ -184,6 +188,7 @@ def cross_evaluation(copilots: pd.DataFrame, pad: str = "random") -> list[CrossM
                 float(value),
                 pivot("returns"),
                 pivot("success"),
+                pivot("off_pad"),
                 pivot("crash"),
                 pivot("seeds"),
             )

@@ -23,6 +23,7 @@ from iasa.io import write_atomic
 from iasa.lander import CHUNKS
 from iasa.reporting.comparisons import main_copilots, pilot_alone_summary, summarize_settings
 from iasa.reporting.results import Results, order_methods, order_pilots
+from iasa.schema import FIGURE3_SETTINGS, OUTCOMES
 
 #: Heat-map frame in normalised lander coordinates: x in [-1, 1] (the episode ends at
 #: |x| >= 1), y in [0, 1.5] (0 = legs on the pad, the lander starts near 1.4).
@@ -31,8 +32,6 @@ EXTENT = (-1.0, 1.0, 0.0, 1.5)
 BINS = (40, 30)
 #: The pad spans two terrain chunks centred on its x: +-2 / (CHUNKS - 1) in normalised x.
 PAD_HALF_WIDTH = 2 / (CHUNKS - 1)
-#: Figure 3's settings in the paper (method -> value of its main parameter).
-FIGURE3_SETTINGS = {"tolerance": 0.7, "budget": 50.0, "penalty": 5.0, "adaptive": 0.7}
 
 METHOD_COLORS = {
     "tolerance": "tab:blue",
@@ -63,9 +62,12 @@ PARAMETER_LABELS = {
     "target_rate": "target rate",
 }
 METRIC_LABELS = {
-    "return": "mean return",
-    "raw_return": "return (before intervention penalties)",
+    "return": "return (task, before penalties)",
+    "penalised_return": "return after intervention penalties",
     "success": "success rate",
+    "off_pad": "rate of landings off the pad",
+    "crash": "crash rate",
+    "timeout": "timeout rate",
     "intervention_rate": "intervention rate",
     "penalty": "\u03bb (penalty in force)",
 }
@@ -189,7 +191,7 @@ def tradeoff_figure(
         ax.set_xlim(-0.03, 1.03)
         ax.grid(alpha=0.3)
     axes[0, 0].set_ylabel(METRIC_LABELS.get(metric, metric))
-    if metric in ("success", "crash", "timeout"):
+    if metric in OUTCOMES:
         axes[0, 0].set_ylim(-0.03, 1.03)
     alone_handle = Line2D([], [], color="black", linestyle="--", label="pilot alone")
     _method_legend(figure, methods, [alone_handle])
@@ -565,7 +567,7 @@ def make_figures(results: Results, out: str | Path) -> list[FigureOutcome]:
 
     copilots, training, positions = results.copilots, results.training, results.positions
     no_main = f"{NOT_IN_RESULTS} (no copilots flown by their own pilot on the centre pad)"
-    for metric, label in (("return", "return"), ("success", "success rate")):
+    for metric, label in (("return", "task return"), ("success", "success rate")):
         emit(
             f"figure2_{metric}",
             f"Figure 2: {label} against intervention rate",
@@ -610,7 +612,7 @@ def make_figures(results: Results, out: str | Path) -> list[FigureOutcome]:
         else [f"\u03bb over training: training.parquet {NOT_IN_RESULTS}"],
     )
 
-    for metric in ("raw_return", "intervention_rate"):
+    for metric in ("return", "intervention_rate"):
         label = METRIC_LABELS[metric]
         emit(
             f"training_{metric}",

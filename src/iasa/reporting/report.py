@@ -21,7 +21,6 @@ import numpy as np
 import pandas as pd
 
 from iasa import __version__
-from iasa.evaluation import GROUP_COLUMNS
 from iasa.io import write_text_atomic
 from iasa.reporting.comparisons import (
     REDDY_2018_DIAGONAL,
@@ -39,6 +38,7 @@ from iasa.reporting.comparisons import (
 )
 from iasa.reporting.figures import NOT_IN_RESULTS, FigureOutcome, make_figures, sensor_sides
 from iasa.reporting.results import Results, load_results, order_methods, order_pilots
+from iasa.schema import GROUP_COLUMNS, OUTCOMES
 
 DEFAULT_TARGET_RETURNS = (100.0, 200.0)
 DEFAULT_TARGET_RATES = (0.1, 0.3)
@@ -163,8 +163,10 @@ def figure2_table(copilots: pd.DataFrame, pad: str = "center") -> Table:
                     "setting": fmt_setting(row["parameter"], row["value"]),
                     "seeds": "-" if row["method"] == "none" else str(int(row["seeds"])),
                     "return": with_ci(row, "return", fmt_return),
+                    "return IQM": with_ci(row, "return_iqm", fmt_return),
                     "intervention rate": with_ci(row, "intervention_rate", fmt_rate),
                     "success": with_ci(row, "success", fmt_share),
+                    "off pad": fmt_share(row["off_pad"]),
                     "crash": fmt_share(row["crash"]),
                     "timeout": fmt_share(row["timeout"]),
                 }
@@ -173,7 +175,10 @@ def figure2_table(copilots: pd.DataFrame, pad: str = "center") -> Table:
     caption = (
         f"Copilots flown by the pilot they were trained with, {pad} pad; mean over seeds of "
         "each copilot's mean over its evaluation episodes, [95% percentile-bootstrap CI over "
-        "seeds]. The pilot alone is one run (no seeds), so it has no CI."
+        "seeds]; return IQM: the interquartile mean over seeds, with its bootstrap CI (as "
+        "rliable reports them). Return is the task's, before intervention penalties. Off "
+        "pad: at rest outside the flags; crash: body contact or leaving the screen. The "
+        "pilot alone is one run (no seeds), so it has no CI."
     )
     missing = None if len(frame) else f"{NOT_IN_RESULTS} (no copilots on the {pad} pad)"
     return Table(f"Figure 2 in numbers ({pad} pad)", frame, caption, missing)
@@ -270,8 +275,13 @@ def _cross_cell(matrix: CrossMatrix, trained: str, pilot: str) -> str:
         return "-"
     text = f"{value:.0f}"
     if trained == pilot or (trained == "none" and pilot == "noop"):
-        text += f" ({matrix.success.at[trained, pilot]:.2f}/{matrix.crash.at[trained, pilot]:.2f})"
+        shares = (matrix.success, matrix.off_pad, matrix.crash)
+        text += " (" + "/".join(_fmt_fraction(m.at[trained, pilot]) for m in shares) + ")"
     return text
+
+
+def _fmt_fraction(value: float) -> str:
+    return "-" if pd.isna(value) else f"{value:.2f}"
 
 
 def cross_tables(copilots: pd.DataFrame) -> list[Table]:
@@ -297,7 +307,7 @@ def cross_tables(copilots: pd.DataFrame) -> list[Table]:
                 f"Cross-evaluation, ours: {matrix.method}, {matrix.parameter} = {matrix.value:g}",
                 pd.DataFrame(rows),
                 "Random pad; mean return over seeds (each seed's mean over its episodes); "
-                "on the diagonal (success/crash). Row 'none' is the pilot flying alone.",
+                "on the diagonal (success/off pad/crash). Row 'none' is the pilot flying alone.",
             )
         )
     rows = []
@@ -320,7 +330,8 @@ def cross_tables(copilots: pd.DataFrame) -> list[Table]:
             "Their row 'none' (no copilot) is our pilot alone; their column 'none' (tested "
             "with no pilot input) is shown as our noop pilot, which always sends "
             "'do nothing', so their none/none cell is the noop pilot alone. Our 'crash' "
-            "includes coming to rest off the pad; their outcome accounting may differ.",
+            "is body contact or leaving the screen, and coming to rest off the pad is counted "
+            "apart (off pad); their outcome accounting may differ.",
         )
     )
     return tables
@@ -490,7 +501,7 @@ def build_report(
         ),
         Section(
             "Training curves",
-            figures=[outcomes["training_raw_return"], outcomes["training_intervention_rate"]],
+            figures=[outcomes["training_return"], outcomes["training_intervention_rate"]],
         ),
         Section(
             "Cross-evaluation on the random pad, beside Reddy et al. 2018", cross_tables(copilots)
@@ -523,24 +534,14 @@ def build_session_report(folder: str | Path, out: str | Path | None = None) -> R
     out = Path(out) if out is not None else folder / "report"
     episodes, steps = load_session(folder)
     summary = summarize_session(episodes)
+    returns = ("return", "penalised_return")
     shown = summary.assign(
         episodes=summary["episodes"].map(lambda v: f"{v:.0f}"),
-        **{k: summary[k].map(fmt_return) for k in ("return", "raw_return")},
+        **{k: summary[k].map(fmt_return) for k in returns},
         intervention_rate=summary["intervention_rate"].map(fmt_rate),
-        **{k: summary[k].map(fmt_share) for k in ("success", "crash", "timeout")},
-    )[
-        [
-            "condition",
-            "episodes",
-            "return",
-            "raw_return",
-            "intervention_rate",
-            "success",
-            "crash",
-            "timeout",
-            "partial",
-        ]
-    ]
+        **{k: summary[k].map(fmt_share) for k in OUTCOMES},
+    )
+    shown = shown[["condition", "episodes", *returns, "intervention_rate", *OUTCOMES, "partial"]]
     panels = [
         HeatmapPanel(f"{condition}", steps[steps["condition"] == condition])
         for condition in dict.fromkeys(steps["condition"])

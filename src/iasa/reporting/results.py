@@ -3,7 +3,9 @@
 Required: ``episodes.parquet``, ``copilots.parquet`` and ``sweep.json``.
 Optional: ``positions.parquet`` (per-step positions, for Figure 3) and
 ``training.parquet`` (training curves); when absent or empty they load as
-``None`` and the figures that need them are skipped, not failed.
+``None`` and the figures that need them are skipped, not failed. Tables of
+the old layout are read in the current one (:func:`iasa.schema.current_layout`),
+and the notes say what they cannot tell (off-pad landings among crashes).
 """
 
 from __future__ import annotations
@@ -16,21 +18,29 @@ from typing import Any
 import pandas as pd
 
 from iasa.errors import ConfigError
-from iasa.evaluation import GROUP_COLUMNS, SUMMARY_METRICS
+from iasa.schema import (
+    COPILOTS_FILE,
+    EPISODES_FILE,
+    GROUP_COLUMNS,
+    METHODS,
+    OFF_PAD,
+    POSITIONS_FILE,
+    SETTING_COLUMNS,
+    SUMMARY_METRICS,
+    SWEEP_FILE,
+    TRAINING_FILE,
+    read_table,
+)
 
-EPISODES_FILE = "episodes.parquet"
-COPILOTS_FILE = "copilots.parquet"
-POSITIONS_FILE = "positions.parquet"
-TRAINING_FILE = "training.parquet"
-SWEEP_FILE = "sweep.json"
 REQUIRED_FILES = (EPISODES_FILE, COPILOTS_FILE, SWEEP_FILE)
-
-#: Methods in the order they are drawn and tabulated; "none" is the pilot alone.
-METHODS = ("tolerance", "budget", "penalty", "adaptive")
 #: Pilots in display order; any other pilot follows, alphabetically.
 PILOT_ORDER = ("optimal", "laggy", "noisy", "sensor", "noop", "human")
+#: What :attr:`Results.notes` says of results written before ``off_pad`` was an outcome.
+NO_OFF_PAD_NOTE = (
+    f"{COPILOTS_FILE}: written before off_pad was an outcome; its crash rate also counts "
+    "coming to rest off the pad, and off_pad is unknown (shown as -)"
+)
 
-SETTING_COLUMNS = ("method", "parameter", "value")
 EPISODE_COLUMNS = ("episode", "return", "intervention_rate", "outcome", *GROUP_COLUMNS, "seed")
 COPILOT_COLUMNS = (*GROUP_COLUMNS, "seed", *SUMMARY_METRICS)
 POSITION_COLUMNS = ("episode", "x", "y", "intervened", "pilot", "pad", *SETTING_COLUMNS, "seed")
@@ -80,7 +90,8 @@ def order_pilots(pilots: Any) -> list[str]:
 
 
 def order_methods(methods: Any) -> list[str]:
-    """Distinct method names in display order (the four methods first)."""
+    """Distinct method names in display order (:data:`~iasa.schema.METHODS` first; "none",
+    the pilot alone, left out)."""
     names = {str(m) for m in methods}
     known = [m for m in METHODS if m in names]
     return known + sorted(names - set(known) - {"none"})
@@ -95,15 +106,8 @@ def _check_columns(table: pd.DataFrame, required: tuple[str, ...], path: Path) -
         )
 
 
-def _read_parquet(path: Path) -> pd.DataFrame:
-    try:
-        return pd.read_parquet(path)
-    except Exception as error:  # pyarrow raises several types for a bad file
-        raise ConfigError(f"{path}: not a readable Parquet table ({error})") from None
-
-
 def _read_table(path: Path, required: tuple[str, ...]) -> pd.DataFrame:
-    table = _read_parquet(path)
+    table = read_table(path)
     _check_columns(table, required, path)
     return table
 
@@ -113,7 +117,7 @@ def _read_optional(path: Path, required: tuple[str, ...]) -> pd.DataFrame | None
     column-less table when it recorded nothing)."""
     if not path.exists():
         return None
-    table = _read_parquet(path)
+    table = read_table(path)
     if table.empty:
         return None
     _check_columns(table, required, path)
@@ -158,4 +162,6 @@ def load_results(folder: str | Path) -> Results:
     for name, table in ((POSITIONS_FILE, results.positions), (TRAINING_FILE, results.training)):
         if table is None:
             results.notes.append(f"{name}: not in these results")
+    if copilots[OFF_PAD].isna().all():  # what an old table's off_pad reads as
+        results.notes.append(NO_OFF_PAD_NOTE)
     return results

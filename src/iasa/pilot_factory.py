@@ -1,0 +1,90 @@
+"""Pilots by name: the pilots of :mod:`iasa.pilots` on the shipped optimal policy.
+
+The optimal pilot is a trained Double DQN model, so building pilots by name
+loads a model: this module sits above the learning code (``iasa.pilots`` holds
+only the pilots themselves and imports nothing of it).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from iasa.errors import ConfigError, check_choice
+from iasa.learning.policy import NetworkPolicy
+from iasa.models import load_model
+from iasa.pilots import (
+    BASE_POLICIES,
+    PILOT_NAMES,
+    PILOT_PARAMS,
+    LaggyPilot,
+    NoisyPilot,
+    NoopPilot,
+    Pilot,
+    PilotGroup,
+    Policy,
+    PolicyPilot,
+    SensorPilot,
+    heuristic_policy,
+)
+
+_OPTIMAL_CACHE: dict[str, Policy] = {}
+
+
+def optimal_policy(pad: str = "center") -> Policy:
+    """The policy behind ``pilot="optimal"``: the Double DQN pilot shipped for ``pad``.
+
+    Its weights live in ``iasa/pilot_models/{pad}/`` (see the ``PROVENANCE.md``
+    there for the command that trained them and their measured score).
+    """
+    check_choice("pad", pad, ("center", "random"))
+    if pad not in _OPTIMAL_CACHE:
+        from importlib.resources import files
+
+        folder = files("iasa") / "pilot_models" / pad
+        model = load_model(str(folder))
+        if model.meta.get("kind") != "pilot" or model.meta.get("pad") != pad:
+            raise ConfigError(f"optimal pilot {folder}: not a {pad}-pad pilot model")
+        _OPTIMAL_CACHE[pad] = NetworkPolicy(model.state)
+    return _OPTIMAL_CACHE[pad]
+
+
+def check_pilot_params(name: str, params: dict[str, Any]) -> None:
+    """Raise unless ``name`` is a pilot and every key of ``params`` is one of its parameters."""
+    check_choice("pilot", name, PILOT_NAMES)
+    for key in params:
+        if key not in PILOT_PARAMS[name]:
+            allowed = ", ".join(PILOT_PARAMS[name]) or "none"
+            raise ConfigError(
+                f"pilot parameter {key!r} does not belong to pilot {name!r}; allowed: {allowed}"
+            )
+
+
+def make_pilot(name: str, num_envs: int = 1, pad: str = "center", **params: Any) -> Pilot:
+    """Build a named pilot; ``base`` picks the policy under laggy/noisy (optimal or heuristic)."""
+    check_pilot_params(name, params)
+    base = params.pop("base", "optimal")
+    check_choice("base", base, BASE_POLICIES)
+    if name == "noop":
+        return NoopPilot(num_envs)
+    if name == "sensor":
+        return SensorPilot(num_envs, **params)
+    if name == "heuristic":
+        return PolicyPilot(heuristic_policy, num_envs, name="heuristic")
+    if name == "optimal":
+        return PolicyPilot(optimal_policy(pad), num_envs, name="optimal")
+    policy = heuristic_policy if base == "heuristic" else optimal_policy(pad)
+    if name == "laggy":
+        return LaggyPilot(policy, num_envs, **params)
+    return NoisyPilot(policy, num_envs, **params)
+
+
+def make_pilots(names: list[str], pad: str = "center", **params: Any) -> Pilot:
+    """One pilot per environment, by name: a single batched pilot, or a group of them."""
+    blocks: list[tuple[str, int]] = []
+    for name in names:
+        if blocks and blocks[-1][0] == name:
+            blocks[-1] = (name, blocks[-1][1] + 1)
+        else:
+            blocks.append((name, 1))
+    pilots = [make_pilot(name, count, pad=pad, **params) for name, count in blocks]
+    return pilots[0] if len(pilots) == 1 else PilotGroup(pilots)
