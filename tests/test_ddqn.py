@@ -19,6 +19,7 @@ from iasa.learning.ddqn import (
     learning_rewards,
 )
 from iasa.learning.network import StackedMLP
+from iasa.learning.population import TrainingLoop
 from iasa.learning.replay import Batch, PopulationReplay
 
 
@@ -318,11 +319,20 @@ def test_target_network_changes_only_on_sync() -> None:
 
 
 # -- configs ----------------------------------------------------------------------
-def test_reference_defaults() -> None:
-    config = DDQNConfig()
-    assert config.hidden == (64, 64) and config.learning_rate == 1e-3 and config.gamma == 0.99
-    assert (config.buffer_size, config.batch_size, config.learning_starts) == (50_000, 32, 1_000)
-    assert (config.target_update, config.max_grad_norm) == (1_500, 10.0)
+def test_a_default_copilot_is_built_and_trained_as_the_reference_setup_says() -> None:
+    # reference setup: 64x64 ReLU network, replay of 50k, batches of 32, first update at
+    # step 1,000, target copied every 1,500 steps (see docs/reference-setup)
+    run = RunConfig(pilot="noop", intervention=InterventionConfig("penalty", penalty=0.1))
+    loop = TrainingLoop([run])
+    sizes = [p.shape[-1] for name, p in loop.learner.online.named_parameters() if "bias" in name]
+    assert sizes == [64, 64, 6]
+    assert loop.replay.capacity == 50_000
+    zeros = np.zeros(1)
+    for _ in range(40):
+        loop.replay.add(loop.obs, zeros.astype(np.int64), zeros, zeros, loop.obs, zeros > 0)
+    assert loop.replay.sample().obs.shape[1] == 32
+    config = loop.config
+    assert config.learning_starts == 1_000 and config.target_update == 1_500
 
 
 def test_epsilon_decays_linearly_over_the_exploration_fraction_then_stays() -> None:

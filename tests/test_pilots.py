@@ -165,11 +165,25 @@ def test_laggy_pilot_extremes() -> None:
     assert set(actions) == {actions[0]}
 
 
-def test_laggy_default_is_p_08_on_the_optimal_pilot() -> None:
-    pilot = make_pilot("laggy")
-    assert isinstance(pilot, LaggyPilot)
-    assert pilot.p == 0.8
-    assert pilot.params() == {"p": 0.8}
+def test_the_default_laggy_pilot_repeats_80_percent_and_otherwise_flies_the_optimal_pilot() -> None:
+    n, steps = 400, 50
+    pilot = seeded(make_pilot("laggy", num_envs=n), list(range(n)))
+    optimal = make_pilot("optimal", num_envs=n)
+    repeated = fresh_is_optimal = fresh = 0
+    previous = None
+    for t in range(steps):
+        obs = states(n, seed=t)
+        acted = pilot.act(obs)
+        if previous is not None:
+            repeat = acted == previous
+            repeated += int(repeat.sum())
+            own = ~repeat  # a non-repeat is the optimal pilot's choice now
+            fresh += int(own.sum())
+            fresh_is_optimal += int((acted[own] == optimal.act(obs)[own]).sum())
+        previous = acted
+    # repeats also happen when the optimal choice equals the previous action
+    assert 0.8 <= repeated / (n * (steps - 1)) <= 0.86
+    assert fresh_is_optimal == fresh > 0
 
 
 # -- noisy -----------------------------------------------------------------------

@@ -223,6 +223,14 @@ def train(
     overwrite: Annotated[
         bool, typer.Option(help="Retrain runs already trained in OUT and replace them.")
     ] = False,
+    score_episodes: Annotated[
+        int,
+        typer.Option(
+            help="Greedy evaluation episodes of each saved model, printed after training "
+            "(0: none).",
+            min=0,
+        ),
+    ] = 10,
     executor: ExecutorOpt = "local",
     address: AddressOpt = None,
 ) -> None:
@@ -296,17 +304,51 @@ def train(
             log=console.print,
             overwrite=overwrite,
         )
-    seconds = max(r.seconds for r in results)
-    console.print(
-        f"done: {len(runs) * steps / seconds:,.0f} aggregate steps/s over the slowest unit"
-    )
+    trained = [r for r in results if not r.reloaded]
+    if trained:
+        seconds = max(r.seconds for r in trained)
+        console.print(
+            f"done: {len(trained) * steps / seconds:,.0f} aggregate steps/s over the slowest unit"
+        )
+    show_training_summary(results, out, score_episodes)
+
+
+def show_training_summary(results: list, out: str, score_episodes: int) -> None:
+    """Two tables: the last 100 training episodes, and the weights saved (kept checkpoint).
+
+    Training episodes explore and mix weights over time; the saved weights
+    are the checkpoint a rule kept, scored greedily on evaluation episodes.
+    """
+    from pathlib import Path
+
+    from iasa.calibration import at_penalty
+    from iasa.evaluation import evaluate_models
+    from iasa.models import load_model
     from iasa.rollout import summarize
 
     rows = [
         (r.run.name, {**summarize(r.curve.tail(100)), "episodes": float(len(r.curve))})
         for r in results
     ]
-    print_summary("training: last 100 episodes per copilot", rows)
+    print_summary("training: the last 100 training episodes (exploring, weights of the time)", rows)
+    if score_episodes == 0:
+        return
+    models = []
+    for result in results:
+        model = load_model(Path(out) / result.run.name)
+        if model.conditioned:  # flown at its range's geometric middle
+            model = at_penalty(model, result.run.intervention.parameter)
+        models.append(model)
+    episodes = evaluate_models(models, score_episodes).episodes
+    rows = []
+    for result, model in zip(results, models, strict=True):
+        table = episodes[episodes["model"] == str(model.path)]
+        kept = f"{result.checkpoint} @ {result.checkpoint_step:,}"
+        rows.append((f"{result.run.name} ({kept})", summarize(table)))
+    print_summary(
+        f"saved weights (kept checkpoint @ step): greedy, {score_episodes} evaluation episodes",
+        rows,
+    )
 
 
 @app.command()

@@ -106,11 +106,11 @@ def check_list(
         refuse(name, values, "a list")
     checked = tuple(item(name, value) for value in values)
     if not checked and not empty:
-        refuse(name, list(values), "a list of at least one")
+        refuse(name, values, "a list of at least one")
     seen: set[Any] = set()
     for value in checked if distinct else ():
         if value in seen:
-            refuse(name, list(values), f"a list without repeats ({value!r} is repeated)")
+            refuse(name, values, f"a list without repeats ({value!r} is repeated)")
         seen.add(value)
     return checked
 
@@ -150,8 +150,11 @@ def within(prefix: str) -> Iterator[None]:
         raise ConfigError(f"{prefix}{error}") from None
 
 
-def from_table(what: str, kind: type[T], data: Any) -> T:
-    """``kind(**data)`` for a table of its fields; errors name the field as ``what.field``."""
+def from_table(
+    what: str, kind: type[T], data: Any, build: Callable[[dict[str, Any]], T] | None = None
+) -> T:
+    """``kind(**data)`` (or ``build(data)``) for a table of ``kind``'s fields; errors name
+    the field as ``what.field``."""
     table = check_table(what, data, kind)
     with within(f"{what}."):
-        return kind(**table)
+        return kind(**table) if build is None else build(table)

@@ -4,14 +4,28 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass, field, fields, replace
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-from iasa.errors import ConfigError, check_choice, check_range
+from iasa.errors import (
+    ConfigError,
+    check_choice,
+    check_flag,
+    check_instance,
+    check_list,
+    check_number,
+    check_table,
+    check_whole,
+    from_table,
+    refuse,
+)
 from iasa.interventions import InterventionConfig
 from iasa.lander import PAD_MODES
 from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS
-from iasa.pilots import PILOT_NAMES
+from iasa.pilots import BASE_POLICIES, NOISE_MODES, PILOT_NAMES, PILOT_PARAMS
+
+_PILOT_CHOICES = {"mode": NOISE_MODES, "base": BASE_POLICIES}
 
 
 @dataclass(frozen=True)
@@ -39,20 +53,15 @@ class DDQNConfig:
     adaptive_checkpoint: str = "evaluation"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
-        if not self.hidden or min(self.hidden) < 1:
-            raise ConfigError(f"hidden: {self.hidden!r} is not allowed; give widths >= 1")
-        check_range("learning_rate", self.learning_rate, 0.0)
-        check_range("gamma", self.gamma, 0.0, 1.0)
-        for name in ("buffer_size", "batch_size", "train_freq", "target_update"):
-            check_range(name, getattr(self, name), 1)
-        check_range("learning_starts", self.learning_starts, 0)
-        check_range("checkpoint_window", self.checkpoint_window, 0)
+        widths = check_list("hidden", self.hidden, _width, distinct=False)
+        object.__setattr__(self, "hidden", widths)
+        for name, low in _WHOLE_AT_LEAST.items():
+            object.__setattr__(self, name, check_whole(name, getattr(self, name), low))
+        for name, (low, high, low_open) in _NUMBER_BOUNDS.items():
+            value = check_number(name, getattr(self, name), low, high, low_open)
+            object.__setattr__(self, name, value)
+        check_flag("tolerance_exploration", self.tolerance_exploration)
         check_choice("adaptive_checkpoint", self.adaptive_checkpoint, ADAPTIVE_CHECKPOINTS)
-        check_range("exploration_fraction", self.exploration_fraction, 0.0, 1.0)
-        check_range("epsilon_start", self.epsilon_start, 0.0, 1.0)
-        check_range("epsilon_end", self.epsilon_end, 0.0, 1.0)
-        check_range("max_grad_norm", self.max_grad_norm, 0.0)
 
     def epsilon(self, step: int, total_steps: int) -> float:
         """Linearly decayed exploration rate at ``step`` of ``total_steps``."""
@@ -63,6 +72,30 @@ class DDQNConfig:
     def settled(self, step: int, total_steps: int) -> bool:
         """Whether epsilon has reached its floor at ``step`` of ``total_steps``."""
         return step >= max(1.0, self.exploration_fraction * total_steps)
+
+
+def _width(name: str, value: Any) -> int:
+    return check_whole(name, value, 1)
+
+
+#: DDQNConfig's whole-number settings and their least value.
+_WHOLE_AT_LEAST = {
+    "buffer_size": 1,
+    "batch_size": 1,
+    "learning_starts": 0,
+    "train_freq": 1,
+    "target_update": 1,
+    "checkpoint_window": 0,
+}
+#: DDQNConfig's real-valued settings: (low, high, low excluded); each must be finite.
+_NUMBER_BOUNDS = {
+    "learning_rate": (0, None, True),  # at 0 nothing is learned
+    "gamma": (0.0, 1.0, False),
+    "exploration_fraction": (0.0, 1.0, False),
+    "epsilon_start": (0.0, 1.0, False),
+    "epsilon_end": (0.0, 1.0, False),
+    "max_grad_norm": (0, None, True),  # at 0 every gradient is scaled to nothing
+}
 
 
 @dataclass(frozen=True)
@@ -88,12 +121,28 @@ class RunConfig:
             check_choice("pilot", self.pilot, PILOT_NAMES)
         if (self.pilot is None) != (self.intervention is None):
             raise ConfigError("pilot and intervention: give both (a copilot) or neither (a pilot)")
+        check_instance("intervention", self.intervention, InterventionConfig, optional=True)
         check_choice("pad", self.pad, PAD_MODES)
-        check_range("steps", self.steps, 1)
-        check_range("eval_every", self.eval_every, 0)
-        check_range("eval_episodes", self.eval_episodes, 1)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ConfigError(f"seed: {self.seed!r} is not allowed; it must be a whole number >= 0")
+        for name, low in (("seed", 0), ("steps", 1), ("eval_every", 0), ("eval_episodes", 1)):
+            object.__setattr__(self, name, check_whole(name, getattr(self, name), low))
+        check_instance("ddqn", self.ddqn, DDQNConfig)
+        self._check_pilot_params()
+
+    def _check_pilot_params(self) -> None:
+        """Keys that belong to the pilot, values of the right kind (ranges: the pilot's)."""
+        if not isinstance(self.pilot_params, Mapping):
+            refuse("pilot_params", self.pilot_params, "a table of the pilot's parameters")
+        allowed = PILOT_PARAMS.get(self.pilot, ())
+        for key, value in self.pilot_params.items():
+            if key not in allowed:
+                raise ConfigError(
+                    f"pilot_params: {key!r} does not belong to pilot {self.pilot!r}; "
+                    f"allowed: {', '.join(allowed) or 'none'}"
+                )
+            if key in _PILOT_CHOICES:
+                check_choice(f"pilot_params.{key}", value, _PILOT_CHOICES[key])
+            else:
+                check_number(f"pilot_params.{key}", value)
 
     @property
     def method(self) -> str:
@@ -149,19 +198,12 @@ class RunConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RunConfig:
-        data = dict(data)
-        known = {f.name for f in fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ConfigError(f"unknown run setting(s): {', '.join(sorted(unknown))}")
+        data = check_table("run", data, cls)
         if data.get("intervention") is not None:
-            data["intervention"] = InterventionConfig.from_dict(data["intervention"])
+            table, build = data["intervention"], InterventionConfig.from_dict
+            data["intervention"] = from_table("intervention", InterventionConfig, table, build)
         if "ddqn" in data:
-            ddqn = dict(data["ddqn"])
-            unknown = set(ddqn) - {f.name for f in fields(DDQNConfig)}
-            if unknown:
-                raise ConfigError(f"unknown ddqn setting(s): {', '.join(sorted(unknown))}")
-            data["ddqn"] = DDQNConfig(**ddqn)
+            data["ddqn"] = from_table("ddqn", DDQNConfig, data["ddqn"])
         return cls(**data)
 
     def with_seed(self, seed: int) -> RunConfig:

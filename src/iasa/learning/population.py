@@ -70,6 +70,7 @@ class TrainResult:
     checkpoint_step: int  # the step at which they were taken
     #: with ``alternative_checkpoints``: what every adaptive rule would have kept
     alternatives: dict[str, Kept] = field(default_factory=dict)
+    reloaded: bool = False  # read back from a finished run's folder, not trained now
 
     @property
     def best_eval_penalised_return(self) -> float | None:

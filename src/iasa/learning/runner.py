@@ -205,6 +205,7 @@ def load_result(folder: Path) -> TrainResult:
         seconds=float(score.get("train_seconds") or 0.0),
         checkpoint=str(score.get("checkpoint", "final")),
         checkpoint_step=int(score.get("checkpoint_step") or model.run.steps),
+        reloaded=True,
     )
 
 
