@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import signal
 import sys
 from typing import Annotated
 
@@ -13,7 +12,7 @@ from rich.table import Table
 from iasa import __version__
 from iasa.console import (
     USER_ERROR,
-    Terminated,
+    Interrupted,
     console,
     handle_interrupts,
     print_error,
@@ -360,7 +359,13 @@ def evaluate(
     pilot: Annotated[
         str | None, typer.Option(help="Fly with this pilot instead of each model's.")
     ] = None,
-    pad: PadOpt = "center",
+    pad: Annotated[
+        str | None,
+        typer.Option(
+            help="Landing pad: center or random. Models fly on their own pad (a model is "
+            "refused on another); the pilot alone on this one (default center)."
+        ),
+    ] = None,
     seed: Annotated[int | None, typer.Option(help="First episode seed (default 1000000).")] = None,
     out: Annotated[
         str | None, typer.Option(help="Write the episode table here (.csv or .parquet).")
@@ -386,22 +391,33 @@ def evaluate(
     import pandas as pd
 
     from iasa.evaluation import evaluate_models, evaluate_pilot_alone, summarize_over_seeds
+    from iasa.io import check_writable_file
+    from iasa.lander import PAD_MODES
     from iasa.models import load_model
     from iasa.seeding import EVAL_SEED
 
-    if out is not None:
-        table_format(out)  # refuse a bad file name before spending time evaluating
-    seed = EVAL_SEED if seed is None else seed
-    tables = []
-    paths = [m for m in models if m != "none"]
-    if "none" in models:
-        if pilot is None:
-            raise ConfigError("pilot: missing; 'none' (the pilot alone) needs --pilot")
-        tables.append(evaluate_pilot_alone(pilot, pad, episodes, seed).episodes)
+    if out is not None:  # refuse a bad or unwritable file before spending time evaluating
+        table_format(out)
+        check_writable_file(out)
+    if pad is not None:
+        check_choice("pad", pad, PAD_MODES)
     if penalty is not None and target_rate is not None:
         raise ConfigError("penalty and target-rate: give one of them, not both")
-    if paths:
-        loaded = [load_model(path) for path in paths]
+    seed = EVAL_SEED if seed is None else seed
+    paths = [m for m in models if m != "none"]
+    if "none" in models and pilot is None:
+        raise ConfigError("pilot: missing; 'none' (the pilot alone) needs --pilot")
+    loaded = [load_model(path) for path in paths]
+    for model in loaded:
+        if pad is not None and model.run.pad != pad:
+            raise ConfigError(
+                f"pad: {pad!r} does not fit model {model.path}, trained on the {model.run.pad} "
+                "pad (its observation differs); leave out --pad to fly each model on its own"
+            )
+    tables = []
+    if "none" in models:
+        tables.append(evaluate_pilot_alone(pilot, pad or "center", episodes, seed).episodes)
+    if loaded:
         if penalty is not None or target_rate is not None:
             loaded = [deploy(m, penalty, target_rate, calibration_episodes, pilot) for m in loaded]
         tables.append(evaluate_models(loaded, episodes, seed, pilot).episodes)
@@ -608,10 +624,8 @@ def main() -> None:
     except ConfigError as error:
         print_error(error)
         sys.exit(USER_ERROR)
-    except KeyboardInterrupt:
-        sys.exit(print_interrupted(signal.SIGINT))
-    except Terminated:
-        sys.exit(print_interrupted(signal.SIGTERM))
+    except Interrupted as interrupt:
+        sys.exit(print_interrupted(interrupt.signum))
 
 
 if __name__ == "__main__":

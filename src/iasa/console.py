@@ -45,22 +45,28 @@ def reported(command: Callable[..., Any]) -> Callable[..., Any]:
     return run
 
 
-class Terminated(BaseException):  # like KeyboardInterrupt: not caught by "except Exception"
-    """SIGTERM arrived: raised in the main thread so that cleanups run as for Ctrl-C."""
+class Interrupted(BaseException):  # like KeyboardInterrupt: not caught by "except Exception"
+    """Ctrl-C (SIGINT) or SIGTERM arrived: raised in the main thread so that cleanups run.
+
+    Not a ``KeyboardInterrupt``, which the command-line framework would turn
+    into a silent exit.
+    """
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
 
 
-def _raise_terminated(signum: int, frame: object) -> None:
-    raise Terminated
+def _raise_interrupted(signum: int, frame: object) -> None:
+    raise Interrupted(signum)
 
 
 def handle_interrupts() -> None:
-    """Make SIGTERM unwind like Ctrl-C (``finally`` blocks run, workers are stopped).
-
-    SIGINT is made to raise ``KeyboardInterrupt`` even where it was inherited
-    as ignored (a command started in the background of a script).
-    """
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, _raise_terminated)
+    """Make SIGINT and SIGTERM raise :class:`Interrupted` (``finally`` blocks run, workers
+    are stopped), even where SIGINT was inherited as ignored (a command started in the
+    background of a script)."""
+    signal.signal(signal.SIGINT, _raise_interrupted)
+    signal.signal(signal.SIGTERM, _raise_interrupted)
 
 
 def print_interrupted(signum: int) -> int:

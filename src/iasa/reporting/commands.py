@@ -28,11 +28,15 @@ def report(
 ) -> None:
     """Write a self-contained HTML report and a Markdown summary of a results folder."""
     from iasa.console import console
-    from iasa.errors import check_range
+    from iasa.errors import ConfigError, check_range
+    from iasa.io import check_writable
     from iasa.reporting.report import DEFAULT_TARGET_RATES, DEFAULT_TARGET_RETURNS, build_report
 
     for rate in target_rate or ():
         check_range("--target-rate", rate, 0.0, 1.0)
+    if not results.is_dir():
+        raise ConfigError(f"results: {results} is not a folder (give a sweep's results folder)")
+    check_writable(out or results / "report")
     written = build_report(
         results,
         out,
@@ -51,11 +55,13 @@ def figures(
 ) -> None:
     """Draw the figures of a results folder as PNG and SVG (reads tables; never trains)."""
     from iasa.console import console
+    from iasa.io import check_writable
     from iasa.reporting.figures import make_figures
     from iasa.reporting.results import load_results
 
     loaded = load_results(results)
-    _print_figures(console, make_figures(loaded, out or loaded.folder / "figures"))
+    folder = check_writable(out or loaded.folder / "figures")
+    _print_figures(console, make_figures(loaded, folder))
 
 
 def _print_figures(console, outcomes) -> None:

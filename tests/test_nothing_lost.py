@@ -1,0 +1,217 @@
+"""Nothing lost: finished runs kept, folders of other runs refused, outputs checked before
+work (as a non-root user), interrupts that stop at once and say how to resume."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from iasa.errors import ConfigError
+from iasa.interventions import InterventionConfig
+from iasa.learning.config import DDQNConfig, RunConfig
+from iasa.learning.runner import train_runs
+from iasa.models import load_model, save_model
+
+TINY = DDQNConfig(hidden=(16,), learning_starts=50, buffer_size=500, checkpoint_window=0)
+IASA = [sys.executable, "-m", "iasa.cli"]
+NOBODY = 65534
+
+
+def run(seed: int = 0, steps: int = 200, penalty: float = 0.5) -> RunConfig:
+    intervention = InterventionConfig("penalty", penalty=penalty)
+    return RunConfig("sensor", intervention, seed=seed, steps=steps, ddqn=TINY)
+
+
+def weights(folder: Path) -> bytes:
+    return (folder / "model.safetensors").read_bytes()
+
+
+# -- run identity and overwrite protection ---------------------------------------------
+
+
+def test_a_finished_run_is_kept_and_a_changed_one_gets_its_own_folder(tmp_path: Path) -> None:
+    runs = [run(0), run(1)]
+    first = train_runs(runs, tmp_path, workers=1, tensorboard=False)
+    before = {r.run.name: weights(tmp_path / r.run.name) for r in first}
+    messages: list[str] = []
+    again = train_runs(runs, tmp_path, workers=1, tensorboard=False, log=messages.append)
+    assert all(r.reloaded for r in again) and "2 of 2 runs already trained" in messages[0]
+    for old, new in zip(first, again, strict=True):
+        assert new.run == old.run and new.checkpoint_step == old.checkpoint_step
+        for name, value in old.state.items():
+            np.testing.assert_array_equal(new.state[name], value)
+        assert weights(tmp_path / new.run.name) == before[new.run.name]  # not rewritten
+    longer = replace(runs[0], steps=300)  # the issue's "--steps 1000 over a 2,000-step run"
+    assert longer.label == runs[0].label and longer.name != runs[0].name
+    (trained,) = train_runs([longer], tmp_path, workers=1, tensorboard=False)
+    assert not trained.reloaded
+    assert weights(tmp_path / runs[0].name) == before[runs[0].name]  # the shorter run is intact
+    assert load_model(tmp_path / longer.name).run.steps == 300
+
+
+def test_a_folder_holding_another_run_is_refused_unless_overwrite(tmp_path: Path) -> None:
+    (kept,) = train_runs([run(0)], tmp_path, workers=1, tensorboard=False)
+    other = run(0, penalty=2.0)
+    shutil.copytree(tmp_path / kept.run.name, tmp_path / other.name)  # e.g. a renamed folder
+    original = weights(tmp_path / other.name)
+    with pytest.raises(ConfigError, match=r"holds a different run .*--overwrite"):
+        train_runs([other], tmp_path, workers=1, tensorboard=False)
+    assert weights(tmp_path / other.name) == original  # refused before any training
+    (replaced,) = train_runs([other], tmp_path, workers=1, tensorboard=False, overwrite=True)
+    assert not replaced.reloaded and load_model(tmp_path / other.name).run == other
+
+
+def test_a_killed_run_restarts_cleanly_without_stale_files(tmp_path: Path) -> None:
+    spec = run(0)
+    folder = tmp_path / spec.name
+    (folder / "tensorboard").mkdir(parents=True)
+    stale = folder / "tensorboard" / "events.out.tfevents.0.killed"
+    stale.write_bytes(b"old")
+    leftover = folder / ".training.csv.x1y2.tmp"  # a write killed by SIGKILL
+    leftover.touch()
+    (result,) = train_runs([spec], tmp_path, workers=1, tensorboard=True)
+    assert not result.reloaded and load_model(folder).run == spec
+    assert not stale.exists() and not leftover.exists()
+    assert list((folder / "tensorboard").iterdir())  # this run's own scalars
+
+
+# -- outputs checked before any work, as a user without root's powers ----------------------
+
+
+@pytest.fixture
+def shared_dir() -> Iterator[Path]:
+    """A folder that another user may read (pytest's tmp_path is private to root)."""
+    folder = Path(tempfile.mkdtemp(prefix="iasa-test-"))
+    folder.chmod(0o755)
+    yield folder
+    for path in folder.rglob("*"):
+        if path.is_dir():
+            path.chmod(0o755)
+    shutil.rmtree(folder)
+
+
+def run_unprivileged(args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    """``iasa ARGS`` as a non-root user: as is when not root, else dropping to ``nobody``.
+
+    Root ignores file modes, so a root test would prove nothing. The child imports
+    what the commands need first (the interpreter may live where ``nobody`` cannot read).
+    """
+    if os.geteuid() != 0:
+        command = [*IASA, *args]
+    else:
+        code = (
+            "import os, sys\n"
+            "import iasa.cli, iasa.learning.runner, iasa.experiments.sweep, iasa.evaluation\n"
+            "import iasa.progress, rich.progress, iasa.io\n"
+            f"os.setgid({NOBODY}); os.setuid({NOBODY})\n"
+            f"sys.argv = ['iasa', *{args!r}]\n"
+            "iasa.cli.main()\n"
+        )
+        command = [sys.executable, "-c", code]
+    return subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize(
+    ("command", "message"),
+    [
+        (["train", "--steps", "100", "--penalty", "0.5", "--out", "ro/runs"], "cannot write"),
+        (["sweep", "--preset", "tiny", "--out", "ro/sweep"], "cannot write"),
+        (["evaluate", "model", "--episodes", "1", "--out", "ro/e.csv"], "cannot write"),
+        (["evaluate", "model", "--episodes", "1", "--out", "table.csv"], "is a folder"),
+        (["train", "--steps", "100", "--penalty", "0.5", "--out", "model/model.json"], "is a file"),
+    ],
+)
+def test_an_output_that_cannot_be_written_is_refused_before_any_work(
+    shared_dir: Path, command: list[str], message: str
+) -> None:
+    spec = run(0)
+    from iasa.learning.network import StackedMLP
+    from iasa.models import observation_layout
+
+    net = StackedMLP([len(observation_layout("center", "penalty")), 16, 6], [0])
+    save_model(shared_dir / "model", spec, net.member_state(0), 0.5)
+    for path in (shared_dir / "model").iterdir():
+        path.chmod(0o644)
+    (shared_dir / "model").chmod(0o755)
+    (shared_dir / "table.csv").mkdir()  # a folder where a file is asked for
+    (shared_dir / "ro").mkdir(mode=0o555)
+    (shared_dir / "ro").chmod(0o555)
+    started = time.perf_counter()
+    result = run_unprivileged(command, shared_dir)
+    assert result.returncode == 2, result.stderr
+    assert message in result.stderr and "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert list((shared_dir / "ro").iterdir()) == []
+    assert time.perf_counter() - started < 60  # refused up front, not after training
+
+
+# -- interrupts -----------------------------------------------------------------------------
+
+
+def interrupted(tmp_path: Path, signum: int, to_group: bool) -> tuple[int, str, float]:
+    """Start a long two-worker training, signal it once training runs; (code, stderr, secs)."""
+    args = ["train", "--pilot", "sensor", "--penalty", "0.5", "--seeds", "0-3"]
+    args += ["--steps", "1000000", "--workers", "2", "--out", "runs", "--no-tensorboard"]
+    child = subprocess.Popen(
+        [*IASA, *args],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    time.sleep(8)  # the workers have started and are training
+    assert child.poll() is None
+    signalled = time.perf_counter()
+    if to_group:  # Ctrl-C in a terminal signals the whole foreground group
+        os.killpg(child.pid, signum)
+    else:
+        child.send_signal(signum)
+    try:
+        _, stderr = child.communicate(timeout=30)
+    finally:
+        if child.poll() is None:
+            os.killpg(child.pid, signal.SIGKILL)
+    seconds = time.perf_counter() - signalled
+    assert group_ends(child.pid), "a worker outlived the command"
+    return child.returncode, stderr, seconds
+
+
+def group_ends(pgid: int, within: float = 5.0) -> bool:
+    """Whether every process of the group is gone within ``within`` seconds (zombies are
+    reaped by init: the resource tracker may take a moment)."""
+    deadline = time.perf_counter() + within
+    while time.perf_counter() < deadline:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.2)
+    return False
+
+
+@pytest.mark.parametrize(
+    ("signum", "to_group", "code"),
+    [(signal.SIGINT, True, 130), (signal.SIGTERM, False, 143)],
+    ids=["ctrl-c", "sigterm"],
+)
+def test_an_interrupted_training_stops_at_once_and_says_how_to_resume(
+    tmp_path: Path, signum: int, to_group: bool, code: int
+) -> None:
+    returncode, stderr, seconds = interrupted(tmp_path, signum, to_group)
+    assert returncode == code, stderr
+    assert "interrupted" in stderr and "run the same command again" in stderr
+    assert "Traceback" not in stderr
+    assert seconds < 10
+    assert not list((tmp_path / "runs").rglob(".*.tmp"))  # no half-written file left
