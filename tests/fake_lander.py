@@ -78,3 +78,15 @@ def pilot_action_in(obs: np.ndarray, state_size: int = 8) -> int:
     block = obs[state_size : state_size + NUM_ACTIONS]
     assert block.sum() == 1.0
     return int(np.argmax(block))
+
+
+class PaysForOneAction(FakeLander):
+    """Raw reward 1 a step when ``rewarded`` is executed, 0 otherwise."""
+
+    def __init__(self, rewarded: int, episode_length: int = 20) -> None:
+        super().__init__(episode_length=episode_length)
+        self.rewarded = rewarded
+
+    def step(self, action: int) -> Any:
+        obs, _, terminated, truncated, info = super().step(action)
+        return obs, float(action == self.rewarded), terminated, truncated, info

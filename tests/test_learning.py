@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
-from fake_lander import FakeLander
+from fake_lander import PaysForOneAction
 
 import iasa.copilot_env as copilot_env
 from iasa.actions import NOOP, NUM_ACTIONS
@@ -22,24 +22,14 @@ STEPS = 1500  # 75 episodes; epsilon reaches its floor after 150 steps
 SEED = 0
 
 
-class PaysForOneAction(FakeLander):
-    """Raw reward 1 a step when ``rewarded`` is executed, 0 otherwise."""
-
-    def __init__(self, rewarded: int) -> None:
-        super().__init__(episode_length=EPISODE_LENGTH)
-        self.rewarded = rewarded
-
-    def step(self, action: int) -> Any:
-        obs, _, terminated, truncated, info = super().step(action)
-        return obs, float(action == self.rewarded), terminated, truncated, info
-
-
 @pytest.fixture
 def landers_paying_for(monkeypatch: pytest.MonkeyPatch) -> Any:
     """``pay(action)``: every lander built from now on is a fake paying for ``action``."""
 
     def pay(rewarded: int) -> None:
-        monkeypatch.setattr(copilot_env, "make_lander", lambda *_, **__: PaysForOneAction(rewarded))
+        monkeypatch.setattr(
+            copilot_env, "make_lander", lambda *_, **__: PaysForOneAction(rewarded, EPISODE_LENGTH)
+        )
 
     return pay
 
@@ -59,7 +49,7 @@ def noop_copilot_run(penalty: float) -> RunConfig:
 
 def fly_greedily(state: dict[str, np.ndarray], run: RunConfig, rewarded: int) -> list[int]:
     """The actions executed in one greedy episode of the network ``state``."""
-    lander = PaysForOneAction(rewarded)
+    lander = PaysForOneAction(rewarded, EPISODE_LENGTH)
     batch = CopilotBatch(1, run.pilot, run.intervention, landers=[lander])
     network = StackedMLP.from_states([state])
     obs = batch.reset([SEED])

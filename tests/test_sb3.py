@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import Any
 
 import gymnasium as gym
 import pytest
 import torch
-from fake_lander import FakeLander
+from fake_lander import PaysForOneAction
 from stable_baselines3 import DQN
 
 import iasa.copilot_env as copilot_env  # importing iasa registers its envs
@@ -17,18 +16,6 @@ EPISODE_LENGTH = 20
 PENALTY = 0.1
 BEST_RETURN = EPISODE_LENGTH * (1.0 - PENALTY)  # take over with the paying action every step
 REWARDED = (0, 4)  # two settings: a preference that follows the reward, not the initialisation
-
-
-class PaysForOneAction(FakeLander):
-    """Raw reward 1 a step when ``rewarded`` is executed, 0 otherwise."""
-
-    def __init__(self, rewarded: int) -> None:
-        super().__init__(episode_length=EPISODE_LENGTH)
-        self.rewarded = rewarded
-
-    def step(self, action: int) -> Any:
-        obs, _, terminated, truncated, info = super().step(action)
-        return obs, float(action == self.rewarded), terminated, truncated, info
 
 
 @pytest.fixture
@@ -42,7 +29,9 @@ def one_thread() -> Iterator[None]:
 
 def copilot_env_paying_for(rewarded: int, monkeypatch: pytest.MonkeyPatch) -> gym.Env:
     """``iasa/CopilotLunarLander-v0`` with the noop pilot, on a fake lander paying ``rewarded``."""
-    monkeypatch.setattr(copilot_env, "make_lander", lambda *_, **__: PaysForOneAction(rewarded))
+    monkeypatch.setattr(
+        copilot_env, "make_lander", lambda *_, **__: PaysForOneAction(rewarded, EPISODE_LENGTH)
+    )
     return gym.make("iasa/CopilotLunarLander-v0", pilot="noop", method="penalty", penalty=PENALTY)
 
 
