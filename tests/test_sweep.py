@@ -278,8 +278,8 @@ def test_a_sweep_trains_conditioned_copilots_and_flies_each_at_every_lambda_and_
     [
         ('dual = "fast"\n', "dual: 'fast'"),
         ("[conditioned]\npenalty_range = [1, 0.5]\npenalties = [1]\n", "0 < LOW < HIGH"),
-        ("[conditioned]\npenalties = [50]\n", "conditioned.penalties: 50.0"),
-        ("[conditioned]\ntarget_rates = [2]\n", "conditioned.target_rates: 2.0"),
+        ("[conditioned]\npenalties = [50]\n", "conditioned.penalties: 50 is not allowed"),
+        ("[conditioned]\ntarget_rates = [2]\n", "conditioned.target_rates: 2 is not allowed"),
         ("[conditioned]\npenalty_range = [0.1, 1]\n", "give penalties, target_rates"),
         ('[conditioned]\npenalties = ["a"]\n', "conditioned.penalties: 'a'"),
         ("[conditioned]\ntarget_rates = [0.1]\ncalibration_episodes = 0\n", "calibration_episodes"),
@@ -306,5 +306,5 @@ def test_a_sweep_of_conditioned_copilots_alone_needs_no_settings(tmp_path: Path)
     config = SweepConfig.from_toml(path)
     assert [run.label for run in config.runs()] == ["sensor__penalty-0.1to100__center__s0"]
     path.write_text('pilots = ["sensor"]\nseeds = [0]\nsteps = 10\n')
-    with pytest.raises(ConfigError, match="missing setting"):
+    with pytest.raises(ConfigError, match="missing sweep setting"):
         SweepConfig.from_toml(path)

@@ -20,6 +20,7 @@ from iasa.console import (
 )
 from iasa.errors import ConfigError, check_choice
 from iasa.interventions import InterventionConfig, parse_penalty_range
+from iasa.options import check_executor, check_seed, parse_numbers, parse_seeds
 from iasa.progress import TrainingProgress
 from iasa.schema import METHODS, OUTCOMES
 
@@ -131,6 +132,7 @@ def rollout(
         policy = scripted_copilot(
             heuristic_policy, observation_size(pad), config.alpha if method == "tolerance" else None
         )
+    seed = check_seed("--seed", seed)
     batch = CopilotBatch(min(envs, episodes), pilot, config, pad=pad)
     result = run_episodes(batch, policy, episodes, seed)
     name = f"{pilot} alone" if copilot == "none" else f"{pilot} + {copilot} ({config.method})"
@@ -138,38 +140,6 @@ def rollout(
         f"rollout, pad={pad}, seeds {seed}..{seed + episodes - 1}",
         [(name, summarize(result.episodes))],
     )
-
-
-def parse_ints(name: str, text: str) -> list[int]:
-    """``"0-3"`` -> [0, 1, 2, 3]; ``"1,5,7"`` -> [1, 5, 7]; both may mix."""
-    values: list[int] = []
-    try:
-        for part in text.split(","):
-            part = part.strip()
-            if "-" in part:
-                low, high = (int(x) for x in part.split("-", 1))
-                if high < low:
-                    raise ValueError
-                values += range(low, high + 1)
-            else:
-                values.append(int(part))
-    except ValueError:
-        raise ConfigError(
-            f"{name}: {text!r} is not allowed; give whole numbers like 0-9 or 1,3,5"
-        ) from None
-    if any(v < 0 for v in values):
-        raise ConfigError(f"{name}: {text!r} is not allowed; seeds must be >= 0")
-    return values
-
-
-def parse_floats(name: str, text: str | None) -> list[float | None]:
-    """``"0.05,0.1"`` -> [0.05, 0.1]; ``None`` -> [None]."""
-    if text is None:
-        return [None]
-    try:
-        return [float(part) for part in text.split(",")]
-    except ValueError:
-        raise ConfigError(f"{name}: {text!r} is not allowed; give numbers like 0.05,0.1") from None
 
 
 DDQN_FIELDS = ("batch_size", "buffer_size", "learning_starts", "target_update", "learning_rate")
@@ -240,6 +210,7 @@ def train(
     from iasa.learning.config import DDQNConfig, RunConfig
     from iasa.learning.runner import train_runs
 
+    check_executor(executor, address)
     values = {"alpha": alpha, "budget": budget, "penalty": penalty, "target_rate": target_rate}
     check_choice("method", method, METHODS)
     from iasa.interventions import MAIN_PARAMETER
@@ -272,11 +243,11 @@ def train(
         adaptive_checkpoint=adaptive_checkpoint,
     )
     runs = []
+    seed_list = parse_seeds("--seeds", seeds)
     conditioned = parse_penalty_range(penalty_range) if penalty_range is not None else None
     option = f"--{main_name.replace('_', '-')}"
-    for value in [None] if conditioned else parse_floats(option, values[main_name]):
-        if method == "budget" and value is not None:
-            value = int(value) if float(value).is_integer() else value
+    whole = method == "budget"
+    for value in [None] if conditioned else parse_numbers(option, values[main_name], whole):
         config = intervention_config(
             method,
             **({} if conditioned else {main_name: value}),
@@ -288,7 +259,7 @@ def train(
         )
         runs += [
             RunConfig(pilot=pilot, intervention=config, seed=seed, steps=steps, pad=pad, ddqn=ddqn)
-            for seed in parse_ints("--seeds", seeds)
+            for seed in seed_list
         ]
     console.print(f"training {len(runs)} copilot(s) x {steps} steps -> {out}")
     with TrainingProgress(len(runs) * steps, f"{pilot}/{method}") as bar:
@@ -403,7 +374,7 @@ def evaluate(
         check_choice("pad", pad, PAD_MODES)
     if penalty is not None and target_rate is not None:
         raise ConfigError("penalty and target-rate: give one of them, not both")
-    seed = EVAL_SEED if seed is None else seed
+    seed = EVAL_SEED if seed is None else check_seed("--seed", seed)
     paths = [m for m in models if m != "none"]
     if "none" in models and pilot is None:
         raise ConfigError("pilot: missing; 'none' (the pilot alone) needs --pilot")
@@ -522,7 +493,7 @@ def train_pilot(
     """Train the optimal pilot (Double DQN on the full state) and keep the best checkpoint."""
     from iasa.learning.pilot_training import train_pilots
 
-    seed_list = parse_ints("--seeds", seeds)
+    seed_list = parse_seeds("--seeds", seeds)
     command = "iasa " + " ".join(sys.argv[1:])
     console.print(f"training {len(seed_list)} pilot(s), pad={pad}, {steps} steps -> {out}")
     with TrainingProgress(len(seed_list) * steps, f"pilot/{pad}") as bar:
@@ -551,6 +522,7 @@ def _run_sweep(sweep_config, out: str, workers: int, executor: str, address: str
     """Run a sweep with a progress bar (plain lines in a log) over its unfinished runs."""
     from iasa.experiments.sweep import pending_runs, run_sweep
 
+    check_executor(executor, address)
     pending = pending_runs(sweep_config, out)
     total = sum(run.steps for run in pending)
     with TrainingProgress(total, f"sweep {sweep_config.name}", len(pending)) as bar:

@@ -22,17 +22,23 @@ class ConfigError(ValueError):
     """A bad argument or input file, reported to the user without a traceback."""
 
 
+class TrainingDivergedError(ConfigError):
+    """Training met a NaN or infinity (loss, gradient, weights or lambda) and stopped
+    before keeping it; the message names the run, what and the step, with a hint."""
+
+
 def refuse(name: str, value: object, allowed: str) -> NoReturn:
     """Raise the one error format: ``name: value is not allowed; it must be <allowed>``."""
     raise ConfigError(f"{name}: {value!r} is not allowed; it must be {allowed}")
 
 
-def check_choice(name: str, value: object, allowed: Iterable[object]) -> None:
-    """Raise :class:`ConfigError` unless ``value`` is one of ``allowed``."""
+def check_choice(name: str, value: T, allowed: Iterable[object]) -> T:
+    """``value`` if it is one of ``allowed``."""
     allowed = tuple(allowed)
     if isinstance(value, bool) or value not in allowed:
         options = ", ".join(repr(a) for a in allowed)
         raise ConfigError(f"{name}: {value!r} is not allowed; choose one of {options}")
+    return value
 
 
 def check_range(
@@ -74,16 +80,16 @@ def check_number(
     high: float | None = None,
     low_open: bool = False,
 ) -> float:
-    """``value`` if it is a finite real number (not a bool) in ``[low, high]``
-    (``(low, high]`` if ``low_open``); NumPy scalars become Python numbers."""
+    """``value`` as a ``float``: a finite real number (not a bool) in ``[low, high]``
+    (``(low, high]`` if ``low_open``). Always a float, so that 1 and 1.0 are one setting."""
+    allowed = "a finite number" + _bounds(low, high, low_open)
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        refuse(name, value, "a finite number" + _bounds(low, high, low_open))
-    if type(value) not in (int, float):  # NumPy scalars, fractions
-        value = value.item() if hasattr(value, "item") else float(value)
-    too_low = low is not None and (value <= low if low_open else value < low)
-    if not math.isfinite(value) or too_low or (high is not None and value > high):
-        refuse(name, value, "a finite number" + _bounds(low, high, low_open))
-    return value
+        refuse(name, value, allowed)
+    number = float(value)
+    too_low = low is not None and (number <= low if low_open else number < low)
+    if not math.isfinite(number) or too_low or (high is not None and number > high):
+        refuse(name, value, allowed)
+    return number
 
 
 def check_flag(name: str, value: Any) -> bool:
@@ -148,6 +154,15 @@ def within(prefix: str) -> Iterator[None]:
         yield
     except ConfigError as error:
         raise ConfigError(f"{prefix}{error}") from None
+
+
+@contextmanager
+def renamed(name: str) -> Iterator[None]:
+    """Report a :class:`ConfigError` about one value under ``name``, the field it came from."""
+    try:
+        yield
+    except ConfigError as error:
+        raise ConfigError(f"{name}: {str(error).partition(': ')[2]}") from None
 
 
 def from_table(

@@ -3,13 +3,28 @@
 from __future__ import annotations
 
 import tomllib
-from dataclasses import asdict, dataclass, field, fields
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 from iasa.dual import DUAL_RULES
-from iasa.errors import ConfigError, check_choice, check_range
-from iasa.interventions import MAIN_PARAMETER, METHODS, InterventionConfig, parse_penalty_range
+from iasa.errors import (
+    ConfigError,
+    check_choice,
+    check_instance,
+    check_list,
+    check_number,
+    check_table,
+    check_whole,
+    from_table,
+    refuse,
+    renamed,
+    within,
+)
+from iasa.interventions import MAIN_PARAMETER, METHODS, InterventionConfig, check_penalty_range
+from iasa.lander import PAD_MODES
 from iasa.learning.config import DDQNConfig, RunConfig
 from iasa.pilots import PILOT_NAMES
 
@@ -24,11 +39,10 @@ class CrossEvalConfig:
     seeds: tuple[int, ...] = (0, 1, 2)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "pilots", tuple(self.pilots))
-        object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
-        for pilot in self.pilots:
-            check_choice("cross_eval.pilots", pilot, PILOT_NAMES)
-        check_choice("cross_eval.method", self.method, METHODS)
+        object.__setattr__(self, "pilots", check_list("pilots", self.pilots, _pilot))
+        object.__setattr__(self, "seeds", check_list("seeds", self.seeds, _seed))
+        check_choice("method", self.method, METHODS)
+        object.__setattr__(self, "value", _setting(self.method, None, "value", self.value))
 
 
 @dataclass(frozen=True)
@@ -42,39 +56,33 @@ class ConditionedConfig:
     calibration_episodes: int = 30
 
     def __post_init__(self) -> None:
-        low, high = parse_penalty_range(self.penalty_range)
+        low, high = check_penalty_range(self.penalty_range)
         object.__setattr__(self, "penalty_range", (low, high))
-        object.__setattr__(self, "penalties", _numbers("conditioned.penalties", self.penalties))
-        rates = _numbers("conditioned.target_rates", self.target_rates)
-        object.__setattr__(self, "target_rates", rates)
+        for name, (least, most) in {"penalties": (low, high), "target_rates": (0.0, 1.0)}.items():
+            item = partial(check_number, low=least, high=most)
+            object.__setattr__(self, name, check_list(name, getattr(self, name), item, empty=True))
         if not self.penalties and not self.target_rates:
-            raise ConfigError("conditioned: give penalties, target_rates or both to evaluate at")
-        for value in self.penalties:
-            check_range("conditioned.penalties", value, low, high)
-        for value in self.target_rates:
-            check_range("conditioned.target_rates", value, 0.0, 1.0)
-        if isinstance(self.calibration_episodes, bool) or not isinstance(
-            self.calibration_episodes, int
-        ):
             raise ConfigError(
-                f"conditioned.calibration_episodes: {self.calibration_episodes!r} must be a "
-                "whole number >= 1"
+                "penalties and target_rates: both empty; give penalties, target_rates or both "
+                "to evaluate at"
             )
-        check_range("conditioned.calibration_episodes", self.calibration_episodes, 1)
+        episodes = check_whole("calibration_episodes", self.calibration_episodes, 1)
+        object.__setattr__(self, "calibration_episodes", episodes)
 
     def intervention(self) -> InterventionConfig:
         return InterventionConfig("penalty", penalty_range=self.penalty_range)
 
 
-def _numbers(name: str, values: Any) -> tuple[float, ...]:
-    if isinstance(values, (str, bytes)) or not hasattr(values, "__iter__"):
-        raise ConfigError(f"{name}: {values!r} is not allowed; give a list of numbers")
-    out = []
-    for value in values:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value:
-            raise ConfigError(f"{name}: {value!r} is not allowed; give numbers")
-        out.append(float(value))
-    return tuple(out)
+_pilot = partial(check_choice, allowed=PILOT_NAMES)
+_seed = partial(check_whole, low=0)
+
+
+def _setting(method: str, dual: str | None, name: str, value: Any) -> float:
+    """A value of the method's parameter (in ``settings.{method}``), kept as a float."""
+    number = check_number(name, value)
+    with renamed(name):
+        _intervention(method, value, dual)  # as given, for the message
+    return number
 
 
 @dataclass(frozen=True)
@@ -95,31 +103,50 @@ class SweepConfig:
     conditioned: ConditionedConfig | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "pilots", tuple(self.pilots))
-        object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
-        object.__setattr__(self, "positions_for", tuple(self.positions_for))
-        object.__setattr__(
-            self, "settings", {m: tuple(float(v) for v in vs) for m, vs in self.settings.items()}
-        )
-        if not self.pilots or not (self.settings or self.conditioned) or not self.seeds:
-            raise ConfigError(
-                "sweep: pilots, settings (or a [conditioned] table) and seeds must each name "
-                "at least one"
-            )
-        for pilot in self.pilots:
-            check_choice("pilots", pilot, PILOT_NAMES)
+        if not isinstance(self.name, str) or not self.name:
+            refuse("name", self.name, "a non-empty string")
+        object.__setattr__(self, "pilots", check_list("pilots", self.pilots, _pilot))
+        object.__setattr__(self, "seeds", check_list("seeds", self.seeds, _seed))
+        positions = check_list("positions_for", self.positions_for, _pilot, empty=True)
+        object.__setattr__(self, "positions_for", positions)
+        for name in ("steps", "eval_episodes"):
+            object.__setattr__(self, name, check_whole(name, getattr(self, name), 1))
+        check_choice("pad", self.pad, PAD_MODES)
+        check_instance("ddqn", self.ddqn, DDQNConfig)
+        check_instance("cross_eval", self.cross_eval, CrossEvalConfig, optional=True)
+        check_instance("conditioned", self.conditioned, ConditionedConfig, optional=True)
+        object.__setattr__(self, "settings", self._checked_settings())
+        self._check_runs_differ()
+
+    def _checked_settings(self) -> dict[str, tuple[float, ...]]:
+        if not isinstance(self.settings, Mapping):
+            refuse("settings", self.settings, "a table of methods and their values")
+        if not self.settings and self.conditioned is None:
+            refuse("settings", self.settings, "a table of one method or more (or give conditioned)")
         if self.dual is not None:
             check_choice("dual", self.dual, DUAL_RULES)
+            if "adaptive" not in self.settings:
+                raise ConfigError(
+                    f"dual: {self.dual!r} is not allowed without settings.adaptive; "
+                    "it only sets the adaptive copilots' rule"
+                )
+        settings = {}
         for method, values in self.settings.items():
             check_choice("settings", method, METHODS)
-            if not values:
-                raise ConfigError(f"settings.{method}: give at least one value")
-            for value in values:
-                _intervention(method, value, self.dual)  # validates the value
-        check_range("steps", self.steps, 1)
-        check_range("eval_episodes", self.eval_episodes, 1)
-        if len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
-            raise ConfigError(f"seeds: {list(self.seeds)} must be distinct whole numbers >= 0")
+            check = partial(_setting, method, self.dual)
+            settings[method] = check_list(f"settings.{method}", values, check)
+        return settings
+
+    def _check_runs_differ(self) -> None:
+        """Refuse a run listed twice (the cross-evaluation repeating the grid on the random pad)."""
+        names: set[str] = set()
+        for name in (run.name for run in self.runs()):
+            if name in names:
+                raise ConfigError(
+                    f"cross_eval: run {name} is also in the main grid; train it once "
+                    "(change the cross_eval pilots, value or seeds, or the sweep's pad)"
+                )
+            names.add(name)
 
     # -- expansion ---------------------------------------------------------------
     def runs(self) -> list[RunConfig]:
@@ -187,59 +214,37 @@ class SweepConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> SweepConfig:
-        data = dict(data)
-        _reject_unknown("sweep", data, {f.name for f in fields(cls)})
-        if "ddqn" in data:
-            _reject_unknown("ddqn", data["ddqn"], {f.name for f in fields(DDQNConfig)})
-            data["ddqn"] = DDQNConfig(**data["ddqn"])
-        if data.get("cross_eval") is not None:
-            _reject_unknown(
-                "cross_eval", data["cross_eval"], {f.name for f in fields(CrossEvalConfig)}
-            )
-            data["cross_eval"] = CrossEvalConfig(**data["cross_eval"])
-        if data.get("conditioned") is not None:
-            _reject_unknown(
-                "conditioned", data["conditioned"], {f.name for f in fields(ConditionedConfig)}
-            )
-            data["conditioned"] = ConditionedConfig(**data["conditioned"])
-        if data.get("conditioned") is not None:
-            data.setdefault("settings", {})
-        missing = {"pilots", "settings", "seeds", "steps"} - set(data)
-        if missing:
-            raise ConfigError(f"sweep: missing setting(s) {', '.join(sorted(missing))}")
-        data.setdefault("name", "custom")
-        try:
-            return cls(**data)
-        except TypeError as error:
-            raise ConfigError(f"sweep: {error}") from None
+        """A sweep from a table (a TOML file's, :meth:`to_dict`'s): no key unknown or missing."""
+        if isinstance(data, Mapping):
+            data = {"name": "custom", **data}
+            if data.get("conditioned") is not None:
+                data.setdefault("settings", {})
+        data = check_table("sweep", data, cls)
+        for key, kind in _TABLES.items():
+            if data.get(key) is not None:
+                data[key] = from_table(key, kind, data[key])
+        return cls(**data)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> SweepConfig:
+        """The sweep in a TOML file; every error names the file, then the field."""
         path = Path(path)
         try:
             data = tomllib.loads(path.read_text())
         except FileNotFoundError:
-            raise ConfigError(f"sweep file {path}: no such file") from None
+            raise ConfigError(f"{path}: no such file") from None
+        except (OSError, UnicodeDecodeError) as error:
+            raise ConfigError(f"{path}: cannot be read as a sweep file ({error})") from None
         except tomllib.TOMLDecodeError as error:
-            raise ConfigError(f"sweep file {path}: not valid TOML ({error})") from None
+            raise ConfigError(f"{path}: not valid TOML ({error})") from None
         data.setdefault("name", path.stem)
-        return cls.from_dict(data)
+        with within(f"{path}: "):
+            return cls.from_dict(data)
+
+
+_TABLES = {"ddqn": DDQNConfig, "cross_eval": CrossEvalConfig, "conditioned": ConditionedConfig}
 
 
 def _intervention(method: str, value: float, dual: str | None = None) -> InterventionConfig:
-    main = MAIN_PARAMETER[method]
-    if main == "budget":
-        if float(value) != int(value):
-            raise ConfigError(f"settings.budget: {value!r} is not allowed; budgets are whole")
-        value = int(value)
     extra = {"dual": dual} if method == "adaptive" and dual is not None else {}
-    return InterventionConfig(method=method, **{main: value}, **extra)
-
-
-def _reject_unknown(where: str, data: dict[str, Any], known: set[str]) -> None:
-    unknown = set(data) - known
-    if unknown:
-        raise ConfigError(
-            f"{where}: unknown setting(s) {', '.join(sorted(unknown))}; "
-            f"allowed: {', '.join(sorted(known))}"
-        )
+    return InterventionConfig(method=method, **{MAIN_PARAMETER[method]: value}, **extra)

@@ -6,6 +6,7 @@ import hashlib
 import json
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
+from functools import partial
 from typing import Any
 
 from iasa.errors import (
@@ -53,7 +54,7 @@ class DDQNConfig:
     adaptive_checkpoint: str = "evaluation"
 
     def __post_init__(self) -> None:
-        widths = check_list("hidden", self.hidden, _width, distinct=False)
+        widths = check_list("hidden", self.hidden, partial(check_whole, low=1), distinct=False)
         object.__setattr__(self, "hidden", widths)
         for name, low in _WHOLE_AT_LEAST.items():
             object.__setattr__(self, name, check_whole(name, getattr(self, name), low))
@@ -72,10 +73,6 @@ class DDQNConfig:
     def settled(self, step: int, total_steps: int) -> bool:
         """Whether epsilon has reached its floor at ``step`` of ``total_steps``."""
         return step >= max(1.0, self.exploration_fraction * total_steps)
-
-
-def _width(name: str, value: Any) -> int:
-    return check_whole(name, value, 1)
 
 
 #: DDQNConfig's whole-number settings and their least value.
