@@ -338,7 +338,7 @@ BAD_DICTS: list[tuple[Any, Any, str]] = [
     (
         new(RunConfig),
         {"pilot": None, "intervention": None, "pilot_params": {"p": 1}},
-        "does not belong to pilot None",
+        "pilot_params: {'p': 1} is not allowed; it must be left out when there is no pilot",
     ),
     (new(RunConfig), {"pilot": "sensor", "intervention": PENALTY}, "intervention: {'method'"),
     (

@@ -375,4 +375,5 @@ def test_run_config_round_trips_through_a_dict() -> None:
         ddqn=DDQNConfig(hidden=(8,), batch_size=4),
     )
     assert RunConfig.from_dict(run.to_dict()) == run
-    assert run.label == "noisy__adaptive-0.3-pid__random__s4"  # the default dual rule
+    assert run.pilot == "noisy:p=0.2" and run.pilot_params == {}  # one name: the spec
+    assert run.label == "noisy-p=0.2__adaptive-0.3-pid__random__s4"  # the default dual rule

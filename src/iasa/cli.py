@@ -33,7 +33,13 @@ app = typer.Typer(
 
 ExecutorOpt = Annotated[str, typer.Option(help="local (process pool) or ray.")]
 AddressOpt = Annotated[str | None, typer.Option(help="Address of an existing Ray cluster.")]
-PilotOpt = Annotated[str, typer.Option(help="optimal, heuristic, noop, laggy, noisy or sensor.")]
+PilotOpt = Annotated[
+    str,
+    typer.Option(
+        help="optimal, heuristic, noop, laggy, noisy or sensor, with parameters if wanted: "
+        "noisy:p=0.25, noisy:mode=burst, laggy:p=0.5, sensor:deadband=0.2."
+    ),
+]
 PadOpt = Annotated[str, typer.Option(help="Landing pad: center or random.")]
 MethodOpt = Annotated[str, typer.Option(help="tolerance, budget, penalty or adaptive.")]
 AlphaOpt = Annotated[float | None, typer.Option(help="Tolerance in [0, 1] (tolerance method).")]
@@ -328,7 +334,10 @@ def evaluate(
     ],
     episodes: Annotated[int, typer.Option(help="Greedy episodes per copilot.", min=1)] = 100,
     pilot: Annotated[
-        str | None, typer.Option(help="Fly with this pilot instead of each model's.")
+        str | None,
+        typer.Option(
+            help="Fly with this pilot (name or spec, e.g. noisy:p=0.25) instead of each model's."
+        ),
     ] = None,
     pad: Annotated[
         str | None,

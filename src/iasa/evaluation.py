@@ -20,6 +20,7 @@ from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig
 from iasa.learning.policy import PopulationPolicy
 from iasa.models import Model, observation_layout
+from iasa.pilots import canonical_pilot
 from iasa.rollout import outcome_shares, pilot_alone, run_episodes
 from iasa.schema import CONDITIONED, GROUP_COLUMNS, PENALISED_RETURN, SUMMARY_METRICS
 from iasa.seeding import EVAL_SEED
@@ -89,7 +90,10 @@ def evaluate_models(
 
     A conditioned copilot must have been given its lambda
     (:func:`iasa.calibration.at_penalty` or :func:`~iasa.calibration.calibrate`).
+    ``pilot`` may carry parameters (``"noisy:p=0.25"``); tables name it so.
     """
+    if pilot is not None:
+        pilot, pilot_params = canonical_pilot(pilot, pilot_params), None
     groups: dict[tuple, list[Model]] = {}
     for model in models:
         run = model.run
@@ -151,12 +155,12 @@ def evaluate_pilot_alone(
     record_steps: bool = False,
 ) -> Evaluation:
     """The ``none`` copilot: the pilot flies alone, through the same episode code."""
+    pilot = canonical_pilot(pilot, pilot_params)  # tables name the pilot with its parameters
     batch = CopilotBatch(
         max(1, min(envs, episodes)),
         pilot,
         InterventionConfig.pilot_alone(),
         pad=pad,
-        pilot_params=pilot_params,
         adapt_penalty=False,
     )
     result = run_episodes(batch, pilot_alone, episodes, seed, record_steps)

@@ -4,8 +4,9 @@ A model is a folder (or a path to its ``model.json`` / ``model.safetensors``)
 holding ``model.safetensors`` and ``model.json``. The sidecar records the run
 config, the observation layout, the method and its parameters, lambda, the
 pilot, the package version, training steps and score. Loading checks both
-files and that the model fits the environment it is used with; problems are
-reported as :class:`~iasa.errors.ConfigError` naming the file.
+files, that every weight is finite and that the model fits the environment it
+is used with; problems are reported as :class:`~iasa.errors.ConfigError`
+naming the file.
 """
 
 from __future__ import annotations
@@ -191,6 +192,14 @@ def _check_consistent(model: Model) -> None:
         raise ConfigError(
             f"{where}: weights {found} do not match the network {sizes} in the sidecar"
         )
+    for name in sorted(model.state):
+        bad = int(np.count_nonzero(~np.isfinite(model.state[name])))
+        if bad:
+            raise ConfigError(
+                f"model {model.path / WEIGHTS_FILE}: tensor {name} holds {bad} NaN or infinite "
+                "value(s), so it cannot be used; delete its folder and train it again (with a "
+                "lower --learning-rate if its training diverged)"
+            )
     if len(sizes) < 2 or sizes[0] != len(layout) or sizes[-1] != len(ACTION_NAMES):
         raise ConfigError(
             f"{where}: network {sizes} does not fit {len(layout)} inputs and 6 actions"

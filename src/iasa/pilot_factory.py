@@ -14,8 +14,6 @@ from iasa.learning.policy import NetworkPolicy
 from iasa.models import load_model
 from iasa.pilots import (
     BASE_POLICIES,
-    PILOT_NAMES,
-    PILOT_PARAMS,
     LaggyPilot,
     NoisyPilot,
     NoopPilot,
@@ -24,7 +22,9 @@ from iasa.pilots import (
     Policy,
     PolicyPilot,
     SensorPilot,
+    check_pilot_params,
     heuristic_policy,
+    parse_pilot,
 )
 
 _OPTIMAL_CACHE: dict[str, Policy] = {}
@@ -48,20 +48,11 @@ def optimal_policy(pad: str = "center") -> Policy:
     return _OPTIMAL_CACHE[pad]
 
 
-def check_pilot_params(name: str, params: dict[str, Any]) -> None:
-    """Raise unless ``name`` is a pilot and every key of ``params`` is one of its parameters."""
-    check_choice("pilot", name, PILOT_NAMES)
-    for key in params:
-        if key not in PILOT_PARAMS[name]:
-            allowed = ", ".join(PILOT_PARAMS[name]) or "none"
-            raise ConfigError(
-                f"pilot parameter {key!r} does not belong to pilot {name!r}; allowed: {allowed}"
-            )
-
-
-def make_pilot(name: str, num_envs: int = 1, pad: str = "center", **params: Any) -> Pilot:
-    """Build a named pilot; ``base`` picks the policy under laggy/noisy (optimal or heuristic)."""
-    check_pilot_params(name, params)
+def make_pilot(spec: str, num_envs: int = 1, pad: str = "center", **params: Any) -> Pilot:
+    """Build a pilot from its name or spec (``"noisy:p=0.25"``) and extra ``params``;
+    ``base`` picks the policy under laggy/noisy (optimal or heuristic)."""
+    name, parsed = parse_pilot(spec)
+    params = {**parsed, **check_pilot_params(name, params)}
     base = params.pop("base", "optimal")
     check_choice("base", base, BASE_POLICIES)
     if name == "noop":

@@ -258,3 +258,118 @@ class PilotGroup(Pilot):
             local = None if whole else self.local[rows[selected]]
             actions[selected] = pilot.act(observations[selected], local)
         return actions
+
+
+# -- pilots with parameters, named by a spec: "noisy:p=0.25,mode=burst" ---------------------
+
+_PARAM_DEFAULTS: dict[str, dict[str, Any]] = {}  # filled below, from the constructors
+_PARAM_CHOICES = {"mode": NOISE_MODES, "base": BASE_POLICIES}  # parameters that take a name
+
+
+def parse_pilot(spec: str, field: str = "pilot") -> tuple[str, dict[str, Any]]:
+    """``"noisy:p=0.25,mode=burst"`` -> ``("noisy", {"p": 0.25, "mode": "burst"})``.
+
+    Every key must be a parameter of the pilot (see :data:`PILOT_PARAMS`), every
+    value of its kind and range; numbers are floats. Errors name ``field``.
+    """
+    if not isinstance(spec, str):
+        raise ConfigError(
+            f"{field}: {spec!r} is not allowed; give a pilot name like 'noisy' or a spec "
+            "like 'noisy:p=0.25'"
+        )
+    name, _, rest = (part.strip() for part in spec.partition(":"))
+    check_choice(field, name, PILOT_NAMES)
+    params: dict[str, Any] = {}
+    for item in filter(None, (part.strip() for part in rest.split(","))):
+        key, equals, text = (s.strip() for s in item.partition("="))
+        if not equals or not key:
+            raise ConfigError(
+                f"{field}: {spec!r} is not allowed; give parameters as NAME:KEY=VALUE,... "
+                "like noisy:p=0.25"
+            )
+        if key in params:
+            raise ConfigError(f"{field}: {spec!r} is not allowed; {key!r} is given twice")
+        params[key] = text
+    return name, check_pilot_params(name, params, f"{field} {spec!r}")
+
+
+def check_pilot_params(
+    name: str, params: dict[str, Any], field: str = "pilot_params"
+) -> dict[str, Any]:
+    """Keys that belong to the pilot, values of their kind and range; returns them typed
+    (numbers as floats, names as given). Errors name ``field``."""
+    allowed = PILOT_PARAMS[name]
+    typed: dict[str, Any] = {}
+    for key, value in params.items():
+        if key not in allowed:
+            raise ConfigError(
+                f"{field}: {key!r} does not belong to pilot {name!r}; "
+                f"allowed: {', '.join(allowed) or 'none'}"
+            )
+        if key in _PARAM_CHOICES:
+            check_choice(f"{field}.{key}", value, _PARAM_CHOICES[key])
+            typed[key] = value
+            continue
+        try:
+            number = None if isinstance(value, bool) else float(value)
+        except (TypeError, ValueError):
+            number = None
+        if number is None or not np.isfinite(number):
+            raise ConfigError(f"{field}.{key}: {value!r} is not allowed; it must be a number")
+        typed[key] = number
+    numbers = {k: v for k, v in typed.items() if k not in _PARAM_CHOICES}
+    try:  # the ranges are the pilot's own: build one on a stand-in policy
+        if name == "sensor":
+            SensorPilot(1, **numbers)
+        elif name in ("laggy", "noisy"):
+            kinds = {"laggy": LaggyPilot, "noisy": NoisyPilot}
+            extra = {"mode": typed["mode"]} if "mode" in typed else {}
+            kinds[name](heuristic_policy, 1, **numbers, **extra)
+    except ConfigError as error:
+        raise ConfigError(f"{field}.{error}") from None
+    return typed
+
+
+def pilot_spec(name: str, params: dict[str, Any] | None = None) -> str:
+    """The canonical spec of a pilot: its name, then the parameters that differ from the
+    defaults, sorted (``"noisy:mode=burst,p=0.25"``; ``"noisy"`` at the defaults)."""
+    defaults = _PARAM_DEFAULTS.get(name, {})
+    changed = {k: v for k, v in sorted((params or {}).items()) if defaults.get(k) != v}
+    if not changed:
+        return name
+    return f"{name}:" + ",".join(f"{k}={_text(v)}" for k, v in changed.items())
+
+
+def canonical_pilot(
+    spec: str, params: dict[str, Any] | None = None, field: str = "pilot"
+) -> str:
+    """A spec (plus extra ``params``) in canonical form; bad ones are refused."""
+    name, parsed = parse_pilot(spec, field)
+    if params:
+        overlap = set(parsed) & set(params)
+        if overlap:
+            raise ConfigError(f"pilot: {spec!r} and pilot_params both set {sorted(overlap)}")
+        parsed.update(check_pilot_params(name, dict(params)))
+    return pilot_spec(name, parsed)
+
+
+def _text(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def _defaults() -> None:
+    import inspect
+
+    classes = {"sensor": SensorPilot, "laggy": LaggyPilot, "noisy": NoisyPilot}
+    for name, cls in classes.items():
+        signature = inspect.signature(cls.__init__)
+        _PARAM_DEFAULTS[name] = {
+            key: signature.parameters[key].default
+            for key in PILOT_PARAMS[name]
+            if key in signature.parameters
+        }
+        if "base" in PILOT_PARAMS[name]:
+            _PARAM_DEFAULTS[name]["base"] = "optimal"
+
+
+_defaults()

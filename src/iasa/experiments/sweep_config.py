@@ -26,7 +26,7 @@ from iasa.errors import (
 from iasa.interventions import MAIN_PARAMETER, METHODS, InterventionConfig, check_penalty_range
 from iasa.lander import PAD_MODES
 from iasa.learning.config import DDQNConfig, RunConfig
-from iasa.pilots import PILOT_NAMES
+from iasa.pilots import canonical_pilot
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,11 @@ class ConditionedConfig:
         return InterventionConfig("penalty", penalty_range=self.penalty_range)
 
 
-_pilot = partial(check_choice, allowed=PILOT_NAMES)
+def _pilot(name: str, value: Any) -> str:
+    """A pilot of list ``name``: a name or spec (``noisy:p=0.25``), in canonical form."""
+    return canonical_pilot(value, field=name)
+
+
 _seed = partial(check_whole, low=0)
 
 

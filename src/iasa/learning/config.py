@@ -24,9 +24,7 @@ from iasa.errors import (
 from iasa.interventions import InterventionConfig
 from iasa.lander import PAD_MODES
 from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS
-from iasa.pilots import BASE_POLICIES, NOISE_MODES, PILOT_NAMES, PILOT_PARAMS
-
-_PILOT_CHOICES = {"mode": NOISE_MODES, "base": BASE_POLICIES}
+from iasa.pilots import canonical_pilot
 
 
 @dataclass(frozen=True)
@@ -114,8 +112,7 @@ class RunConfig:
     eval_episodes: int = 20
 
     def __post_init__(self) -> None:
-        if self.pilot is not None:
-            check_choice("pilot", self.pilot, PILOT_NAMES)
+        self._check_pilot()
         if (self.pilot is None) != (self.intervention is None):
             raise ConfigError("pilot and intervention: give both (a copilot) or neither (a pilot)")
         check_instance("intervention", self.intervention, InterventionConfig, optional=True)
@@ -123,23 +120,18 @@ class RunConfig:
         for name, low in (("seed", 0), ("steps", 1), ("eval_every", 0), ("eval_episodes", 1)):
             object.__setattr__(self, name, check_whole(name, getattr(self, name), low))
         check_instance("ddqn", self.ddqn, DDQNConfig)
-        self._check_pilot_params()
 
-    def _check_pilot_params(self) -> None:
-        """Keys that belong to the pilot, values of the right kind (ranges: the pilot's)."""
+    def _check_pilot(self) -> None:
+        """The pilot as its canonical spec (``noisy:p=0.25``): parameters given in
+        ``pilot_params`` are folded into it, so one pilot has one name everywhere."""
         if not isinstance(self.pilot_params, Mapping):
             refuse("pilot_params", self.pilot_params, "a table of the pilot's parameters")
-        allowed = PILOT_PARAMS.get(self.pilot, ())
-        for key, value in self.pilot_params.items():
-            if key not in allowed:
-                raise ConfigError(
-                    f"pilot_params: {key!r} does not belong to pilot {self.pilot!r}; "
-                    f"allowed: {', '.join(allowed) or 'none'}"
-                )
-            if key in _PILOT_CHOICES:
-                check_choice(f"pilot_params.{key}", value, _PILOT_CHOICES[key])
-            else:
-                check_number(f"pilot_params.{key}", value)
+        if self.pilot is None:
+            if self.pilot_params:
+                refuse("pilot_params", dict(self.pilot_params), "left out when there is no pilot")
+            return
+        object.__setattr__(self, "pilot", canonical_pilot(self.pilot, dict(self.pilot_params)))
+        object.__setattr__(self, "pilot_params", {})
 
     @property
     def method(self) -> str:
@@ -155,7 +147,8 @@ class RunConfig:
         """The readable part of the name: ``{pilot}__{method}-{value}__{pad}__s{seed}``."""
         if self.intervention is None:
             return f"pilot__{self.pad}__s{self.seed}"
-        return f"{self.pilot}__{self.intervention.label}__{self.pad}__s{self.seed}"
+        pilot = self.pilot.replace(":", "-").replace(",", "-")  # noisy:p=0.25 -> noisy-p=0.25
+        return f"{pilot}__{self.intervention.label}__{self.pad}__s{self.seed}"
 
     @property
     def name(self) -> str:

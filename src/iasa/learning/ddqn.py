@@ -1,6 +1,13 @@
-"""Double DQN over a population: targets, loss, per-member clipping, and the learner."""
+"""Double DQN over a population: targets, loss, per-member clipping, and the learner.
+
+The learner also says which member, if any, has a NaN or infinity in its loss,
+gradient or weights (:meth:`PopulationLearner.non_finite`), so training can
+stop before non-finite weights are kept.
+"""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import torch
@@ -54,6 +61,18 @@ def clip_grad_norm_per_member(params: list[torch.Tensor], max_norm: float) -> to
     for p in params:
         p.grad.mul_(scale.view(-1, *([1] * (p.grad.dim() - 1))))
     return norms
+
+
+def first_non_finite(values: torch.Tensor) -> int | None:
+    """The first member (row of ``values``, ``[P, ...]``) holding a NaN or infinity, or ``None``.
+
+    One sum when all are finite (a NaN or infinity makes the sum one too); the
+    member is searched for only when the sum is not.
+    """
+    if math.isfinite(float(values.sum())):
+        return None
+    bad = ~torch.isfinite(values).reshape(len(values), -1).all(dim=1)
+    return int(bad.nonzero()[0, 0]) if bool(bad.any()) else None  # else: the sum overflowed
 
 
 class FlatAdam:
@@ -112,6 +131,7 @@ class PopulationLearner:
         self.target.load_state_dict(self.online.state_dict())
         self.params = list(self.online.parameters())
         self.optimizer = FlatAdam(self.params, lr=config.learning_rate)
+        self.grad_norms = torch.zeros(len(seeds))  # each member's, before the last clip
 
     def q_values(self, obs: torch.Tensor) -> torch.Tensor:
         """Greedy-network Q-values for ``[P, B, obs]`` observations."""
@@ -125,9 +145,27 @@ class PopulationLearner:
         losses = torch.nn.functional.huber_loss(q, targets, reduction="none").mean(dim=1)
         self.optimizer.zero_grad()
         losses.sum().backward()
-        clip_grad_norm_per_member(self.params, self.config.max_grad_norm)
+        self.grad_norms = clip_grad_norm_per_member(self.params, self.config.max_grad_norm)
         self.optimizer.step()
         return losses.detach()
+
+    def non_finite(self, losses: torch.Tensor) -> tuple[str, int] | None:
+        """``(what, member)`` of the first NaN or infinity in the last update's ``losses``
+        ``[P]`` (``"loss"``) or gradient norms (``"gradient"``), or ``None``."""
+        for what, values in (("loss", losses), ("gradient", self.grad_norms)):
+            member = first_non_finite(values)
+            if member is not None:
+                return what, member
+        return None
+
+    def non_finite_weights(self) -> tuple[str, int] | None:
+        """``("weights", member)`` of the first member whose online weights are not all
+        finite, or ``None``; one sum over the flat buffer when all are."""
+        if math.isfinite(float(self.optimizer.values.sum())):
+            return None
+        finite = torch.stack([torch.isfinite(p).flatten(1).all(dim=1) for p in self.params])
+        bad = ~finite.all(dim=0)
+        return ("weights", int(bad.nonzero()[0, 0])) if bool(bad.any()) else None
 
     def sync_target(self) -> None:
         """Copy the online weights into the target network."""

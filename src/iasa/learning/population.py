@@ -24,7 +24,7 @@ import torch
 
 from iasa.actions import NUM_ACTIONS
 from iasa.copilot_env import CopilotBatch
-from iasa.errors import ConfigError
+from iasa.errors import ConfigError, TrainingDivergedError
 from iasa.interventions import InterventionConfig, decide
 from iasa.learning.callbacks import (
     Callback,
@@ -54,6 +54,8 @@ CURVE_COLUMNS = ("step", "episode", *EPISODE_METRICS, "greedy_rate", "epsilon", 
 ADAPTIVE_EVAL_EVERY = 10_000
 ADAPTIVE_EVAL_EPISODES = 20
 _EXPLORE_CHUNK = 1024
+# steps between checks that every weight is finite (a loss or gradient is checked each update)
+WEIGHTS_CHECK_EVERY = 100
 
 
 @dataclass
@@ -155,6 +157,12 @@ def learning_penalty(
     if conditioned:  # the inverse of iasa.copilot_env.penalty_feature
         return torch.pow(10.0, batch_obs[:, :, -1])
     return torch.from_numpy(penalty.astype(np.float32))[:, None]
+
+
+def non_finite_lambda(penalty: np.ndarray) -> tuple[str, int] | None:
+    """``("lambda", member)`` of the first member whose lambda is NaN or infinite, or ``None``."""
+    finite = np.isfinite(penalty)
+    return None if finite.all() else ("lambda", int(np.flatnonzero(~finite)[0]))
 
 
 class TrainingLoop:
@@ -265,15 +273,43 @@ class TrainingLoop:
     def _learn(
         self, step: int, info: dict[str, np.ndarray], greedy_intervened: np.ndarray, settled: bool
     ) -> None:
-        """One Double DQN update, then the dual step, then the target copy when due."""
+        """One Double DQN update, then the dual step, then the target copy when due.
+
+        A NaN or infinity in a member's loss, gradient or lambda (or, every
+        :data:`WEIGHTS_CHECK_EVERY` steps and at the last, its weights) raises
+        :class:`TrainingDivergedError`, so nothing non-finite is returned or saved.
+        """
         config, rule = self.config, self.batch.rule
         if step >= config.learning_starts and step % config.train_freq == 0:
             sample = self.replay.sample()
             penalty = learning_penalty(sample.obs, rule.penalty, self.conditioned)
-            self.learner.update(sample, penalty)
+            losses = self.learner.update(sample, penalty)
+            self._stop_if(self.learner.non_finite(losses), step)
         rule.adapt(info["intervened"], greedy_intervened, settled)  # after the policy update
+        self._stop_if(non_finite_lambda(rule.penalty), step)
+        if (step + 1) % WEIGHTS_CHECK_EVERY == 0 or step + 1 == self.steps:
+            self._stop_if(self.learner.non_finite_weights(), step)
         if (step + 1) % config.target_update == 0:
             self.learner.sync_target()
+
+    def _stop_if(self, found: tuple[str, int] | None, step: int) -> None:
+        """Raise :class:`TrainingDivergedError` for ``found`` (what, member), if anything was."""
+        if found is None:
+            return
+        what, member = found
+        run = self.runs[member]
+        if what == "lambda":
+            dual_lr = run.intervention.dual_lr if run.intervention is not None else None
+            now = f", now {dual_lr:g}" if dual_lr else ""
+            hint = f"lower the dual step size (--dual-lr or dual_lr{now})"
+        else:
+            now = f"now {self.config.learning_rate:g}"
+            hint = f"lower the learning rate (--learning-rate or ddqn.learning_rate, {now})"
+        verb = "are" if what == "weights" else "is"
+        raise TrainingDivergedError(
+            f"run {run.name}: its {what} {verb} not finite (NaN or infinity) at step "
+            f"{step + 1} of {self.steps}; training stopped before saving it; {hint}"
+        )
 
     def evaluate(self, episodes: int, seed: int) -> pd.DataFrame:
         """Greedy episodes of every member with lambda frozen now; rows carry ``member``."""

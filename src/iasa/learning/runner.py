@@ -17,6 +17,7 @@ with the local executor TensorBoard files are written live.
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import queue
 import shutil
@@ -162,10 +163,20 @@ def save_result(out: Path, result: TrainResult) -> Path:
 
 
 def recorded_run(folder: Path) -> RunConfig | None:
-    """The run a folder holds finished (its model sidecar), or ``None`` if it holds none."""
-    if not (folder / SIDECAR_FILE).is_file():
+    """The run a folder's model sidecar records, or ``None`` if it holds no finished model.
+
+    Only the sidecar is read: a folder whose weights are broken can still be replaced.
+    """
+    sidecar = folder / SIDECAR_FILE
+    if not sidecar.is_file():
         return None
-    return load_model(folder).run
+    try:
+        return RunConfig.from_dict(json.loads(sidecar.read_text())["run"])
+    except (ConfigError, json.JSONDecodeError, KeyError, TypeError, UnicodeDecodeError) as error:
+        raise ConfigError(
+            f"out: {folder} holds a model this run cannot read ({error}); "
+            "choose another --out folder, or pass --overwrite to replace it"
+        ) from None
 
 
 def check_folder(folder: Path, run: RunConfig, overwrite: bool = False) -> bool:
@@ -174,8 +185,10 @@ def check_folder(folder: Path, run: RunConfig, overwrite: bool = False) -> bool:
     A folder without a finished model (absent, or left by a killed run) is
     trained (again); one holding a different run is refused unless ``overwrite``.
     """
+    if overwrite:
+        return False
     found = recorded_run(folder)
-    if found is None or overwrite:
+    if found is None:
         return False
     if found != run:
         raise ConfigError(
