@@ -340,9 +340,7 @@ def pilot_spec(name: str, params: dict[str, Any] | None = None) -> str:
     return f"{name}:" + ",".join(f"{k}={_text(v)}" for k, v in changed.items())
 
 
-def canonical_pilot(
-    spec: str, params: dict[str, Any] | None = None, field: str = "pilot"
-) -> str:
+def canonical_pilot(spec: str, params: dict[str, Any] | None = None, field: str = "pilot") -> str:
     """A spec (plus extra ``params``) in canonical form; bad ones are refused."""
     name, parsed = parse_pilot(spec, field)
     if params:

@@ -240,9 +240,7 @@ def run_sweep(
         tensorboard,
     )
     save = lambda files: save_unit(out, files)  # noqa: E731
-    run_units(
-        units, train_and_evaluate_unit, args, save, executor, workers, address, log, progress
-    )
+    run_units(units, train_and_evaluate_unit, args, save, executor, workers, address, log, progress)
     baselines = pilot_baselines(config, out)
     tables = collect(config, out, baselines)
     for name, table in tables.items():
@@ -289,9 +287,7 @@ def collect(config: SweepConfig, out: Path, baselines: pd.DataFrame) -> dict[str
     runs = config.runs()
     episodes = pd.concat([*_read_all(out, runs, EVALUATION_FILE), baselines], ignore_index=True)
     copilots = per_seed(episodes)
-    saved_penalty = episodes.groupby(
-        [*GROUP_COLUMNS, "seed"], dropna=False
-    )["penalty"].first()
+    saved_penalty = episodes.groupby([*GROUP_COLUMNS, "seed"], dropna=False)["penalty"].first()
     copilots = copilots.merge(saved_penalty.rename("saved_penalty").reset_index(), how="left")
     positions = _read_all(out, runs, POSITIONS_FILE)
     positions_table = pd.concat(positions, ignore_index=True) if positions else pd.DataFrame()
