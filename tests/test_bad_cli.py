@@ -44,6 +44,7 @@ ROWS: list[tuple[list[str], str]] = [
     (["evaluate", "model", "--seed", "-5"], "--seed: -5 is not allowed"),
     (["evaluate", "model", "--out", "table.txt"], "end it in .csv or .parquet"),
     (["evaluate", "model", "--penalty", "0.5"], "not conditioned"),
+    (["evaluate", "model", "./model"], "models: model is given twice"),
     (["rollout", "--seed", "-5"], "--seed: -5 is not allowed"),
     (["rollout", "--copilot", "magic"], "copilot: 'magic' is not allowed"),
     (["sweep", "--preset", "huge"], "preset: 'huge' is not allowed"),

@@ -388,6 +388,10 @@ def evaluate(
     if "none" in models and pilot is None:
         raise ConfigError("pilot: missing; 'none' (the pilot alone) needs --pilot")
     loaded = [load_model(path) for path in paths]
+    folders = [model.path.resolve() for model in loaded]
+    for model, folder in zip(loaded, folders, strict=True):
+        if folders.count(folder) > 1:  # the same episodes twice would count as two seeds
+            raise ConfigError(f"models: {model.path} is given twice; give each model once")
     for model in loaded:
         if pad is not None and model.run.pad != pad:
             raise ConfigError(
