@@ -215,3 +215,11 @@ def test_an_interrupted_training_stops_at_once_and_says_how_to_resume(
     assert "Traceback" not in stderr
     assert seconds < 10
     assert not list((tmp_path / "runs").rglob(".*.tmp"))  # no half-written file left
+
+
+def test_play_refuses_a_session_folder_it_cannot_write_before_any_window(tmp_path: Path) -> None:
+    from iasa.play.app import PlayApp, PlayConfig
+
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(ConfigError, match="cannot write into"):
+        PlayApp(PlayConfig(out=str(tmp_path / "afile" / "session")))

@@ -32,6 +32,7 @@ from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError, check_choice, check_range
 from iasa.evaluation import _config_columns
 from iasa.interventions import InterventionConfig
+from iasa.io import check_writable
 from iasa.lander import MAX_EPISODE_STEPS, PAD_MODES
 from iasa.learning.policy import PopulationPolicy
 from iasa.models import Model, load_model, observation_layout
@@ -269,6 +270,7 @@ class PlayApp:
             raise ConfigError(
                 f"out: {str(self.folder)!r} already holds a session; choose another folder"
             )
+        check_writable(self.folder)  # before the window opens, not at the first episode
 
     # -- input -----------------------------------------------------------------------
     def poll(self, episode: _Episode, phase: str) -> tuple[set[str], set[str]]:
