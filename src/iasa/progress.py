@@ -2,13 +2,15 @@
 
 One :class:`TrainingProgress` follows every work unit of ``iasa train``,
 ``iasa train-pilot``, ``iasa sweep`` and ``iasa reproduce``. When standard
-output is not a terminal (a log file, a batch job) it prints a plain line at
-least every :data:`LOG_EVERY` seconds while training goes on: steps done,
+output is not a terminal (a log file, a batch job) a background thread prints
+a plain line every :data:`LOG_EVERY` seconds for as long as the command runs,
+also while nothing reports (a sweep evaluating or calibrating): steps done,
 aggregate steps/s, copilots finished, time left and the latest training means.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 from typing import Any
 
@@ -45,21 +47,36 @@ class TrainingProgress:
         self.done: dict[int, int] = {}
         self.latest: dict[int, dict[str, Any]] = {}
         self.total, self.copilots, self.finished = total, copilots, 0
-        self.started = self.last_line = time.perf_counter()
+        self.started = time.perf_counter()
+        self.stats = "starting"
+        self._stop = threading.Event()
+        self._lock = threading.Lock()  # the log thread reads what updates write
+        self._logger: threading.Thread | None = None
 
     def __enter__(self) -> TrainingProgress:
         self.progress.__enter__()
+        if not console.is_terminal:  # a log: plain lines from a thread, whatever happens
+            self._logger = threading.Thread(target=self._log_lines, daemon=True)
+            self._logger.start()
         return self
 
     def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        if self._logger is not None:
+            self._logger.join(timeout=1)
         self.progress.__exit__(*exc)
+
+    def _log_lines(self) -> None:
+        while not self._stop.wait(LOG_EVERY):
+            console.print(self.line(), highlight=False)
 
     def update(self, unit: int, info: dict[str, Any]) -> None:
         """A work unit's summary (see :func:`iasa.learning.population.train_population`)."""
-        self.done[unit] = info["step"] * info["members"]
-        if info["step"] == info["steps"]:
-            self.finished += info["members"]
-        self.latest[unit] = info
+        with self._lock:
+            self.done[unit] = info["step"] * info["members"]
+            if info["step"] == info["steps"]:
+                self.finished += info["members"]
+            self.latest[unit] = info
         completed = sum(self.done.values())
         elapsed = max(1e-9, time.perf_counter() - self.started)
         rate = completed / elapsed
@@ -72,14 +89,16 @@ class TrainingProgress:
             f"return {mean('return'):7.1f}  interventions {mean('intervention_rate'):5.1%}"
             f"  lambda {mean('penalty'):.3g}"
         )
+        self.stats = stats
         self.progress.update(self.task, completed=completed, rate=rate, stats=stats)
-        now = time.perf_counter()
-        if not console.is_terminal and now - self.last_line >= LOG_EVERY:
-            self.last_line = now
-            console.print(self.line(completed, rate, stats), highlight=False)
 
-    def line(self, completed: int, rate: float, stats: str) -> str:
-        """The plain progress line of a log."""
+    def line(self) -> str:
+        """The plain progress line of a log: where all units are now."""
+        with self._lock:
+            completed, stats = sum(self.done.values()), self.stats
+        rate = completed / max(1e-9, time.perf_counter() - self.started)
+        if self.total and completed >= self.total:
+            stats = f"training done; evaluating and saving  (last: {stats})"
         left = (self.total - completed) / rate if rate > 0 else float("inf")
         copilots = f"  {self.finished}/{self.copilots} copilots trained" if self.copilots else ""
         return (

@@ -1,0 +1,50 @@
+"""Long runs that people can watch: plain progress lines in a log, even while nothing reports."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from iasa import progress
+from iasa.progress import TrainingProgress
+
+
+def info(step: int, steps: int = 1000, members: int = 2) -> dict:
+    return {
+        "step": step,
+        "steps": steps,
+        "members": members,
+        "return": 10.0,
+        "intervention_rate": 0.25,
+        "penalty": 0.5,
+        "epsilon": 0.1,
+    }
+
+
+def test_a_log_gets_a_plain_line_every_period_even_while_no_unit_reports(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(progress, "LOG_EVERY", 0.05)
+    assert not progress.console.is_terminal  # captured output is a log, not a terminal
+    with TrainingProgress(total=4000, description="test", copilots=4) as bar:
+        bar.update(0, info(500))
+        bar.update(1, info(1000))  # unit 1's two copilots are done
+        time.sleep(0.4)  # nothing reports meanwhile (a sweep evaluating)
+    lines = [line for line in capsys.readouterr().out.splitlines() if "steps/s" in line]
+    assert len(lines) >= 3
+    assert all(line.startswith("3,000/4,000 steps") for line in lines)
+    assert all("2/4 copilots trained" in line and " left " in line for line in lines)
+    assert "interventions 25.0%" in lines[-1] and "lambda 0.5" in lines[-1]
+
+
+def test_no_line_is_printed_after_the_run_ends(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(progress, "LOG_EVERY", 0.05)
+    with TrainingProgress(total=2000, description="test") as bar:
+        bar.update(0, info(1000))
+    capsys.readouterr()
+    time.sleep(0.2)
+    assert capsys.readouterr().out == ""
+    assert "training done" in bar.line()  # all steps done: evaluating and saving
