@@ -1,7 +1,8 @@
-"""The ``iasa play`` and ``iasa session-summary`` commands (added with :func:`register`)."""
+"""The ``iasa play``, ``session-summary`` and ``export`` commands (see :func:`register`)."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -9,7 +10,7 @@ from rich.console import Console
 from rich.table import Table
 
 from iasa.console import console, reported
-from iasa.errors import ConfigError
+from iasa.errors import ConfigError, check_choice
 
 
 def play(
@@ -127,7 +128,30 @@ def show_session_summary(summary, title: str, out: Console | None = None) -> Non
     (out or console).print(table)
 
 
+def export(
+    session: Annotated[str, typer.Argument(help="A session folder written by iasa play.")],
+    format: Annotated[str, typer.Option(help="Dataset format: minari.")] = "minari",
+    out: Annotated[
+        str | None, typer.Option(help="The dataset folder to write (default SESSION-minari).")
+    ] = None,
+) -> None:
+    """Write a recorded session as a Minari dataset (offline RL data, with its metadata)."""
+    from iasa.export import FORMATS, export_session
+    from iasa.io import check_writable
+    from iasa.play.session import read_meta
+
+    check_choice("format", format, FORMATS)
+    read_meta(session)  # a session folder, before anything is written
+    target = Path(out or f"{session.rstrip('/')}-minari")
+    if target.exists():
+        raise ConfigError(f"out: {target} exists; give a new folder for the dataset")
+    check_writable(target.resolve().parent)
+    written = export_session(session, target, format)
+    console.print(f"wrote the {format} dataset {written}")
+
+
 def register(app: typer.Typer) -> None:
-    """Add ``play`` and ``session-summary`` to the ``iasa`` command line."""
+    """Add ``play``, ``session-summary`` and ``export`` to the ``iasa`` command line."""
     app.command("play")(reported(play))
     app.command("session-summary")(reported(session_summary))
+    app.command("export")(reported(export))
