@@ -107,3 +107,24 @@ def test_iasa_export_writes_a_dataset_and_refuses_to_overwrite(
     assert load_dataset(out).total_episodes == 3
     again = subprocess.run(command, capture_output=True, text=True, timeout=120, check=False)
     assert again.returncode == 2 and "exists" in again.stderr and "Traceback" not in again.stderr
+
+
+def test_a_clone_learns_from_a_dataset_what_it_learns_from_the_session(
+    sessions: dict[str, Path], tmp_path: Path
+) -> None:
+    from iasa.cloning import solo_demonstrations
+
+    dataset = export_session(sessions["solo"], tmp_path / "ds")
+    from_session = solo_demonstrations([sessions["solo"]])
+    from_dataset = solo_demonstrations([dataset])
+    np.testing.assert_allclose(from_dataset.observations, from_session.observations, atol=1e-6)
+    np.testing.assert_array_equal(from_dataset.actions, from_session.actions)
+    np.testing.assert_array_equal(from_dataset.episode, from_session.episode)
+    assert (from_dataset.pad, from_dataset.max_episode_steps) == (
+        from_session.pad,
+        from_session.max_episode_steps,
+    )
+    columns = ["episode", "episode_seed", "return", "steps", "outcome"]
+    np.testing.assert_array_equal(
+        from_dataset.episodes[columns].to_numpy(), from_session.episodes[columns].to_numpy()
+    )

@@ -37,7 +37,8 @@ PilotOpt = Annotated[
     str,
     typer.Option(
         help="optimal, heuristic, noop, laggy, noisy or sensor, with parameters if wanted: "
-        "noisy:p=0.25, noisy:mode=burst, laggy:p=0.5, sensor:deadband=0.2."
+        "noisy:p=0.25, noisy:mode=burst, laggy:p=0.5, sensor:deadband=0.2; or bc:PATH, a "
+        "pilot cloned from sessions (iasa train-pilot --from-sessions)."
     ),
 ]
 PadOpt = Annotated[str, typer.Option(help="Landing pad: center or random.")]
@@ -498,16 +499,38 @@ def train_pilot(
     steps: Annotated[int, typer.Option(help="Environment steps per pilot.", min=1)] = 500_000,
     eval_every: Annotated[int, typer.Option(help="Steps between checkpoint evaluations.")] = 25_000,
     eval_episodes: Annotated[int, typer.Option(help="Episodes per checkpoint evaluation.")] = 20,
-    out: Annotated[str, typer.Option(help="Output folder; the best pilot goes to OUT/best.")] = (
-        "runs/pilot"
-    ),
+    out: Annotated[
+        str | None,
+        typer.Option(
+            help="Output folder; the best pilot goes to OUT/best (default runs/pilot); "
+            "a clone is the model folder OUT itself (default runs/clone)."
+        ),
+    ] = None,
     workers: Annotated[int, typer.Option(help="Processes (cores) to use.", min=1)] = 2,
+    from_sessions: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--from-sessions",
+            help="Clone a person instead: their solo episodes in these session folders "
+            "(repeat the option or separate by commas); fly the clone as --pilot bc:OUT.",
+        ),
+    ] = None,
+    max_epochs: Annotated[
+        int, typer.Option(help="Clone: most epochs (early stopping ends sooner).", min=1)
+    ] = 300,
 ) -> None:
-    """Train the optimal pilot (Double DQN on the full state) and keep the best checkpoint."""
-    from iasa.learning.pilot_training import train_pilots
-
+    """Train the optimal pilot (Double DQN on the full state) and keep the best checkpoint,
+    or with --from-sessions a pilot cloned from a person's recorded solo episodes."""
     seed_list = parse_seeds("--seeds", seeds)
     command = "iasa " + " ".join(sys.argv[1:])
+    if from_sessions:
+        folders = [part.strip() for item in from_sessions for part in item.split(",")]
+        folders = [folder for folder in folders if folder]
+        clone_pilot(folders, seed_list, out or "runs/clone", max_epochs, command)
+        return
+    from iasa.learning.pilot_training import train_pilots
+
+    out = out or "runs/pilot"
     console.print(f"training {len(seed_list)} pilot(s), pad={pad}, {steps} steps -> {out}")
     with TrainingProgress(len(seed_list) * steps, f"pilot/{pad}") as bar:
         best, score = train_pilots(
@@ -519,6 +542,59 @@ def train_pilot(
         f"{score['off_pad_rate']:.0%}, crash {score['crash_rate']:.0%} over "
         f"{score['episodes']} fresh episodes -> {out}/best"
     )
+
+
+def clone_pilot(folders: list[str], seeds: list[int], out: str, epochs: int, command: str) -> None:
+    """Train a clone per seed on the sessions' solo episodes, keep the best, report its fidelity."""
+    from iasa.cloning import (
+        FIDELITY_FILE,
+        CloneConfig,
+        best_clone,
+        fidelity,
+        save_clone,
+        solo_demonstrations,
+    )
+    from iasa.pilots import canonical_pilot
+
+    demos = solo_demonstrations(folders)
+    console.print(
+        f"cloning {demos.episode_count} solo episode(s), {len(demos.actions)} steps, "
+        f"pad={demos.pad}, {len(seeds)} seed(s) -> {out}"
+    )
+    best, _ = best_clone(demos, CloneConfig(max_epochs=epochs), seeds)
+    save_clone(out, demos, best, command)
+    m = best.metrics
+    console.print(
+        f"clone: seed {best.config.seed}, epoch {m['best_epoch']}: held-out action agreement "
+        f"{m['validation_accuracy']:.1%} (commonest action {m['majority_accuracy']:.1%}, "
+        f"chance {1 / 6:.1%}), log-likelihood {m['validation_log_likelihood']:.3f} nats/step "
+        f"(uniform {m['uniform_log_likelihood']:.3f}) on {len(best.validation_episodes)} "
+        "held-out episode(s)"
+    )
+    table = fidelity(demos, canonical_pilot(f"bc:{out}"))
+    write_table(table, os.path.join(out, FIDELITY_FILE))
+    show_fidelity(table, "fidelity: the person's solo episodes and the clone on the same seeds")
+    console.print(f"fly it as --pilot bc:{out} (fidelity table: {out}/{FIDELITY_FILE})")
+
+
+def show_fidelity(table, title: str) -> None:
+    """Person beside clone: return, outcome rates, mean steps and the share of each action."""
+    from iasa.actions import ACTION_NAMES
+
+    view = Table(title=title)
+    columns = ("pilot", "episodes", "return", *OUTCOMES, "steps", *ACTION_NAMES)
+    for column in columns:
+        view.add_column(column.replace("_", " "), justify="left" if column == "pilot" else "right")
+    for _, row in table.iterrows():
+        view.add_row(
+            "person" if row["pilot"] == "person" else "clone",
+            str(row["episodes"]),
+            f"{row['return']:.1f}",
+            *(f"{row[outcome]:.0%}" for outcome in OUTCOMES),
+            f"{row['steps']:.0f}",
+            *(f"{row[f'action_{name}']:.1%}" for name in ACTION_NAMES),
+        )
+    console.print(view)
 
 
 def load_sweep_config(preset: str | None, config: str | None):

@@ -5,10 +5,12 @@ state the person saw (8 numbers, 9 on the random pad); actions are the
 executed actions (``Discrete(6)``); rewards are the task's (``raw_reward``).
 Per-step infos hold the pilot's (the person's), the copilot's and the executed
 action, the intervention flag, the charge, the penalised reward, lambda, the
-budget left, the condition (0 solo, 1 assisted) and the session's episode
-number. A session records the state before each step; the state after the last
-step is rebuilt by replaying the executed actions from the episode's seed
-(the lander is deterministic; every recorded state is checked on the way).
+budget left, the condition (0 solo, 1 assisted), the session's episode
+number and seed, and on the last step how the episode ended (``outcome``: an
+index into :data:`ENDINGS`; -1 on the other steps). A session records the
+state before each step; the state after the last step is rebuilt by replaying
+the executed actions from the episode's seed (the lander is deterministic;
+every recorded state is checked on the way).
 
 An episode ended by the lander is a termination (or a truncation on a
 timeout); one abandoned (restarted, quit, or the program died) is a truncation.
@@ -29,7 +31,7 @@ import pandas as pd
 
 from iasa.actions import NUM_ACTIONS
 from iasa.errors import ConfigError
-from iasa.lander import make_lander
+from iasa.lander import OUTCOMES, make_lander
 from iasa.play.session import CONDITIONS, load_session, read_meta, state_fields
 
 FORMATS = ("minari",)
@@ -43,6 +45,8 @@ INFO_COLUMNS = (
     "penalty",
     "budget_left",
 )
+#: how an episode ended, as the ``outcome`` info of its last step (-1 on the others)
+ENDINGS = (*OUTCOMES, "restarted", "quit", "unfinished")
 REPLAY_TOLERANCE = 1e-4  # recorded states are written as text; the replay must agree
 
 
@@ -94,6 +98,9 @@ def episode_buffers(folder: str | Path) -> tuple[list[Any], dict[str, Any]]:
         infos["charged"] = infos["charged"].astype(bool)
         infos["condition"] = group["condition"].map(CONDITIONS.index).to_numpy(np.int64)
         infos["session_episode"] = np.full(count, int(episode), dtype=np.int64)
+        infos["episode_seed"] = np.full(count, int(seed), dtype=np.int64)
+        infos["outcome"] = np.full(count, -1, dtype=np.int64)
+        infos["outcome"][-1] = ENDINGS.index(str(row["outcome"]))
         buffers.append(
             EpisodeBuffer(
                 id=len(buffers),
@@ -115,9 +122,7 @@ def _with_first_info(infos: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     Each value is stored with shape ``(1,)``: Minari's arrow storage cannot read back
     scalar infos (shape ``()``) it wrote (0.5.4).
     """
-    return {
-        name: np.concatenate([values[:1], values])[:, None] for name, values in infos.items()
-    }
+    return {name: np.concatenate([values[:1], values])[:, None] for name, values in infos.items()}
 
 
 def export_session(folder: str | Path, out: str | Path, format: str = "minari") -> Path:
@@ -169,19 +174,54 @@ def load_dataset(path: str | Path) -> Any:
     return MinariDataset(path / "data")
 
 
-def dataset_steps(path: str | Path) -> pd.DataFrame:
-    """A dataset's steps as a table: the state columns, the pilot's action, the condition,
-    the episode; what a behaviour-cloned pilot learns from (solo steps)."""
+def is_dataset(path: str | Path) -> bool:
+    """Whether ``path`` is a Minari dataset folder (rather than a session folder)."""
+    return (Path(path) / "data" / "metadata.json").is_file()
+
+
+def dataset_session(path: str | Path) -> tuple[dict[str, Any], pd.DataFrame, pd.DataFrame]:
+    """A dataset written by :func:`export_session`, read back as its session: the
+    session's metadata, an episode table and a step table with the columns of
+    :func:`iasa.play.session.load_session` that the data holds (states, actions,
+    rewards, flags, condition, episode, episode seed, outcome, partial)."""
     dataset = load_dataset(path)
     description = dataset.storage.metadata.get("description") or "{}"
-    meta = json.loads(description).get("iasa_session", {})
-    columns = state_fields(meta.get("pad", "center"))
-    tables = []
+    try:
+        meta = json.loads(description)["iasa_session"]
+    except (json.JSONDecodeError, KeyError, TypeError):
+        raise ConfigError(f"dataset {path}: not exported from an iasa session") from None
+    columns = state_fields(meta["pad"])
+    step_tables, episode_rows = [], []
     for episode in dataset.iterate_episodes():
         infos = {name: np.asarray(values)[1:, 0] for name, values in episode.infos.items()}
         table = pd.DataFrame(np.asarray(episode.observations)[:-1], columns=list(columns))
-        table["pilot_action"] = infos["pilot_action"]
+        for name in INFO_COLUMNS:
+            table[name] = infos[name]
+        table["raw_reward"] = np.asarray(episode.rewards)
         table["condition"] = [CONDITIONS[int(c)] for c in infos["condition"]]
         table["episode"] = infos["session_episode"]
-        tables.append(table)
-    return pd.concat(tables, ignore_index=True)
+        table["episode_seed"] = infos["episode_seed"]
+        outcome = ENDINGS[int(infos["outcome"][-1])]
+        partial = outcome not in OUTCOMES
+        table["partial"] = partial
+        step_tables.append(table)
+        episode_rows.append(
+            {
+                "episode": int(table["episode"].iloc[0]),
+                "episode_seed": int(table["episode_seed"].iloc[0]),
+                "return": float(table["raw_reward"].sum()),
+                "penalised_return": float(table["reward"].sum()),
+                "steps": len(table),
+                "interventions": int(table["intervened"].sum()),
+                "intervention_rate": float(table["intervened"].mean()),
+                "outcome": outcome,
+                "condition": str(table["condition"].iloc[0]),
+                "partial": partial,
+            }
+        )
+    return meta, pd.DataFrame(episode_rows), pd.concat(step_tables, ignore_index=True)
+
+
+def dataset_steps(path: str | Path) -> pd.DataFrame:
+    """A dataset's steps as a table (see :func:`dataset_session`)."""
+    return dataset_session(path)[2]

@@ -25,12 +25,16 @@ from iasa.actions import ACTION_NAMES
 from iasa.errors import ConfigError
 from iasa.io import write_atomic
 from iasa.learning.config import RunConfig
+from iasa.pilots import CLONE_KIND
 
 FORMAT = "iasa-model"
 FORMAT_VERSION = 1
 WEIGHTS_FILE = "model.safetensors"
 SIDECAR_FILE = "model.json"
 STATE_NAMES = ("x", "y", "vx", "vy", "angle", "angular_velocity", "left_leg", "right_leg")
+#: The kind of a pilot cloned from a person's sessions (see :mod:`iasa.cloning`): a pilot
+#: model on the full state whose sidecar records under ``clone`` its sessions, episode
+#: counts, training settings and validation accuracy / log-likelihood.
 
 
 def observation_layout(pad: str, method: str | None, conditioned: bool = False) -> list[str]:
@@ -206,3 +210,17 @@ def _check_consistent(model: Model) -> None:
         )
     if layout != observation_layout(pad, method, model.run.conditioned):
         raise ConfigError(f"{where}: observation layout does not match its pad/method")
+
+
+def load_clone(path: str | Path) -> Model:
+    """Load a cloned pilot; any other model (or none) is a one-line :class:`ConfigError`."""
+    model = load_model(path)
+    kind = model.meta.get("kind")
+    if kind != CLONE_KIND:
+        raise ConfigError(
+            f"model {model.path}: a {kind} model, not a pilot cloned from sessions "
+            "(make one with iasa train-pilot --from-sessions)"
+        )
+    if model.meta.get("method") != "pilot" or not isinstance(model.meta.get("clone"), dict):
+        raise ConfigError(f"model {model.path}: sidecar lacks the clone's provenance")
+    return model

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 from typing import Any
 
+from iasa.clone_pilot import make_clone_pilot
 from iasa.errors import ConfigError, check_choice
 from iasa.learning.policy import NetworkPolicy
 from iasa.models import load_model
 from iasa.pilots import (
     BASE_POLICIES,
+    CLONE_PILOT,
     LaggyPilot,
     NoisyPilot,
     NoopPilot,
@@ -49,12 +51,14 @@ def optimal_policy(pad: str = "center") -> Policy:
 
 
 def make_pilot(spec: str, num_envs: int = 1, pad: str = "center", **params: Any) -> Pilot:
-    """Build a pilot from its name or spec (``"noisy:p=0.25"``) and extra ``params``;
-    ``base`` picks the policy under laggy/noisy (optimal or heuristic)."""
+    """Build a pilot from its name or spec (``"noisy:p=0.25"``, ``"bc:PATH"``) and extra
+    ``params``; ``base`` picks the policy under laggy/noisy (optimal or heuristic)."""
     name, parsed = parse_pilot(spec)
     params = {**parsed, **check_pilot_params(name, params)}
     base = params.pop("base", "optimal")
     check_choice("base", base, BASE_POLICIES)
+    if name == CLONE_PILOT:
+        return make_clone_pilot(params["path"], num_envs, pad)
     if name == "noop":
         return NoopPilot(num_envs)
     if name == "sensor":

@@ -13,7 +13,9 @@ by name, with the shipped optimal policy, are built by :mod:`iasa.pilot_factory`
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
+from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
@@ -160,10 +162,14 @@ class LaggyPilot(Pilot):
 
     def act(self, observations: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
         rows = self._indices(indices)
-        fresh = np.asarray(self.policy(observations), dtype=np.int64)
         draws = np.array([self.rngs[i].random() for i in rows])
         previous = self.previous[rows]
-        actions = np.where((previous >= 0) & (draws < self.p), previous, fresh)
+        actions = previous.copy()
+        fresh = ~((previous >= 0) & (draws < self.p))
+        if fresh.any():  # the policy only where the previous action is not repeated
+            # (a policy draws nothing and acts on each row as in any batch, so this is
+            # the same as asking it for every row and keeping the repeats)
+            actions[fresh] = np.asarray(self.policy(observations[fresh]), dtype=np.int64)
         self.previous[rows] = actions
         return actions
 
@@ -264,6 +270,8 @@ class PilotGroup(Pilot):
 
 _PARAM_DEFAULTS: dict[str, dict[str, Any]] = {}  # filled below, from the constructors
 _PARAM_CHOICES = {"mode": NOISE_MODES, "base": BASE_POLICIES}  # parameters that take a name
+CLONE_KIND = "clone"  # the ``kind`` in a cloned pilot's model sidecar
+CLONE_PILOT = "bc"  # "bc:PATH": the pilot cloned from a person's sessions (iasa.cloning)
 
 
 def parse_pilot(spec: str, field: str = "pilot") -> tuple[str, dict[str, Any]]:
@@ -278,7 +286,9 @@ def parse_pilot(spec: str, field: str = "pilot") -> tuple[str, dict[str, Any]]:
             "like 'noisy:p=0.25'"
         )
     name, _, rest = (part.strip() for part in spec.partition(":"))
-    check_choice(field, name, PILOT_NAMES)
+    if name == CLONE_PILOT:
+        return name, {"path": clone_path(rest, f"{field} {spec!r}")}
+    check_choice(field, name, (*PILOT_NAMES, f"{CLONE_PILOT}:PATH"))
     params: dict[str, Any] = {}
     for item in filter(None, (part.strip() for part in rest.split(","))):
         key, equals, text = (s.strip() for s in item.partition("="))
@@ -298,6 +308,10 @@ def check_pilot_params(
 ) -> dict[str, Any]:
     """Keys that belong to the pilot, values of their kind and range; returns them typed
     (numbers as floats, names as given). Errors name ``field``."""
+    if name == CLONE_PILOT:  # its one parameter, the path, is part of its spec
+        if params:
+            raise ConfigError(f"{field}: pilot 'bc:PATH' takes no parameters, got {sorted(params)}")
+        return {}
     allowed = PILOT_PARAMS[name]
     typed: dict[str, Any] = {}
     for key, value in params.items():
@@ -333,6 +347,8 @@ def check_pilot_params(
 def pilot_spec(name: str, params: dict[str, Any] | None = None) -> str:
     """The canonical spec of a pilot: its name, then the parameters that differ from the
     defaults, sorted (``"noisy:mode=burst,p=0.25"``; ``"noisy"`` at the defaults)."""
+    if name == CLONE_PILOT:
+        return f"{name}:{(params or {})['path']}"
     defaults = _PARAM_DEFAULTS.get(name, {})
     changed = {k: v for k, v in sorted((params or {}).items()) if defaults.get(k) != v}
     if not changed:
@@ -349,6 +365,38 @@ def canonical_pilot(spec: str, params: dict[str, Any] | None = None, field: str 
             raise ConfigError(f"pilot: {spec!r} and pilot_params both set {sorted(overlap)}")
         parsed.update(check_pilot_params(name, dict(params)))
     return pilot_spec(name, parsed)
+
+
+def clone_path(text: str, field: str = "pilot") -> str:
+    """The folder of ``bc:PATH`` as an absolute path; refused unless its sidecar says it is
+    a cloned pilot (its weights are checked when it is flown, by :mod:`iasa.clone_pilot`)."""
+    if not text:
+        raise ConfigError(f"{field}: give the clone's model folder, as bc:PATH")
+    folder = Path(text).expanduser().resolve()
+    if folder.name in ("model.json", "model.safetensors"):
+        folder = folder.parent
+    try:
+        kind = json.loads((folder / "model.json").read_text()).get("kind")
+    except (OSError, ValueError, AttributeError):
+        kind = None
+    if not folder.exists():
+        raise ConfigError(f"{field}: {folder}: no such file or folder")
+    if kind != CLONE_KIND:
+        what = "no model" if not (folder / "model.json").is_file() else f"a {kind} model"
+        raise ConfigError(
+            f"{field}: {folder} holds {what}, not a pilot cloned from sessions "
+            "(make one with iasa train-pilot --from-sessions)"
+        )
+    return str(folder)
+
+
+def pilot_label(spec: str) -> str:
+    """A canonical spec as a piece of a folder name: ``noisy:p=0.25`` -> ``noisy-p=0.25``;
+    a clone by its folder's name alone (``bc:/data/p01`` -> ``bc-p01``), never a path."""
+    name, _, rest = spec.partition(":")
+    if name == CLONE_PILOT:
+        return f"{name}-{rest.rstrip('/').rsplit('/', 1)[-1]}"
+    return spec.replace(":", "-").replace(",", "-")
 
 
 def _text(value: Any) -> str:

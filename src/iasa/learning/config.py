@@ -24,7 +24,7 @@ from iasa.errors import (
 from iasa.interventions import InterventionConfig
 from iasa.lander import PAD_MODES
 from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS
-from iasa.pilots import canonical_pilot
+from iasa.pilots import canonical_pilot, pilot_label
 
 
 @dataclass(frozen=True)
@@ -147,7 +147,7 @@ class RunConfig:
         """The readable part of the name: ``{pilot}__{method}-{value}__{pad}__s{seed}``."""
         if self.intervention is None:
             return f"pilot__{self.pad}__s{self.seed}"
-        pilot = self.pilot.replace(":", "-").replace(",", "-")  # noisy:p=0.25 -> noisy-p=0.25
+        pilot = pilot_label(self.pilot)  # noisy:p=0.25 -> noisy-p=0.25, bc:/x/p01 -> bc-p01
         return f"{pilot}__{self.intervention.label}__{self.pad}__s{self.seed}"
 
     @property
