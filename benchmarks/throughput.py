@@ -3,8 +3,12 @@
 Everything is measured in this one run on this machine, and the figures that
 matter are printed as ratios against references measured in the same run.
 
-    python benchmarks/throughput.py            # about 4 minutes on 2 cores
+    python benchmarks/throughput.py            # about 5 minutes on 2 cores
     python benchmarks/throughput.py --quick    # a smaller, noisier version
+
+Goals (issue 11): our trainer in one process at least 0.35 of the bare
+environment's steps/s, at least 30x SB3's DQN on two processes, and one
+copilot alone at least 3x SB3's DQN per CPU-second (``time.process_time``).
 """
 
 from __future__ import annotations
@@ -58,6 +62,16 @@ def copilot_batch_steps_per_second(steps: int, num_envs: int) -> float:
 
 def trainer_steps_per_second(steps: int, members: int, first_seed: int = 0) -> float:
     """Our population trainer: ``members`` laggy-pilot penalty copilots, one update per step."""
+    return _train(steps, members, first_seed)[0]
+
+
+def trainer_cpu_per_step(steps: int) -> float:
+    """CPU seconds (``time.process_time``) per step of one copilot trained alone."""
+    return _train(steps, 1)[1]
+
+
+def _train(steps: int, members: int, first_seed: int = 0) -> tuple[float, float]:
+    """Steps/s (wall) and CPU seconds per copilot step of our trainer."""
     from iasa.interventions import InterventionConfig
     from iasa.learning.config import DDQNConfig, RunConfig
     from iasa.learning.population import train_population
@@ -72,13 +86,23 @@ def trainer_steps_per_second(steps: int, members: int, first_seed: int = 0) -> f
         )
         for i in range(members)
     ]
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     train_population(runs)
-    return members * steps / (time.perf_counter() - start)
+    cpu = time.process_time() - cpu
+    return members * steps / (time.perf_counter() - start), cpu / (members * steps)
 
 
 def sb3_steps_per_second(steps: int, _: int = 0) -> float:
     """Stable-Baselines3 DQN, same network, batch and update schedule, on the copilot env."""
+    return _sb3(steps)[0]
+
+
+def sb3_cpu_per_step(steps: int) -> float:
+    """CPU seconds (``time.process_time``) per step of SB3's DQN."""
+    return _sb3(steps)[1]
+
+
+def _sb3(steps: int) -> tuple[float, float]:
     import torch
     from stable_baselines3 import DQN
 
@@ -104,9 +128,10 @@ def sb3_steps_per_second(steps: int, _: int = 0) -> float:
         seed=SEED,
         device="cpu",
     )
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=steps)
-    return steps / (time.perf_counter() - start)
+    cpu = time.process_time() - cpu
+    return steps / (time.perf_counter() - start), cpu / steps
 
 
 def in_processes(function, processes: int, steps: int, size: int) -> float:
@@ -137,7 +162,7 @@ def _timed(function, steps: int, size: int, index: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true", help="smaller budgets")
-    parser.add_argument("--members", type=int, default=32, help="copilots per process")
+    parser.add_argument("--members", type=int, default=64, help="copilots per process")
     args = parser.parse_args()
     env_steps = 20_000 if args.quick else 60_000
     train_steps = 3_000 if args.quick else 6_000
@@ -146,6 +171,7 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
+    members = args.members
     print(f"# throughput on this machine ({mp.cpu_count()} cores), steps per second")
     bare = bare_env_steps_per_second(env_steps)
     bare2 = in_processes(bare_env_steps_per_second, 2, env_steps, 0)
@@ -161,16 +187,22 @@ def main() -> None:
         f"copilot env (laggy pilot), batch of 64        {batch:10,.0f}"
         f"   cost x{bare / batch:.2f} of bare per step"
     )
-    sb3 = sb3_steps_per_second(sb3_steps)
+    sb3, sb3_cpu = _sb3(sb3_steps)
     print(f"SB3 DQN on the copilot env, one process       {sb3:10,.0f}")
-    ours1 = trainer_steps_per_second(train_steps, args.members)
-    print(f"ours, population of {args.members}, one process       {ours1:10,.0f}")
-    ours2 = in_processes(trainer_steps_per_second, 2, train_steps, args.members)
-    print(f"ours, 2 processes x {args.members} copilots             {ours2:10,.0f}")
+    ours1 = trainer_steps_per_second(train_steps, members)
+    print(f"ours, population of {members}, one process       {ours1:10,.0f}")
+    ours2 = in_processes(trainer_steps_per_second, 2, train_steps, members)
+    print(f"ours, 2 processes x {members} copilots             {ours2:10,.0f}")
+    solo_cpu = trainer_cpu_per_step(sb3_steps)
+    print(
+        f"CPU per step, one copilot alone: ours {solo_cpu * 1e3:.3f} ms, SB3 {sb3_cpu * 1e3:.3f} ms"
+    )
     print()
-    print(f"ours (2 cores) / SB3 DQN (1 core):      x{ours2 / sb3:.1f}")
-    print(f"ours (2 cores) / bare env (2 cores):    {ours2 / bare2:.0%} of the environment's limit")
+    print(f"ours (1 core)  / bare env (1 core):     {ours1 / bare:.2f}   (goal >= 0.35)")
+    print(f"ours (2 cores) / SB3 DQN (1 core):      x{ours2 / sb3:.1f}   (goal >= 30)")
+    print(f"ours (2 cores) / bare env (2 cores):    {ours2 / bare2:.2f}")
     print(f"ours (1 core)  / SB3 DQN (1 core):      x{ours1 / sb3:.1f}")
+    print(f"one copilot, SB3 CPU / ours CPU:        x{sb3_cpu / solo_cpu:.1f}   (goal >= 3)")
     print("(ours and SB3 both start updating after 100 steps, then update once per step)")
 
 

@@ -15,12 +15,14 @@ from iasa.learning.ddqn import (
     FlatAdam,
     PopulationLearner,
     clip_grad_norm_per_member,
+    denormals_flushed,
     double_dqn_targets,
     learning_rewards,
+    reference_update,
 )
 from iasa.learning.network import StackedMLP
 from iasa.learning.population import TrainingLoop
-from iasa.learning.replay import Batch, PopulationReplay
+from iasa.learning.replay import Batch, PopulationReplay, zeroed_table
 
 
 # -- Double DQN targets ----------------------------------------------------------
@@ -254,6 +256,14 @@ def test_replay_ring_buffer_overwrites_oldest_at_capacity() -> None:
     assert set(sampled_tags(replay, 40).ravel().astype(int)) == {2, 3, 4, 5, 6}
 
 
+def test_a_large_replay_table_starts_at_zero_and_is_shared_with_torch() -> None:
+    table = zeroed_table((3, 100_000, 4))  # 4.8 MB: in huge pages where the OS has them
+    assert table.shape == (3, 100_000, 4) and table.dtype == np.float32 and not table.any()
+    shared = torch.from_numpy(table)
+    table[1, 5, 2] = 7.0
+    assert shared[1, 5, 2] == 7.0
+
+
 # -- stacked MLP -------------------------------------------------------------------
 SIZES = [10, 16, 16, 6]
 
@@ -316,6 +326,62 @@ def test_target_network_changes_only_on_sync() -> None:
     learner.sync_target()
     for a, b in zip(learner.online.parameters(), learner.target.parameters(), strict=True):
         assert torch.equal(a, b)
+
+
+def filled_replay(members: int, batch_size: int, obs_size: int = 5) -> PopulationReplay:
+    """A replay of random transitions (some terminated, some charged)."""
+    rng = np.random.default_rng(0)
+    replay = PopulationReplay(200, obs_size, list(range(members)), batch_size)
+    for _ in range(200):
+        replay.add(
+            rng.normal(size=(members, obs_size)),
+            rng.integers(0, 6, members),
+            rng.normal(size=members) * 5,
+            rng.random(members) < 0.5,
+            rng.normal(size=(members, obs_size)),
+            rng.random(members) < 0.1,
+        )
+    return replay
+
+
+@pytest.mark.parametrize(("members", "batch_size"), [(1, 32), (3, 5)])
+def test_the_hand_written_update_is_autograds_bit_for_bit(members: int, batch_size: int) -> None:
+    # a big learning rate so that clipping, dead units and large TD errors all occur
+    config = DDQNConfig(learning_rate=0.05, max_grad_norm=1.0)
+    sizes, seeds = [5, 16, 16, 6], list(range(members))
+    ours, autograd = (
+        PopulationLearner(sizes, seeds, config),
+        PopulationLearner(sizes, seeds, config),
+    )
+    replay = filled_replay(members, batch_size)
+    penalty = torch.linspace(0.0, 2.0, members)
+    clipped = 0
+    for step in range(40):
+        batch = replay.sample()
+        torch.testing.assert_close(
+            ours.update(batch, penalty), reference_update(autograd, batch, penalty), rtol=0, atol=0
+        )
+        assert torch.equal(ours.grad_norms, autograd.grad_norms)
+        clipped += int((ours.grad_norms > config.max_grad_norm).sum())
+        if step % 10 == 9:
+            ours.sync_target()
+            autograd.sync_target()
+    assert clipped > 0
+    for a, b in zip(ours.online.parameters(), autograd.online.parameters(), strict=True):
+        assert torch.equal(a, b)
+    assert torch.equal(ours.optimizer.exp_avg, autograd.optimizer.exp_avg)
+
+
+def test_subnormals_are_flushed_only_inside_the_update() -> None:
+    if not torch.set_flush_denormal(False):
+        pytest.skip("this CPU cannot flush subnormals")
+    tiny = torch.tensor([1e-39])  # subnormal in float32
+    with denormals_flushed():
+        assert (tiny * 1.0).item() == 0.0
+    assert (tiny * 1.0).item() != 0.0
+    learner = PopulationLearner([5, 8, 6], [0], DDQNConfig())
+    learner.update(filled_replay(1, 4).sample(), torch.zeros(1))
+    assert (tiny * 1.0).item() != 0.0  # the physics and pilots never run flushed
 
 
 # -- configs ----------------------------------------------------------------------

@@ -99,6 +99,15 @@ def test_population_member_trains_like_its_solo_run(
         assert not other.curve["return"].equals(solo.curve["return"])
 
 
+def test_members_with_network_pilots_train_like_their_solo_runs() -> None:
+    # two laggy members share one batched pilot (its forward sees two rows, a solo one)
+    pilots = ("laggy", "optimal", "laggy", "noisy")
+    runs = [copilot("penalty", s, 600, pilot=p, penalty=0.3) for s, p in enumerate(pilots)]
+    population = train_population(runs)
+    for run, result in zip(runs, population, strict=True):
+        assert_same_training(result, train(run))
+
+
 def test_training_curve_has_one_row_per_episode_with_the_penalised_return(
     penalty_runs: list[RunConfig], penalty_population: list[TrainResult]
 ) -> None:

@@ -30,7 +30,6 @@ def log_probabilities(network: StackedMLP, observations: np.ndarray | torch.Tens
     return torch.log_softmax(network(observations.unsqueeze(0))[0], dim=1)
 
 
-
 class ClonePilot(Pilot):
     """Acts like the person: draws each action from the clone's probabilities (``greedy``:
     always its likeliest action). One uniform draw per environment and step, from that

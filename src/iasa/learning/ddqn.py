@@ -8,6 +8,8 @@ stop before non-finite weights are kept.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -53,13 +55,28 @@ def learning_rewards(
     return torch.from_numpy(np.asarray(rewards, dtype=np.float32))
 
 
-def clip_grad_norm_per_member(params: list[torch.Tensor], max_norm: float) -> torch.Tensor:
-    """Scale each member's gradient (slice 0 of every parameter) to norm <= ``max_norm``."""
-    squares = sum(p.grad.pow(2).flatten(1).sum(1) for p in params)
-    norms = squares.sqrt()
-    scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
+def clip_grad_norm_per_member(
+    params: list[torch.Tensor], max_norm: float, squares: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Scale each member's gradient (slice 0 of every parameter) to norm <= ``max_norm``.
+
+    ``squares``, if given, is a buffer already holding every gradient element
+    squared, laid out like the parameters' flat buffer (:class:`FlatAdam`).
+    """
+    total = None
+    offset = 0
     for p in params:
-        p.grad.mul_(scale.view(-1, *([1] * (p.grad.dim() - 1))))
+        if squares is None:
+            square = p.grad.pow(2).flatten(1)
+        else:  # the same elements, the same [P, n] layout: the same sums
+            square = squares[offset : offset + p.numel()].view(len(p), -1)
+            offset += p.numel()
+        total = square.sum(1) if total is None else total + square.sum(1)
+    norms = total.sqrt()
+    scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
+    if bool((scale < 1.0).any()):  # scaling by exactly 1 changes nothing: skip it
+        for p in params:
+            p.grad.mul_(scale.view(-1, *([1] * (p.grad.dim() - 1))))
     return norms
 
 
@@ -75,8 +92,28 @@ def first_non_finite(values: torch.Tensor) -> int | None:
     return int(bad.nonzero()[0, 0]) if bool(bad.any()) else None  # else: the sum overflowed
 
 
+@contextmanager
+def denormals_flushed() -> Iterator[None]:
+    """Treat subnormal floats as zero (FTZ/DAZ) inside the block, on this thread.
+
+    Adam's first moment of a weight whose gradient stays zero (a dead unit, an
+    input that is always 0) decays by ``beta1`` per step into the subnormal
+    range, where every operation costs about 50x a normal one: at 64 copilots
+    an eighth of the moments were subnormal and Adam took 2.2 ms instead of
+    0.33. Such a moment moves its weight by about 1e-40, which rounds away, so
+    the weights come out the same (tested against runs without it). Only the
+    update runs flushed; the physics and the pilots never do (the flag is per
+    thread and PyTorch has no getter, so it is switched back off after).
+    """
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
+
+
 class FlatAdam:
-    """PyTorch's fused Adam over parameters that are views of one flat, padded buffer.
+    """PyTorch's fused Adam kernel over parameters that are views of one flat, padded buffer.
 
     Adam is elementwise, so one optimizer over stacked weights equals one per
     member. The fused kernel makes one pass over memory instead of seven
@@ -110,19 +147,49 @@ class FlatAdam:
             p.grad = self.grads[offset : offset + n].view_as(p)
             offset += n
         self.params = params
-        self.adam = torch.optim.Adam([self.flat], lr=lr, betas=betas, eps=eps, fused=True)
+        self.lr, self.betas, self.eps = lr, betas, eps
+        self.exp_avg = torch.zeros(total)
+        self.exp_avg_sq = torch.zeros(total)
+        self.steps = torch.tensor(0.0)  # float32, as torch.optim.Adam keeps it
 
     def zero_grad(self) -> None:
         self.grads.zero_()
 
     def step(self) -> None:
-        for p in self.params:  # autograd must have accumulated into the flat buffer
+        """What ``torch.optim.Adam(fused=True).step()`` does, without its per-call overhead."""
+        for p in self.params:  # gradients must have gone into the flat buffer
             assert p.grad is not None and p.grad.data_ptr() >= self.grads.data_ptr()
-        self.adam.step()
+        self.steps.add_(1)
+        torch._fused_adam_(
+            [self.values],
+            [self.grads],
+            [self.exp_avg],
+            [self.exp_avg_sq],
+            [],
+            [self.steps],
+            amsgrad=False,
+            lr=self.lr,
+            beta1=self.betas[0],
+            beta2=self.betas[1],
+            weight_decay=0.0,
+            eps=self.eps,
+            maximize=False,
+            grad_scale=None,
+            found_inf=None,
+        )
 
 
 class PopulationLearner:
-    """Online and target networks of ``P`` members with one Adam over the stacked weights."""
+    """Online and target networks of ``P`` members with one Adam over the stacked weights.
+
+    :meth:`update` does by hand, into buffers allocated once, exactly the
+    operations autograd would (the same products on the same operands, so the
+    same bits: tested against :func:`reference_update`): one forward of the
+    online network over ``s`` and ``s'`` together, the target network's over
+    ``s'``, and the backward pass of the loss through the online network's ``s``
+    rows. Autograd's graph, its temporaries and its per-op overhead were most
+    of an update's cost for a small population.
+    """
 
     def __init__(self, sizes: list[int], seeds: list[int], config: DDQNConfig) -> None:
         self.config = config
@@ -132,26 +199,65 @@ class PopulationLearner:
         self.params = list(self.online.parameters())
         self.optimizer = FlatAdam(self.params, lr=config.learning_rate)
         self.grad_norms = torch.zeros(len(seeds))  # each member's, before the last clip
+        self._buffers: _UpdateBuffers | None = None
 
     def q_values(self, obs: torch.Tensor) -> torch.Tensor:
         """Greedy-network Q-values for ``[P, B, obs]`` observations."""
         with torch.no_grad():
-            return self.online(obs)
+            return self.online.forward(obs)  # without Module.__call__'s hooks: it acts every step
 
     def update(self, batch: Batch, penalty: torch.Tensor) -> torch.Tensor:
         """One gradient step for every member; returns each member's TD loss ``[P]``."""
-        targets = double_dqn_targets(self.online, self.target, batch, penalty, self.config.gamma)
-        q = self.online(batch.obs).gather(2, batch.actions.unsqueeze(2)).squeeze(2)
-        losses = torch.nn.functional.huber_loss(q, targets, reduction="none").mean(dim=1)
-        self.optimizer.zero_grad()
-        losses.sum().backward()
-        self.grad_norms = clip_grad_norm_per_member(self.params, self.config.max_grad_norm)
-        self.optimizer.step()
-        return losses.detach()
+        members, size = batch.obs.shape[:2]
+        if self._buffers is None or self._buffers.shape != (members, size):
+            self._buffers = _UpdateBuffers(self, members, size)
+        buffers = self._buffers
+        with denormals_flushed(), torch.no_grad():
+            both = buffers.inputs
+            both[:, :size].copy_(batch.obs)
+            both[:, size:].copy_(batch.next_obs)
+            hidden = buffers.forward(self.online, both)
+            q_all = hidden[-1]
+            next_actions = q_all[:, size:].argmax(dim=2, keepdim=True)
+            next_values = buffers.forward_target(self.target, both[:, size:])
+            next_values = next_values.gather(2, next_actions).squeeze(2)
+            penalty = penalty[:, None] if penalty.dim() == 1 else penalty
+            rewards = learning_rewards(batch.raw_rewards, batch.charged, penalty)
+            targets = rewards + self.config.gamma * (1.0 - batch.terminated) * next_values
+            actions = batch.actions.unsqueeze(2)
+            q = q_all[:, :size].gather(2, actions).squeeze(2)
+            losses = torch.nn.functional.huber_loss(q, targets, reduction="none").mean(dim=1)
+            # d loss / d q: huber's gradient (delta 1) times the mean's 1/B
+            d_q = torch.sub(q, targets).clamp_(-1.0, 1.0).mul_(buffers.inverse_size)
+            d_out = buffers.d_output.zero_().scatter_add_(2, actions, d_q.unsqueeze(2))
+            self._backward(hidden, d_out, size)
+            grads = self.optimizer.grads
+            squares = torch.mul(grads, grads, out=buffers.squares)  # pow(2) is x * x
+            max_norm = self.config.max_grad_norm
+            self.grad_norms = clip_grad_norm_per_member(self.params, max_norm, squares)
+            self.optimizer.step()
+        return losses
+
+    def _backward(self, hidden: list[torch.Tensor], d_out: torch.Tensor, size: int) -> None:
+        """Gradients of the ``s`` rows into the parameters' (flat) grad buffers, as autograd
+        computes them for ``baddbmm`` and ``relu``: ``x^T d``, ``d.sum(1)``, ``d W^T``."""
+        layers, buffers = self.online.layers, self._buffers
+        for k in range(len(layers) - 1, -1, -1):
+            weight, bias = layers[k]
+            layer_input = buffers.inputs if k == 0 else hidden[k - 1]
+            layer_input = layer_input[:, :size]
+            torch.bmm(layer_input.transpose(1, 2), d_out, out=weight.grad)
+            torch.sum(d_out, dim=1, keepdim=True, out=bias.grad)
+            if k == 0:
+                break
+            d_in = torch.bmm(d_out, weight.transpose(1, 2), out=buffers.d_hidden[k - 1])
+            d_out = _relu_backward(d_in, layer_input, 0.0, grad_input=d_in)
 
     def non_finite(self, losses: torch.Tensor) -> tuple[str, int] | None:
         """``(what, member)`` of the first NaN or infinity in the last update's ``losses``
         ``[P]`` (``"loss"``) or gradient norms (``"gradient"``), or ``None``."""
+        if math.isfinite(float(losses.sum() + self.grad_norms.sum())):  # one check when all are
+            return None
         for what, values in (("loss", losses), ("gradient", self.grad_norms)):
             member = first_non_finite(values)
             if member is not None:
@@ -170,3 +276,54 @@ class PopulationLearner:
     def sync_target(self) -> None:
         """Copy the online weights into the target network."""
         self.target.load_state_dict(self.online.state_dict())
+
+
+_relu_backward = torch.ops.aten.threshold_backward.grad_input  # what autograd calls for relu
+
+
+class _UpdateBuffers:
+    """What one update of ``members`` members on batches of ``size`` writes into, made once."""
+
+    def __init__(self, learner: PopulationLearner, members: int, size: int) -> None:
+        self.shape = (members, size)
+        network = learner.online
+        self.squares = torch.empty_like(learner.optimizer.grads)
+        sizes = network.sizes
+        self.inputs = torch.empty(members, 2 * size, sizes[0])
+        self.hidden = [torch.empty(members, 2 * size, width) for width in sizes[1:]]
+        self.target_hidden = [torch.empty(members, size, width) for width in sizes[1:]]
+        self.d_hidden = [torch.empty(members, size, width) for width in sizes[1:-1]]
+        self.d_output = torch.empty(members, size, sizes[-1])
+        self.inverse_size = float(np.float32(1.0) / np.float32(size))
+
+    def forward(self, network: StackedMLP, x: torch.Tensor) -> list[torch.Tensor]:
+        """Every layer's output of ``network`` on ``x`` (the hidden ones after relu)."""
+        return _forward_into(network, x, self.hidden)
+
+    def forward_target(self, network: StackedMLP, x: torch.Tensor) -> torch.Tensor:
+        return _forward_into(network, x, self.target_hidden)[-1]
+
+
+def _forward_into(network: StackedMLP, x: torch.Tensor, outs: list[torch.Tensor]) -> list:
+    last = len(network.layers) - 1
+    for k, (w, b) in enumerate(network.layers):
+        x = torch.baddbmm(b, x, w, out=outs[k])
+        if k < last:
+            x.relu_()
+    return outs
+
+
+def reference_update(
+    learner: PopulationLearner, batch: Batch, penalty: torch.Tensor
+) -> torch.Tensor:
+    """:meth:`PopulationLearner.update` through autograd (how it was written first), for tests."""
+    config = learner.config
+    with denormals_flushed():
+        targets = double_dqn_targets(learner.online, learner.target, batch, penalty, config.gamma)
+        q = learner.online(batch.obs).gather(2, batch.actions.unsqueeze(2)).squeeze(2)
+        losses = torch.nn.functional.huber_loss(q, targets, reduction="none").mean(dim=1)
+        learner.optimizer.zero_grad()
+        losses.sum().backward()
+        learner.grad_norms = clip_grad_norm_per_member(learner.params, config.max_grad_norm)
+        learner.optimizer.step()
+    return losses.detach()

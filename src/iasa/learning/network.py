@@ -28,6 +28,9 @@ class StackedMLP(torch.nn.Module):
         for layer in range(len(sizes) - 1):
             self.weights.append(torch.nn.Parameter(torch.stack([m[layer][0] for m in per_member])))
             self.biases.append(torch.nn.Parameter(torch.stack([m[layer][1] for m in per_member])))
+        # (weight, bias) per layer, as a plain list: indexing a ParameterList costs
+        # microseconds, which a population of one pays dozens of times per step
+        self.layers = list(zip(self.weights, self.biases, strict=True))
 
     def _init_member(self, seed: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
         generator = torch.Generator().manual_seed(member_seed(seed, "init"))
@@ -41,8 +44,8 @@ class StackedMLP(torch.nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``x``: ``[P, B, in]`` -> Q-values ``[P, B, out]``."""
-        last = len(self.weights) - 1
-        for k, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+        last = len(self.layers) - 1
+        for k, (w, b) in enumerate(self.layers):
             x = torch.baddbmm(b, x, w)
             if k < last:
                 x = torch.relu(x)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -75,13 +77,31 @@ class NetworkPolicy:
     """A single Q-network as a batched policy (observations -> greedy actions).
 
     This is how a trained optimal pilot acts: one forward pass for the whole batch.
+    A row's actions do not depend on how many rows share the batch: ATen
+    computes a matrix product smaller than :data:`SMALL_PRODUCT` multiply-adds
+    with its own loop instead of BLAS, which rounds differently, so a batch
+    with too few rows (one environment, or one finished episode) is padded up
+    to :attr:`min_rows` and always takes the BLAS path.
     """
 
     def __init__(self, state: dict[str, np.ndarray]) -> None:
         self.network = StackedMLP.from_states([state])
+        sizes = self.network.sizes
+        smallest = min(a * b for a, b in itertools.pairwise(sizes))
+        self.min_rows = math.ceil(SMALL_PRODUCT / smallest)
+
+    def q_values(self, observations: np.ndarray) -> torch.Tensor:
+        """``[N, actions]`` Q-values of ``[N, obs]`` observations, each row as in any batch."""
+        obs = np.ascontiguousarray(observations, dtype=np.float32)
+        rows = len(obs)
+        if rows < self.min_rows:
+            obs = np.concatenate([obs, np.zeros((self.min_rows - rows, obs.shape[1]), obs.dtype)])
+        with torch.no_grad():
+            return self.network.forward(torch.from_numpy(obs).unsqueeze(0))[0, :rows]
 
     def __call__(self, observations: np.ndarray) -> np.ndarray:
-        obs = torch.from_numpy(np.ascontiguousarray(observations, dtype=np.float32))
-        with torch.no_grad():
-            q = self.network(obs.unsqueeze(0))[0]
-        return q.argmax(dim=1).numpy()
+        return self.q_values(observations).argmax(dim=1).numpy()
+
+
+#: ATen's bmm takes its naive loop below this many (rows x inner x outer) multiply-adds
+SMALL_PRODUCT = 400

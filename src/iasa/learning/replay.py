@@ -9,6 +9,7 @@ transition is learned from (see :func:`iasa.learning.ddqn.double_dqn_targets`).
 
 from __future__ import annotations
 
+import mmap
 from typing import NamedTuple
 
 import numpy as np
@@ -30,18 +31,45 @@ class Batch(NamedTuple):
     terminated: torch.Tensor
 
 
+def zeroed_table(shape: tuple[int, ...]) -> np.ndarray:
+    """A float32 array of zeros, in transparent huge pages where the OS offers them.
+
+    A population's replay is large (64 copilots: 410 MB) and its memory is
+    faulted in as it fills; in 4 KB pages that cost 1.9-3.7 s per 410 MB here
+    (most of a short run's set-up), in 2 MB pages 0.2 s.
+    """
+    size = int(np.prod(shape)) * 4
+    if size < 2**21 or not hasattr(mmap, "MADV_HUGEPAGE"):
+        return np.zeros(shape, dtype=np.float32)
+    memory = mmap.mmap(-1, size)  # anonymous: zero-filled, page by page on first touch
+    memory.madvise(mmap.MADV_HUGEPAGE)
+    return np.frombuffer(memory, dtype=np.float32).reshape(shape)
+
+
 class PopulationReplay:
-    """``capacity`` transitions for each of ``len(seeds)`` members."""
+    """``capacity`` transitions for each of ``len(seeds)`` members.
+
+    A transition is one row of one float32 table (``s``, ``s'``, action, raw
+    reward, charged, terminated; an action index is exact in float32), held by
+    NumPy for cheap writes and reads (a sample is one NumPy ``take`` of rows)
+    and shared with PyTorch; ``obs``, ``actions``, ... are views of the table.
+    """
 
     def __init__(self, capacity: int, obs_size: int, seeds: list[int], batch_size: int) -> None:
         members = len(seeds)
         self.capacity, self.batch_size, self.members = capacity, batch_size, members
-        self.obs = torch.zeros(members, capacity, obs_size)
-        self.next_obs = torch.zeros(members, capacity, obs_size)
-        self.actions = torch.zeros(members, capacity, dtype=torch.int64)
-        self.raw_rewards = torch.zeros(members, capacity)
-        self.charged = torch.zeros(members, capacity)
-        self.terminated = torch.zeros(members, capacity)
+        self.obs_size = obs_size
+        width = 2 * obs_size + 4
+        self._table = zeroed_table((members, capacity, width))
+        self._row = np.zeros((members, width), dtype=np.float32)
+        self.table = torch.from_numpy(self._table)
+        n = obs_size
+        self.obs = self.table[:, :, :n]
+        self.next_obs = self.table[:, :, n : 2 * n]
+        self.actions = self.table[:, :, 2 * n]
+        self.raw_rewards = self.table[:, :, 2 * n + 1]
+        self.charged = self.table[:, :, 2 * n + 2]
+        self.terminated = self.table[:, :, 2 * n + 3]
         self.position = 0
         self.size = 0
         self._rngs = [member_rng(seed, "replay") for seed in seeds]
@@ -58,13 +86,15 @@ class PopulationReplay:
         terminated: np.ndarray,
     ) -> None:
         """Store one transition per member (each argument has ``P`` rows)."""
-        i = self.position
-        self.obs[:, i] = torch.from_numpy(np.asarray(obs, dtype=np.float32))
-        self.next_obs[:, i] = torch.from_numpy(np.asarray(next_obs, dtype=np.float32))
-        self.actions[:, i] = torch.from_numpy(np.asarray(actions, dtype=np.int64))
-        self.raw_rewards[:, i] = torch.from_numpy(np.asarray(raw_rewards, dtype=np.float32))
-        self.charged[:, i] = torch.from_numpy(np.asarray(charged, dtype=np.float32))
-        self.terminated[:, i] = torch.from_numpy(np.asarray(terminated, dtype=np.float32))
+        i, n = self.position, self.obs_size
+        row = self._row  # assembled where it is contiguous, then stored in one copy
+        row[:, :n] = obs
+        row[:, n : 2 * n] = next_obs
+        row[:, 2 * n] = actions
+        row[:, 2 * n + 1] = raw_rewards
+        row[:, 2 * n + 2] = charged
+        row[:, 2 * n + 3] = terminated
+        self._table[:, i] = row
         self.position = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
@@ -77,18 +107,14 @@ class PopulationReplay:
     def sample(self) -> Batch:
         """``batch_size`` transitions per member, uniformly from what it has stored."""
         local = (self._next_uniforms() * self.size).astype(np.int64)
-        flat = torch.from_numpy((local + self._offsets).reshape(-1))
-        shape = (self.members, self.batch_size)
-
-        def take(buffer: torch.Tensor) -> torch.Tensor:
-            rows = buffer.view(self.members * self.capacity, *buffer.shape[2:])
-            return rows.index_select(0, flat).view(*shape, *buffer.shape[2:])
-
+        rows = self._table.reshape(-1, self._table.shape[2])[(local + self._offsets).reshape(-1)]
+        rows = torch.from_numpy(rows.reshape(self.members, self.batch_size, -1))
+        n = self.obs_size
         return Batch(
-            take(self.obs),
-            take(self.actions),
-            take(self.raw_rewards),
-            take(self.charged),
-            take(self.next_obs),
-            take(self.terminated),
+            rows[:, :, :n],
+            rows[:, :, 2 * n].long(),
+            rows[:, :, 2 * n + 1],
+            rows[:, :, 2 * n + 2],
+            rows[:, :, n : 2 * n],
+            rows[:, :, 2 * n + 3],
         )
