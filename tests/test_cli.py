@@ -94,7 +94,8 @@ def test_help_lists_every_command_by_its_whole_name(tmp_path: Path) -> None:
 TRAIN = [
     *("train", "--pilot", "sensor", "--method", "penalty", "--penalty", "0.1,1"),
     *("--seeds", "0-1", "--steps", "600", "--learning-starts", "100"),
-    *("--checkpoint-window", "3", "--workers", "1", "--no-tensorboard"),
+    *("--checkpoint", "training-mean", "--checkpoint-window", "3"),
+    *("--workers", "1", "--no-tensorboard"),
 ]
 RUN_LABELS = {f"sensor__penalty-{v}__center__s{s}" for v in ("0.1", "1") for s in (0, 1)}
 

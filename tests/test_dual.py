@@ -153,8 +153,8 @@ def test_greedy_rate_counts_what_the_greedy_choice_would_do(
 def test_adaptive_kept_by_evaluation_has_the_best_return_among_evaluations_near_the_target(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    monkeypatch.setattr(population, "ADAPTIVE_EVAL_EVERY", 500)
-    monkeypatch.setattr(population, "ADAPTIVE_EVAL_EPISODES", 2)
+    monkeypatch.setattr(population, "CHECKPOINT_EVAL_EVERY", 500)
+    monkeypatch.setattr(population, "CHECKPOINT_EVAL_EPISODES", 2)
     ddqn = DDQNConfig(learning_starts=100, buffer_size=1000, adaptive_checkpoint="evaluation")
     runs = [
         RunConfig(

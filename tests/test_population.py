@@ -168,7 +168,7 @@ def test_periodic_evaluation_keeps_the_best_checkpoint() -> None:
 
 def test_training_mean_keeps_the_weights_that_flew_the_best_window() -> None:
     # No epsilon decay horizon, so a shorter run of the same config is a prefix of this one.
-    ddqn = replace(SHORT, exploration_fraction=0.0, checkpoint_window=5)
+    ddqn = replace(SHORT, exploration_fraction=0.0, checkpoint="training-mean", checkpoint_window=5)
     run = copilot("penalty", seed=3, steps=1500, ddqn=ddqn, penalty=0.5)
     result = train(run)
     means = result.curve["penalised_return"].rolling(5).mean()

@@ -181,12 +181,17 @@ def train(
     learning_starts: Annotated[int, typer.Option(help="Steps before the first update.")] = 1_000,
     target_update: Annotated[int, typer.Option(help="Steps between target copies.")] = 1_500,
     learning_rate: Annotated[float, typer.Option(help="Adam step size.")] = 1e-3,
+    checkpoint: Annotated[
+        str,
+        typer.Option(
+            help="Which weights to keep: evaluation (best of greedy held-out evaluations every "
+            "10k steps), training-mean (best mean of --checkpoint-window training episodes) or "
+            "final. Adaptive copilots: see --adaptive-checkpoint."
+        ),
+    ] = "evaluation",
     checkpoint_window: Annotated[
         int,
-        typer.Option(
-            help="Keep the weights at the best mean return over this many training episodes "
-            "(0: the final weights)."
-        ),
+        typer.Option(help="training-mean: the window of training episodes (0: the final weights)."),
     ] = 100,
     adaptive_checkpoint: Annotated[
         str,
@@ -246,6 +251,7 @@ def train(
         learning_starts=learning_starts,
         target_update=target_update,
         learning_rate=learning_rate,
+        checkpoint=checkpoint,
         checkpoint_window=checkpoint_window,
         adaptive_checkpoint=adaptive_checkpoint,
     )

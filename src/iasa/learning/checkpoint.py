@@ -1,10 +1,16 @@
-"""Which weights a training run keeps: the anchors' best training mean, by default.
+"""Which weights a training run keeps (:data:`CHECKPOINTS`; ``evaluation`` by default).
 
-The anchors keep the checkpoint with the best mean return over the last 100
-training episodes. DQN on Lunar Lander often collapses late in training (in
-one 500k-step run here, a copilot landed 92% of its training episodes between
-250k and 300k steps and 16% in its last 50k), so the final weights are a poor
-choice.
+DQN on Lunar Lander often collapses late in training (in one 500k-step run
+here, a copilot landed 92% of its training episodes between 250k and 300k
+steps and 16% in its last 50k), so the final weights are a poor choice. The
+anchors keep the checkpoint with the best mean return over the last 100
+training episodes (``training-mean``). By default a run keeps the best of its
+periodic greedy evaluations on held-out episodes (``evaluation``: every
+``CHECKPOINT_EVAL_EVERY`` steps, seeds 2,000,000 + k): over 32 copilots of
+three methods (100k steps) it kept weights returning 96/98/22 on the
+evaluation episodes against 65/58/1 for the training mean and 47/39/-12 for
+the final weights, for about 18% more training time (README). A run too short
+for an evaluation keeps its final weights.
 
 The score of a window is the return the copilot is trained on (after
 penalties, with the lambda in force). The adaptive method's lambda moves, so
@@ -17,7 +23,7 @@ problem, and :data:`ADAPTIVE_CHECKPOINTS` are the ways to pick its weights:
   intervention rate (what the copilot does when deployed) is within
   :data:`BAND` of the target; if no window ever is, the window closest to it;
 - ``final``: the final weights;
-- ``evaluation``: every ``ADAPTIVE_EVAL_EVERY`` steps the greedy copilot flies
+- ``evaluation``: every ``CHECKPOINT_EVAL_EVERY`` steps the greedy copilot flies
   held-out episodes (seeds 2,000,000 + k, not the evaluation's); the best
   return among evaluations whose intervention rate is within :data:`BAND` of
   the target is kept (the closest one while none is), see
@@ -35,6 +41,8 @@ from iasa.errors import check_choice
 from iasa.learning.network import StackedMLP
 
 ADAPTIVE_CHECKPOINTS = ("within", "band", "final", "evaluation")
+#: the rules for every other run (``DDQNConfig.checkpoint``; ``evaluation`` by default)
+CHECKPOINTS = ("evaluation", "training-mean", "final")
 BAND = 0.02  # the ``band`` rule's tolerance around the target rate
 
 

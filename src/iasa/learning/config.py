@@ -23,7 +23,7 @@ from iasa.errors import (
 )
 from iasa.interventions import InterventionConfig
 from iasa.lander import PAD_MODES
-from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS
+from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS, CHECKPOINTS
 from iasa.pilots import canonical_pilot, pilot_label
 
 
@@ -44,9 +44,11 @@ class DDQNConfig:
     epsilon_end: float = 0.02
     max_grad_norm: float = 10.0  # per-copilot gradient-norm clip
     tolerance_exploration: bool = False  # epsilon-greedy for tolerance copilots with alpha > 0
-    # keep the weights at the best mean return over this many training episodes
-    # (the anchors' rule; 0 keeps the final weights; a run with eval_every > 0
-    # keeps its best periodic evaluation instead)
+    # which weights a (non-adaptive) run keeps: "evaluation" (the best of periodic greedy
+    # evaluations on held-out episodes; measured best, README), "training-mean" (the
+    # anchors' best mean over checkpoint_window training episodes) or "final"
+    checkpoint: str = "evaluation"
+    # the training-mean rule's window of training episodes (0: the final weights)
     checkpoint_window: int = 100
     # how an adaptive copilot's weights are picked (see iasa.learning.checkpoint)
     adaptive_checkpoint: str = "evaluation"
@@ -61,6 +63,7 @@ class DDQNConfig:
             object.__setattr__(self, name, value)
         check_flag("tolerance_exploration", self.tolerance_exploration)
         check_choice("adaptive_checkpoint", self.adaptive_checkpoint, ADAPTIVE_CHECKPOINTS)
+        check_choice("checkpoint", self.checkpoint, CHECKPOINTS)
 
     def epsilon(self, step: int, total_steps: int) -> float:
         """Linearly decayed exploration rate at ``step`` of ``total_steps``."""

@@ -50,9 +50,9 @@ from iasa.seeding import member_rng, member_seed
 # greedy_rate: share of the episode's steps where the greedy choice would have
 # intervened (what the deployed copilot does), exploration aside
 CURVE_COLUMNS = ("step", "episode", *EPISODE_METRICS, "greedy_rate", "epsilon", "penalty")
-# an adaptive copilot kept by evaluation: its greedy episodes this often, this many
-ADAPTIVE_EVAL_EVERY = 10_000
-ADAPTIVE_EVAL_EPISODES = 20
+# weights kept by evaluation (the default rule): greedy held-out episodes this often, this many
+CHECKPOINT_EVAL_EVERY = 10_000
+CHECKPOINT_EVAL_EPISODES = 20
 _EXPLORE_CHUNK = 1024
 # steps between checks that every weight is finite (a loss or gradient is checked each update)
 WEIGHTS_CHECK_EVERY = 100
@@ -333,15 +333,17 @@ def checkpoint_rules(
     if first.method == "adaptive":
         targets = np.array([run.intervention.target_rate for run in runs])
     eval_every, eval_episodes = first.eval_every, first.eval_episodes
-    if targets is not None and config.adaptive_checkpoint == "evaluation" and not eval_every:
-        eval_every, eval_episodes = ADAPTIVE_EVAL_EVERY, ADAPTIVE_EVAL_EPISODES
+    rule = config.adaptive_checkpoint if targets is not None else config.checkpoint
+    if rule == "evaluation" and not eval_every:
+        eval_every, eval_episodes = CHECKPOINT_EVAL_EVERY, CHECKPOINT_EVAL_EPISODES
     rules: list[CheckpointRule] = []
     if eval_every:  # periodic evaluations decide; training windows are not used
         rules.append(EvaluationCheckpoint(eval_every, eval_episodes, members, targets))
-    else:
+    elif targets is not None or rule == "training-mean":
         window = config.checkpoint_window
         mean = BestTrainingMean(window, members, targets, config.adaptive_checkpoint)
         rules.append(TrainingMeanCheckpoint(mean))
+    # else "final": no rule keeps anything, the final weights are kept
     compared: dict[str, CheckpointRule] = {}
     if alternative_checkpoints and targets is not None:
         for name in ADAPTIVE_CHECKPOINTS:
