@@ -52,6 +52,8 @@ ROWS: list[tuple[list[str], str]] = [
     (["sweep", "--config", "missing.toml"], "missing.toml: no such file"),
     (["sweep", "--preset", "tiny", "--executor", "spark"], "--executor: 'spark' is not allowed"),
     (["report", "no-results"], "results: no-results is not a folder"),
+    (["train-pilot", "--from-sessions", "s", "--pad", "random"], "--pad: not used with"),
+    (["train-pilot", "--max-epochs", "5"], "--max-epochs: only used with --from-sessions"),
 ]
 
 

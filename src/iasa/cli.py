@@ -500,6 +500,7 @@ def show_summary(summary) -> None:
 
 @app.command("train-pilot")
 def train_pilot(
+    ctx: typer.Context,
     pad: PadOpt = "center",
     seeds: Annotated[str, typer.Option(help="Seeds to train; the best is kept.")] = "0-7",
     steps: Annotated[int, typer.Option(help="Environment steps per pilot.", min=1)] = 500_000,
@@ -529,6 +530,16 @@ def train_pilot(
     or with --from-sessions a pilot cloned from a person's recorded solo episodes."""
     seed_list = parse_seeds("--seeds", seeds)
     command = "iasa " + " ".join(sys.argv[1:])
+    given = {name for name in ctx.params if ctx.get_parameter_source(name).name == "COMMANDLINE"}
+    dqn_only = {"pad", "steps", "eval_every", "eval_episodes", "workers"} & given
+    if from_sessions and dqn_only:
+        names = ", ".join(f"--{n.replace('_', '-')}" for n in sorted(dqn_only))
+        raise ConfigError(
+            f"{names}: not used with --from-sessions (a clone takes the pad and step limit "
+            "of its sessions); leave them out"
+        )
+    if not from_sessions and "max_epochs" in given:
+        raise ConfigError("--max-epochs: only used with --from-sessions (cloning a person)")
     if from_sessions:
         folders = [part.strip() for item in from_sessions for part in item.split(",")]
         folders = [folder for folder in folders if folder]
