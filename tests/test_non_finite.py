@@ -219,3 +219,14 @@ def test_train_with_a_huge_learning_rate_exits_with_one_line_and_no_model(
     result = run_iasa(*args, cwd=tmp_path)
     assert_one_line_error(result, "its loss is not finite", "at step 52 of 200", "learning-rate")
     assert not list((tmp_path / "runs").rglob("model.*"))
+
+
+def test_a_diverged_unit_does_not_stop_the_units_after_it(tmp_path: Path) -> None:
+    bad = [copilot(seed, ddqn(HUGE_RATE)) for seed in (0, 1)]  # the larger unit: trained first
+    good = [copilot(seed, ddqn()) for seed in (2,)]
+    messages: list[str] = []
+    with pytest.raises(TrainingDivergedError, match=r"the other 1 run\(s\) are saved"):
+        train_runs([*bad, *good], out=tmp_path, workers=1, tensorboard=False, log=messages.append)
+    assert load_model(tmp_path / good[0].name).run == good[0]  # trained after the divergence
+    assert any(m.startswith("  diverged: run ") for m in messages)
+    assert not any((tmp_path / run.name / "model.json").exists() for run in bad)

@@ -25,13 +25,14 @@ import signal
 import tempfile
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
 from multiprocessing.managers import SyncManager
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
-from iasa.errors import ConfigError, check_choice
+from iasa.errors import ConfigError, TrainingDivergedError, check_choice
 from iasa.io import check_writable, remove_leftovers, write_atomic
 from iasa.learning.config import RunConfig
 from iasa.learning.population import TrainResult, train_population
@@ -289,7 +290,9 @@ def run_units(
 
     ``save(result)`` is called here with each unit's result as it comes and
     returns the names of the runs it finished (for the log);
-    ``progress(unit_index, info)`` receives the units' summaries.
+    ``progress(unit_index, info)`` receives the units' summaries. A unit whose
+    training diverges (:class:`TrainingDivergedError`) does not stop the others:
+    they are trained and saved, then one error names every diverged run.
     """
     check_choice("executor", executor, EXECUTORS)
     if address is not None and executor != "ray":
@@ -299,22 +302,49 @@ def run_units(
     total = sum(len(unit) for unit in units)
     done = 0
 
-    def report(result: Any) -> None:
+    diverged: list[str] = []
+
+    def report(outcome: Any) -> None:
         nonlocal done
-        names = save(result)
+        if isinstance(outcome, _Diverged):
+            diverged.append(outcome.message)
+            if log is not None:
+                log(f"  diverged: {outcome.message}")
+            return
+        names = save(outcome)
         done += len(names)
         if log is not None:
             more = " ..." if len(names) > 1 else ""
             log(f"  finished {done}/{total} copilots ({names[0]}{more})")
 
+    guarded = (function, *args)  # each unit runs as _guarded(unit, function, *args, ...)
     if executor == "ray":
-        _run_ray(units, function, args, address, report, progress)
+        _run_ray(units, _guarded, guarded, address, report, progress)
     elif workers <= 1 or len(units) == 1:
         direct = _Direct(progress)
         for index, unit in enumerate(units):
-            report(function(unit, *args, direct, index))
+            report(_guarded(unit, *guarded, direct, index))
     else:
-        _run_pool(units, function, args, workers, report, progress)
+        _run_pool(units, _guarded, guarded, workers, report, progress)
+    if diverged:
+        kept = f"; the other {done} run(s) are saved" if done else ""
+        raise TrainingDivergedError(" | ".join(diverged) + kept)
+
+
+@dataclass(frozen=True)
+class _Diverged:
+    """A unit's training diverged: its one-line message, in place of its result."""
+
+    message: str
+
+
+def _guarded(unit: list[RunConfig], function: Callable[..., Any], *args: Any) -> Any:
+    """``function(unit, *args)``, a diverged training returned as :class:`_Diverged`
+    (picklable: it reaches this process from any worker whole, without a remote traceback)."""
+    try:
+        return function(unit, *args)
+    except TrainingDivergedError as error:
+        return _Diverged(str(error))
 
 
 def _ignore_interrupts() -> None:
