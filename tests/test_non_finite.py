@@ -230,3 +230,16 @@ def test_a_diverged_unit_does_not_stop_the_units_after_it(tmp_path: Path) -> Non
     assert load_model(tmp_path / good[0].name).run == good[0]  # trained after the divergence
     assert any(m.startswith("  diverged: run ") for m in messages)
     assert not any((tmp_path / run.name / "model.json").exists() for run in bad)
+
+
+def test_a_diverged_unit_on_ray_arrives_as_one_line_and_the_others_are_saved(
+    tmp_path: Path,
+) -> None:
+    pytest.importorskip("ray", reason="the Ray executor is an optional extra (.ci/run installs it)")
+    bad = [copilot(0, ddqn(HUGE_RATE))]  # Ray's workers fly the real lander: it diverges too
+    good = [copilot(1, ddqn())]
+    with pytest.raises(TrainingDivergedError) as error:
+        train_runs([*bad, *good], out=tmp_path, executor="ray", tensorboard=False)
+    message = str(error.value)
+    assert bad[0].name in message and "\n" not in message and "Traceback" not in message
+    assert load_model(tmp_path / good[0].name).run == good[0]
