@@ -18,11 +18,26 @@ from iasa.learning.ddqn import (
     denormals_flushed,
     double_dqn_targets,
     learning_rewards,
-    reference_update,
 )
 from iasa.learning.network import StackedMLP
 from iasa.learning.population import TrainingLoop
 from iasa.learning.replay import Batch, PopulationReplay, zeroed_table
+
+
+def reference_update(
+    learner: PopulationLearner, batch: Batch, penalty: torch.Tensor
+) -> torch.Tensor:
+    """:meth:`PopulationLearner.update` through autograd (how it was written first), for tests."""
+    config = learner.config
+    with denormals_flushed():
+        targets = double_dqn_targets(learner.online, learner.target, batch, penalty, config.gamma)
+        q = learner.online(batch.obs).gather(2, batch.actions.unsqueeze(2)).squeeze(2)
+        losses = torch.nn.functional.huber_loss(q, targets, reduction="none").mean(dim=1)
+        learner.optimizer.zero_grad()
+        losses.sum().backward()
+        learner.grad_norms = clip_grad_norm_per_member(learner.params, config.max_grad_norm)
+        learner.optimizer.step()
+    return losses.detach()
 
 
 # -- Double DQN targets ----------------------------------------------------------

@@ -184,7 +184,7 @@ class PopulationLearner:
 
     :meth:`update` does by hand, into buffers allocated once, exactly the
     operations autograd would (the same products on the same operands, so the
-    same bits: tested against :func:`reference_update`): one forward of the
+    same bits: tested against an autograd reference in ``tests/test_ddqn.py``): one forward of the
     online network over ``s`` and ``s'`` together, the target network's over
     ``s'``, and the backward pass of the loss through the online network's ``s``
     rows. Autograd's graph, its temporaries and its per-op overhead were most
@@ -311,19 +311,3 @@ def _forward_into(network: StackedMLP, x: torch.Tensor, outs: list[torch.Tensor]
         if k < last:
             x.relu_()
     return outs
-
-
-def reference_update(
-    learner: PopulationLearner, batch: Batch, penalty: torch.Tensor
-) -> torch.Tensor:
-    """:meth:`PopulationLearner.update` through autograd (how it was written first), for tests."""
-    config = learner.config
-    with denormals_flushed():
-        targets = double_dqn_targets(learner.online, learner.target, batch, penalty, config.gamma)
-        q = learner.online(batch.obs).gather(2, batch.actions.unsqueeze(2)).squeeze(2)
-        losses = torch.nn.functional.huber_loss(q, targets, reduction="none").mean(dim=1)
-        learner.optimizer.zero_grad()
-        losses.sum().backward()
-        learner.grad_norms = clip_grad_norm_per_member(learner.params, config.max_grad_norm)
-        learner.optimizer.step()
-    return losses.detach()

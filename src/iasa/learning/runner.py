@@ -268,7 +268,8 @@ def train_unit(
         finally:
             if logger is not None:
                 logger.close()
-        logs = [{} if logger is None else logger.files(k) for k in range(len(runs))]
+        returned = logger is not None and not tensorboard  # written to scratch: send back
+        logs = [logger.files(k) if returned else {} for k in range(len(runs))]
     return list(zip(results, logs, strict=True))
 
 
