@@ -35,7 +35,7 @@ class FakeLander(gym.Env):
         self.raw_reward = raw_reward
         self.outcome = outcome
         self.t = 0
-        self.executed: list[int] = []  # every action received, across episodes
+        self.executed: list[Any] = []  # every action received, across episodes
 
     def _obs(self) -> np.ndarray:
         obs = np.zeros(8, dtype=np.float32)
@@ -49,11 +49,16 @@ class FakeLander(gym.Env):
         self.t = 0
         return self._obs(), {}
 
-    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def _receive(self, action: Any) -> Any:
+        """The action checked against the action space, as it is recorded."""
         assert self.action_space.contains(int(action)), action
-        self.executed.append(int(action))
+        return int(action)
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        received = self._receive(action)
+        self.executed.append(received)
         self.t += 1
-        info: dict[str, Any] = {"executed": int(action)}
+        info: dict[str, Any] = {"executed": received}
         done = self.t >= self.episode_length
         if done:
             info["outcome"] = self.outcome

@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-import warnings
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from env_checks import run_checkers
 from fake_lander import RAW_REWARD, FakeLander, cycling_pilot, pilot_action_in
 from gymnasium.envs.box2d.lunar_lander import SCALE, VIEWPORT_W
-from gymnasium.utils.env_checker import check_env as gym_check_env
-from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import iasa
 from iasa.copilot_env import CopilotBatch, CopilotLunarLander, CopilotVectorEnv
@@ -28,26 +26,11 @@ METHODS = {
     "adaptive": {"target_rate": 0.3},
 }
 HALF_WIDTH = VIEWPORT_W / SCALE / 2
-BENIGN_WARNINGS = (
-    "is different from the unwrapped version",  # gym.make adds its own wrappers
-    "Not able to test alternative render modes",  # direct construction has no spec
-)
 
 
 def other_action(action: int) -> int:
     """An action that differs from ``action``."""
     return (action + 1) % 6
-
-
-def run_checkers(env: gym.Env) -> None:
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        gym_check_env(env)
-        sb3_check_env(env)
-    unexpected = [
-        str(w.message) for w in caught if not any(b in str(w.message) for b in BENIGN_WARNINGS)
-    ]
-    assert not unexpected
 
 
 # -- API checkers ----------------------------------------------------------------

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from pilot_states import noisy_samples, seeded, states
 
 from iasa.actions import NOOP, lateral_engine, main_engine
 from iasa.errors import ConfigError
@@ -48,22 +49,6 @@ class CyclingPolicy:
         self.last = (self.calls + np.arange(len(observations))) % 6
         self.calls += 1
         return self.last
-
-
-def seeded(pilot: Pilot, seeds: list[int]) -> Pilot:
-    for index, seed in enumerate(seeds):
-        pilot.reset(index, pilot_rng(seed))
-    return pilot
-
-
-def states(n: int, pad_x: np.ndarray | None = None, seed: int = 0) -> np.ndarray:
-    """``n`` plausible full observations (8 values, or 9 with the pad x)."""
-    rng = np.random.default_rng(seed)
-    obs = rng.uniform(-0.6, 0.6, size=(n, 8))
-    obs[:, 6:] = rng.integers(0, 2, size=(n, 2))
-    if pad_x is not None:
-        obs = np.column_stack([obs, pad_x])
-    return obs.astype(np.float32)
 
 
 # -- noop and sensor -------------------------------------------------------------
@@ -187,17 +172,6 @@ def test_the_default_laggy_pilot_repeats_80_percent_and_otherwise_flies_the_opti
 
 
 # -- noisy -----------------------------------------------------------------------
-def noisy_samples(pilot: NoisyPilot, policy: CyclingPolicy, steps: int) -> tuple[np.ndarray, ...]:
-    """(fresh, acted, in_burst) arrays of shape [steps, num_envs]."""
-    obs = states(pilot.num_envs)
-    fresh, acted, in_burst = [], [], []
-    for _ in range(steps):
-        acted.append(pilot.act(obs))
-        fresh.append(policy.last.copy())
-        in_burst.append(pilot.in_burst.copy())
-    return np.array(fresh), np.array(acted), np.array(in_burst)
-
-
 def test_noisy_pilot_corrupts_about_28_percent_of_steps_at_p_015() -> None:
     policy = CyclingPolicy()
     pilot = seeded(NoisyPilot(policy, num_envs=50), list(range(50)))

@@ -8,3 +8,8 @@ if "iasa/LunarLander-v0" not in registry:
     register(id="iasa/LunarLander-v0", entry_point="iasa.lander:make_lander")
 if "iasa/CopilotLunarLander-v0" not in registry:
     register(id="iasa/CopilotLunarLander-v0", entry_point="iasa.copilot_env:CopilotLunarLander")
+if "iasa/CopilotLunarLanderContinuous-v0" not in registry:
+    register(
+        id="iasa/CopilotLunarLanderContinuous-v0",
+        entry_point="iasa.continuous_env:CopilotLunarLanderContinuous",
+    )

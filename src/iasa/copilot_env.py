@@ -22,7 +22,7 @@ from gymnasium.vector import AutoresetMode
 
 from iasa.actions import NUM_ACTIONS, one_hot
 from iasa.errors import ConfigError
-from iasa.interventions import InterventionConfig, InterventionRule, penalised_reward
+from iasa.interventions import Decision, InterventionConfig, InterventionRule, penalised_reward
 from iasa.lander import MAX_EPISODE_STEPS, make_lander, observation_size
 from iasa.pilot_factory import make_pilot, make_pilots
 from iasa.pilots import Pilot, pilot_rng
@@ -40,6 +40,10 @@ _INTERVENTION_KEYS = (
 )
 
 
+#: Bounds of the one-hot pilot action in the copilot's observation.
+ONE_HOT_SPACE = spaces.Box(0.0, 1.0, shape=(NUM_ACTIONS,), dtype=np.float32)
+
+
 def copilot_observation_size(pad: str, method: str, conditioned: bool = False) -> int:
     """Length of the copilot's observation."""
     extra = (1 if method == "budget" else 0) + (1 if conditioned else 0)
@@ -47,13 +51,17 @@ def copilot_observation_size(pad: str, method: str, conditioned: bool = False) -
 
 
 def copilot_observation_space(
-    pad: str, method: str, base: spaces.Box, penalty_range: tuple[float, float] | None = None
+    method: str,
+    base: spaces.Box,
+    penalty_range: tuple[float, float] | None = None,
+    pilot_space: spaces.Box = ONE_HOT_SPACE,
 ) -> spaces.Box:
-    """Bounds: the state's, then [0, 1] for the one-hot action and the budget fraction,
-    and ``log10`` of the penalty range for a conditioned copilot."""
-    extra = copilot_observation_size(pad, method) - base.shape[0]
-    low = [base.low, np.zeros(extra, dtype=np.float32)]
-    high = [base.high, np.ones(extra, dtype=np.float32)]
+    """Bounds: the state's, then the pilot's action's (``pilot_space``: [0, 1] for the
+    one-hot action), [0, 1] for the budget fraction, and ``log10`` of the penalty range
+    for a conditioned copilot."""
+    budget = 1 if method == "budget" else 0
+    low = [base.low, pilot_space.low, np.zeros(budget, dtype=np.float32)]
+    high = [base.high, pilot_space.high, np.ones(budget, dtype=np.float32)]
     if penalty_range is not None:
         low.append(np.log10([penalty_range[0]]).astype(np.float32))
         high.append(np.log10([penalty_range[1]]).astype(np.float32))
@@ -75,7 +83,14 @@ class CopilotBatch:
     turns it off and calls ``rule.adapt``; evaluation and play freeze lambda.
     ``pilot=None`` means no pilot at all: the agent flies alone and observes
     the full state (how the optimal pilot is trained).
+
+    What depends on the kind of action (the landers, pilots by name, the action
+    space, the pilot's action in the observation, the decision) sits in the
+    methods marked "action kind", which the continuous batch
+    (:class:`iasa.continuous_env.ContinuousCopilotBatch`) overrides.
     """
+
+    pilot_space = ONE_HOT_SPACE  # action kind: bounds of the pilot's action as observed
 
     def __init__(
         self,
@@ -99,17 +114,15 @@ class CopilotBatch:
                     f"pilot: built for {pilot.num_envs} environments, the batch has {num_envs}"
                 )
             self.pilot = pilot
-        elif isinstance(pilot, list):
-            if len(pilot) != num_envs:
-                raise ConfigError(f"pilot: {len(pilot)} names for {num_envs} environments")
-            self.pilot = make_pilots(pilot, pad=pad, **(pilot_params or {}))
         else:
-            self.pilot = make_pilot(pilot, num_envs, pad=pad, **(pilot_params or {}))
+            if isinstance(pilot, list) and len(pilot) != num_envs:
+                raise ConfigError(f"pilot: {len(pilot)} names for {num_envs} environments")
+            self.pilot = self._named_pilot(pilot, num_envs, pad, pilot_params or {})
         self.num_envs = num_envs
         self.pad = pad
         self.adapt_penalty = adapt_penalty
         self.landers = landers or [
-            make_lander(pad, max_episode_steps, render_mode) for _ in range(num_envs)
+            self._make_lander(pad, max_episode_steps, render_mode) for _ in range(num_envs)
         ]
         self.rule = InterventionRule(intervention, num_envs)
         self.state_size = observation_size(pad)
@@ -118,21 +131,59 @@ class CopilotBatch:
             state_space
             if self.pilot is None
             else copilot_observation_space(
-                pad, self.rule.method, state_space, self.rule.penalty_range
+                self.rule.method, state_space, self.rule.penalty_range, self.pilot_space
             )
         )
-        self.action_space = spaces.Discrete(NUM_ACTIONS)
+        self.action_space = self._copilot_action_space()
         self.states = np.zeros((num_envs, self.state_size), dtype=np.float32)
-        self.pilot_actions = np.ones(num_envs, dtype=np.int64)
+        self.pilot_actions = self._initial_pilot_actions(num_envs)
         self.episode_steps = np.zeros(num_envs, dtype=np.int64)
         self.episode_interventions = np.zeros(num_envs, dtype=np.int64)
+
+    # -- action kind -----------------------------------------------------------
+    def _named_pilot(
+        self, pilot: str | list[str], num_envs: int, pad: str, params: dict[str, Any]
+    ) -> Pilot:
+        """Pilots by name (one name, or one per environment)."""
+        if isinstance(pilot, list):
+            return make_pilots(pilot, pad=pad, **params)
+        return make_pilot(pilot, num_envs, pad=pad, **params)
+
+    def _make_lander(self, pad: str, max_episode_steps: int, render_mode: str | None) -> gym.Env:
+        return make_lander(pad, max_episode_steps, render_mode)
+
+    def _copilot_action_space(self) -> spaces.Space:
+        return spaces.Discrete(NUM_ACTIONS)
+
+    def _initial_pilot_actions(self, num_envs: int) -> np.ndarray:
+        return np.ones(num_envs, dtype=np.int64)
+
+    def _pilot_features(self) -> np.ndarray:
+        """The pilot's current actions as the copilot observes them."""
+        return one_hot(self.pilot_actions)
+
+    def pilot_action_of(self, index: int) -> Any:
+        """Environment ``index``'s current pilot action, as an ``info`` value."""
+        return int(self.pilot_actions[index])
+
+    def _decide(
+        self, copilot_actions: Any, active: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, Decision]:
+        """The copilot's actions as an array, the pilot's, and the rule's decision."""
+        copilot_actions = np.asarray(copilot_actions, dtype=np.int64)
+        pilot_actions = copilot_actions if self.pilot is None else self.pilot_actions
+        return (
+            copilot_actions,
+            pilot_actions,
+            self.rule.apply(copilot_actions, pilot_actions, active),
+        )
 
     # -- observations --------------------------------------------------------
     def observations(self) -> np.ndarray:
         """The copilot's observations for the current states and pilot actions."""
         if self.pilot is None:
             return self.states.copy()
-        parts = [self.states, one_hot(self.pilot_actions)]
+        parts = [self.states, self._pilot_features()]
         if self.rule.uses_budget:
             parts.append(self.rule.budget_fraction()[:, None])
         if self.rule.conditioned:
@@ -182,13 +233,11 @@ class CopilotBatch:
         physics is not stepped (reward 0, not done, state kept) and nothing of
         theirs is counted (no intervention, charge, budget spent, step, or dual step).
         """
-        copilot_actions = np.asarray(copilot_actions, dtype=np.int64)
         if active is not None:
             active = np.asarray(active, dtype=bool)
-        pilot_actions = copilot_actions if self.pilot is None else self.pilot_actions
         positions = self.states[:, :2].copy()
         penalty_in_force = self.rule.penalty.copy()
-        decision = self.rule.apply(copilot_actions, pilot_actions, active)
+        copilot_actions, pilot_actions, decision = self._decide(copilot_actions, active)
         raw = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
@@ -260,6 +309,7 @@ class CopilotLunarLander(gym.Env):
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    batch_class: type[CopilotBatch] = CopilotBatch
 
     def __init__(
         self,
@@ -273,7 +323,7 @@ class CopilotLunarLander(gym.Env):
         **intervention: Any,
     ) -> None:
         config = _intervention_from_kwargs(method, intervention)
-        self.batch = CopilotBatch(
+        self.batch = self.batch_class(
             1, pilot, config, pad, pilot_params, adapt_penalty, max_episode_steps, render_mode
         )
         self.observation_space = self.batch.observation_space
@@ -303,12 +353,12 @@ class CopilotLunarLander(gym.Env):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         obs = self.batch.reset([seed])
-        info = {"pilot_action": int(self.batch.pilot_actions[0])}
+        info = {"pilot_action": self.batch.pilot_action_of(0)}
         if self.batch.rule.uses_budget:
             info["budget_left"] = int(self.batch.rule.budget_left[0])
         return obs[0], info
 
-    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         reward, terminated, truncated, infos = self.batch.step(np.array([action]))
         info = self._scalar_info(infos)
         if not (terminated[0] or truncated[0]):
@@ -340,6 +390,7 @@ class CopilotVectorEnv(gym.vector.VectorEnv):
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
+    batch_class: type[CopilotBatch] = CopilotBatch
 
     def __init__(self, num_envs: int, **kwargs: Any) -> None:
         pilot = kwargs.pop("pilot", "heuristic")
@@ -349,7 +400,7 @@ class CopilotVectorEnv(gym.vector.VectorEnv):
         adapt_penalty = kwargs.pop("adapt_penalty", True)
         max_episode_steps = kwargs.pop("max_episode_steps", MAX_EPISODE_STEPS)
         config = kwargs.pop("intervention", None) or _intervention_from_kwargs(method, kwargs)
-        self.batch = CopilotBatch(
+        self.batch = self.batch_class(
             num_envs, pilot, config, pad, pilot_params, adapt_penalty, max_episode_steps
         )
         self.num_envs = num_envs

@@ -20,11 +20,11 @@ from iasa.pilots import (
     NoisyPilot,
     NoopPilot,
     Pilot,
-    PilotGroup,
     Policy,
     PolicyPilot,
     SensorPilot,
     check_pilot_params,
+    group_pilots,
     heuristic_policy,
     parse_pilot,
 )
@@ -75,11 +75,4 @@ def make_pilot(spec: str, num_envs: int = 1, pad: str = "center", **params: Any)
 
 def make_pilots(names: list[str], pad: str = "center", **params: Any) -> Pilot:
     """One pilot per environment, by name: a single batched pilot, or a group of them."""
-    blocks: list[tuple[str, int]] = []
-    for name in names:
-        if blocks and blocks[-1][0] == name:
-            blocks[-1] = (name, blocks[-1][1] + 1)
-        else:
-            blocks.append((name, 1))
-    pilots = [make_pilot(name, count, pad=pad, **params) for name, count in blocks]
-    return pilots[0] if len(pilots) == 1 else PilotGroup(pilots)
+    return group_pilots(names, lambda name, count: make_pilot(name, count, pad=pad, **params))

@@ -48,28 +48,37 @@ def pilot_rng(seed: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed), _PILOT_STREAM]))
 
 
+def heuristic_commands(observations: np.ndarray) -> np.ndarray:
+    """Gymnasium's continuous Lunar Lander heuristic, relative to the pad: ``[N, 2]``
+    float64 ``[main, lateral]`` commands in ``[-1, 1]``."""
+    observations = np.atleast_2d(np.asarray(observations, dtype=np.float64))
+    shifted = observations[:, :8].copy()
+    shifted[:, 0] -= pad_x_of(observations)
+    continuous_env = SimpleNamespace(unwrapped=SimpleNamespace(continuous=True))
+    commands = np.empty((len(shifted), 2), dtype=np.float64)
+    for i, state in enumerate(shifted):
+        commands[i] = gym_heuristic(continuous_env, state)
+    return commands
+
+
 def heuristic_policy(observations: np.ndarray) -> np.ndarray:
     """Gymnasium's Lunar Lander heuristic, relative to the pad, discretised to six actions.
 
     Main engine on when its continuous main command is positive; lateral
     engine toward -x / +x when its command is below -0.5 / above +0.5.
     """
-    observations = np.atleast_2d(np.asarray(observations, dtype=np.float64))
-    shifted = observations[:, :8].copy()
-    shifted[:, 0] -= pad_x_of(observations)
-    continuous_env = SimpleNamespace(unwrapped=SimpleNamespace(continuous=True))
-    actions = np.empty(len(shifted), dtype=np.int64)
-    for i, state in enumerate(shifted):
-        main_cmd, lateral_cmd = gym_heuristic(continuous_env, state)
-        lateral = 0 if lateral_cmd < -0.5 else 2 if lateral_cmd > 0.5 else 1
-        actions[i] = compose(int(main_cmd > 0), lateral)
-    return actions
+    commands = heuristic_commands(observations)
+    main_cmd, lateral_cmd = commands[:, 0], commands[:, 1]
+    lateral = np.where(lateral_cmd < -0.5, 0, np.where(lateral_cmd > 0.5, 2, 1))
+    return np.asarray(compose((main_cmd > 0).astype(np.int64), lateral), dtype=np.int64)
 
 
 class Pilot:
     """Base class: a batched pilot with per-environment generators and state."""
 
     name = "pilot"
+    action_dtype: type = np.int64  # what :meth:`act` returns: discrete actions ...
+    action_shape: tuple[int, ...] = ()  # ... one per environment (continuous: commands)
 
     def __init__(self, num_envs: int = 1) -> None:
         if num_envs < 1:
@@ -142,7 +151,7 @@ class PolicyPilot(Pilot):
         self.name = name
 
     def act(self, observations: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
-        return np.asarray(self.policy(observations), dtype=np.int64)
+        return np.asarray(self.policy(observations), dtype=self.action_dtype)
 
 
 class LaggyPilot(Pilot):
@@ -155,22 +164,23 @@ class LaggyPilot(Pilot):
         check_range("p", p, 0.0, 1.0)
         self.policy = policy
         self.p = p
-        self.previous = np.full(num_envs, -1, dtype=np.int64)
+        self.previous = np.zeros((num_envs, *self.action_shape), dtype=self.action_dtype)
+        self.has_previous = np.zeros(num_envs, dtype=bool)  # cleared at reset
 
     def _reset_state(self, index: int) -> None:
-        self.previous[index] = -1
+        self.has_previous[index] = False
 
     def act(self, observations: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
         rows = self._indices(indices)
         draws = np.array([self.rngs[i].random() for i in rows])
-        previous = self.previous[rows]
-        actions = previous.copy()
-        fresh = ~((previous >= 0) & (draws < self.p))
+        actions = self.previous[rows].copy()
+        fresh = ~(self.has_previous[rows] & (draws < self.p))
         if fresh.any():  # the policy only where the previous action is not repeated
             # (a policy draws nothing and acts on each row as in any batch, so this is
             # the same as asking it for every row and keeping the repeats)
-            actions[fresh] = np.asarray(self.policy(observations[fresh]), dtype=np.int64)
+            actions[fresh] = np.asarray(self.policy(observations[fresh]), dtype=self.action_dtype)
         self.previous[rows] = actions
+        self.has_previous[rows] = True
         return actions
 
     def params(self) -> dict[str, Any]:
@@ -213,22 +223,30 @@ class NoisyPilot(Pilot):
         self.in_burst[index] = False
 
     def act(self, observations: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
-        actions = np.asarray(self.policy(observations), dtype=np.int64).copy()
+        actions = np.asarray(self.policy(observations), dtype=self.action_dtype).copy()
         for row, i in enumerate(self._indices(indices)):
             rng = self.rngs[i]
             if self.mode == "independent":
-                flip_main, switch_lateral = rng.random(2) < self.p
-                shift = rng.integers(1, 3)  # one of the two other lateral values
-                main = main_engine(actions[row]) ^ int(flip_main)
-                lateral = (lateral_engine(actions[row]) + shift * int(switch_lateral)) % 3
-                actions[row] = compose(main, lateral)
+                actions[row] = self._corrupt_engines(actions[row], rng)
             else:
                 switch = rng.random() < (self.burst_off if self.in_burst[i] else self.burst_on)
                 self.in_burst[i] ^= switch
-                random_action = rng.integers(NUM_ACTIONS)
+                random_action = self._random_action(rng)  # drawn every step, used in bursts
                 if self.in_burst[i]:
                     actions[row] = random_action
         return actions
+
+    def _corrupt_engines(self, action: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Each engine corrupted with probability ``p``: main flipped, lateral switched."""
+        flip_main, switch_lateral = rng.random(2) < self.p
+        shift = rng.integers(1, 3)  # one of the two other lateral values
+        main = main_engine(action) ^ int(flip_main)
+        lateral = (lateral_engine(action) + shift * int(switch_lateral)) % 3
+        return compose(main, lateral)
+
+    def _random_action(self, rng: np.random.Generator) -> np.ndarray:
+        """A uniformly random action."""
+        return rng.integers(NUM_ACTIONS)
 
     def params(self) -> dict[str, Any]:
         if self.mode == "burst":
@@ -246,6 +264,7 @@ class PilotGroup(Pilot):
     def __init__(self, pilots: list[Pilot]) -> None:
         super().__init__(sum(p.num_envs for p in pilots))
         self.members = pilots
+        self.action_dtype, self.action_shape = pilots[0].action_dtype, pilots[0].action_shape
         self.name = "+".join(dict.fromkeys(p.name for p in pilots))
         self.owner = np.repeat(np.arange(len(pilots)), [p.num_envs for p in pilots])
         self.local = np.concatenate([np.arange(p.num_envs) for p in pilots])
@@ -255,7 +274,7 @@ class PilotGroup(Pilot):
 
     def act(self, observations: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
         rows = self._indices(indices)
-        actions = np.empty(len(rows), dtype=np.int64)
+        actions = np.empty((len(rows), *self.action_shape), dtype=self.action_dtype)
         for k, pilot in enumerate(self.members):
             selected = self.owner[rows] == k
             if not selected.any():
@@ -264,6 +283,19 @@ class PilotGroup(Pilot):
             local = None if whole else self.local[rows[selected]]
             actions[selected] = pilot.act(observations[selected], local)
         return actions
+
+
+def group_pilots(names: list[str], build: Callable[[str, int], Pilot]) -> Pilot:
+    """One pilot per environment, by name: ``build(name, count)`` for each run of equal
+    names; a single batched pilot, or a :class:`PilotGroup` of them."""
+    blocks: list[tuple[str, int]] = []
+    for name in names:
+        if blocks and blocks[-1][0] == name:
+            blocks[-1] = (name, blocks[-1][1] + 1)
+        else:
+            blocks.append((name, 1))
+    pilots = [build(name, count) for name, count in blocks]
+    return pilots[0] if len(pilots) == 1 else PilotGroup(pilots)
 
 
 # -- pilots with parameters, named by a spec: "noisy:p=0.25,mode=burst" ---------------------
