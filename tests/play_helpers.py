@@ -2,15 +2,19 @@
 
 Run as a script (``python tests/play_helpers.py fly OUT``) it flies a scripted
 solo session that slows down in its second episode, so a test can kill it
-mid-episode.
+mid-episode; ``learn OUT COPILOT EPISODES SLOW_FROM`` flies a scripted
+``--learn`` session in a real window the same way.
 """
 
 from __future__ import annotations
 
 import os
 import struct
+import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -100,8 +104,55 @@ def fly_slowing_session(out: str) -> None:
     PlayApp(config, script).run()
 
 
+def learning_person(frame) -> set[str]:
+    """A scripted person: main engine in bursts, a left pulse now and then."""
+    held = {"main"} if frame.step % 12 < 5 else set()
+    return held | ({"left"} if frame.step % 17 < 3 else set())
+
+
+def fly_learning_session(out: str, copilot: str, episodes: int, slow_from: int) -> None:
+    """A ``--learn`` session in a real window (``DISPLAY``), scripted; from episode
+    ``slow_from`` on it slows to ~30 steps per second (to be killed)."""
+    from iasa.play.app import PlayApp, PlayConfig
+
+    def script(frame):
+        if frame.episode >= slow_from:
+            time.sleep(0.03)
+        return learning_person(frame)
+
+    config = PlayConfig(
+        copilot=copilot, episodes=episodes, fps=0, out=out, end_pause=0,
+        max_episode_steps=60, scale=0.5, learn=True,
+    )  # fmt: skip
+    PlayApp(config, script).run()
+
+
+@contextmanager
+def xvfb_server(folder: Path) -> Iterator[tuple[str, Path]]:
+    """A fresh Xvfb server (its screen mirrored to a file in ``folder``):
+    yields (display, screen file)."""
+    read_end, write_end = os.pipe()
+    server = subprocess.Popen(
+        ["Xvfb", "-displayfd", str(write_end), "-screen", "0", "1024x768x24", "-nolisten",
+         "tcp", "-fbdir", str(folder)],
+        pass_fds=(write_end,), stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    os.close(write_end)
+    try:
+        with os.fdopen(read_end) as pipe:
+            number = pipe.readline().strip()  # written once the server accepts clients
+        assert number, "Xvfb did not start"
+        yield f":{number}", Path(folder) / "Xvfb_screen0"
+    finally:
+        server.terminate()
+        server.wait(10)
+
+
 if __name__ == "__main__":
     if sys.argv[1:2] == ["fly"]:
         fly_slowing_session(sys.argv[2])
+    elif sys.argv[1:2] == ["learn"]:
+        out, copilot, episodes, slow_from = sys.argv[2:6]
+        fly_learning_session(out, copilot, int(episodes), int(slow_from))
     else:
-        raise SystemExit("usage: play_helpers.py fly OUT")
+        raise SystemExit("usage: play_helpers.py fly OUT | learn OUT COPILOT EPISODES SLOW_FROM")

@@ -22,7 +22,7 @@ import pandas as pd
 import pygame
 import pytest
 import typer
-from play_helpers import count_colour, read_xvfb_screen, save_random_copilot
+from play_helpers import count_colour, read_xvfb_screen, save_random_copilot, xvfb_server
 from typer.testing import CliRunner
 
 from iasa.actions import NUM_ACTIONS
@@ -419,21 +419,8 @@ def xvfb(tmp_path: Path):
     """A fresh Xvfb server (its screen mirrored to a file); yields (display, screen file)."""
     if shutil.which("Xvfb") is None:
         pytest.skip("Xvfb is not installed (apt-get install xvfb xdotool)")
-    read_end, write_end = os.pipe()
-    server = subprocess.Popen(
-        ["Xvfb", "-displayfd", str(write_end), "-screen", "0", "1024x768x24", "-nolisten",
-         "tcp", "-fbdir", str(tmp_path)],
-        pass_fds=(write_end,), stderr=subprocess.DEVNULL,
-    )  # fmt: skip
-    os.close(write_end)
-    try:
-        with os.fdopen(read_end) as pipe:
-            number = pipe.readline().strip()  # written once the server accepts clients
-        assert number, "Xvfb did not start"
-        yield f":{number}", tmp_path / "Xvfb_screen0"
-    finally:
-        server.terminate()
-        server.wait(10)
+    with xvfb_server(tmp_path) as server:
+        yield server
 
 
 def test_play_under_a_real_x_server(tmp_path: Path, xvfb) -> None:

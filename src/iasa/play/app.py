@@ -12,35 +12,52 @@ Each frame: read the controls (pygame events, a gamepad, and an optional
 *control script* for tests), let the human pilot act on them
 (``observe_pilot``), ask the copilot, step, record the step, draw the
 lander's ``rgb_array`` picture scaled into the window with the HUD on top.
+
+With ``learn`` the copilot keeps learning (:mod:`iasa.learning.online`):
+each step's transition is stored, owed updates run in the frame's spare
+time, and the model is saved in the session folder after each learning
+episode. A session folder that already holds a session with the same
+settings is resumed: finished episodes count, the plan continues, and a
+learning copilot continues from its last saved model.
 """
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pygame
+import torch
 
 from iasa import __version__
 from iasa.calibration import at_penalty, calibrate
 from iasa.copilot_env import CopilotBatch
-from iasa.errors import ConfigError, check_choice, check_range
+from iasa.errors import ConfigError, check_choice, check_range, renamed
 from iasa.evaluation import _config_columns
 from iasa.interventions import InterventionConfig
 from iasa.io import check_writable
 from iasa.lander import MAX_EPISODE_STEPS, PAD_MODES
+from iasa.learning.online import OnlineConfig, OnlineLearner
 from iasa.learning.policy import PopulationPolicy
-from iasa.models import Model, load_model, observation_layout
+from iasa.models import Model, load_model, model_dir, observation_layout
 from iasa.play.dial import AssistanceDial
 from iasa.play.hud import Hud, HudState
 from iasa.play.keyboard import COMMANDS, GamepadControls, HumanPilot, KeyboardControls
 from iasa.play.protocol import PlannedEpisode, plain_plan, protocol_plan
-from iasa.play.session import SESSION_FILE, SessionWriter, state_fields
+from iasa.play.session import (
+    SESSION_FILE,
+    SessionWriter,
+    load_session,
+    read_meta,
+    recorded_episodes,
+    state_fields,
+)
 from iasa.play.window import open_window
 from iasa.rollout import CopilotPolicy, pilot_alone
 
@@ -65,6 +82,8 @@ class PlayConfig:
     title: str = "iasa play"
     penalty: float | None = None  # a conditioned copilot's starting lambda
     target_rate: float | None = None  # ... or the rate to calibrate its lambda to
+    learn: bool = False  # the copilot keeps learning from the assisted episodes
+    updates_per_step: float | None = None  # with learn; None: the model's own ratio
 
     def __post_init__(self) -> None:
         if self.pad is not None:
@@ -87,11 +106,32 @@ class PlayConfig:
             raise ConfigError("penalty and target-rate: give one of them, not both")
         if self.copilot == "none" and (self.penalty is not None or self.target_rate is not None):
             raise ConfigError("penalty/target-rate: need a conditioned copilot (--copilot MODEL)")
+        self._check_learning()
+
+    def _check_learning(self) -> None:
+        if not self.learn:
+            if self.updates_per_step is not None:
+                raise ConfigError("updates-per-step: only with --learn")
+            return
+        if self.copilot == "none":
+            raise ConfigError("learn: needs a copilot to learn (--copilot MODEL), not 'none'")
+        if self.out is None:
+            raise ConfigError(
+                "learn: needs --out FOLDER, the session folder its models are saved in "
+                "(and resumed from)"
+            )
+        self.online()  # checks updates_per_step
+
+    def online(self) -> OnlineConfig:
+        """How the copilot learns (with ``learn``)."""
+        with renamed("updates-per-step"):
+            return OnlineConfig(updates_per_step=self.updates_per_step)
 
     def plan(self) -> list[PlannedEpisode]:
         if self.protocol is not None:
-            return protocol_plan(self.protocol, self.seed)
-        return plain_plan(self.episodes or 5, self.seed, assisted=self.copilot != "none")
+            return protocol_plan(self.protocol, self.seed, learning=self.learn)
+        assisted = self.copilot != "none"
+        return plain_plan(self.episodes or 5, self.seed, assisted, learning=self.learn)
 
     def window_size(self) -> tuple[int, int]:
         return round(VIEW_SIZE[0] * self.scale), round(VIEW_SIZE[1] * self.scale)
@@ -107,6 +147,7 @@ class Flight:
     title: str
     columns: dict[str, Any]  # the evaluation's config columns for its rows
     dial: AssistanceDial | None = None  # a conditioned copilot's live lambda
+    model: Model | None = None  # the copilot as deployed (None: solo)
 
     def turn(self, command: str) -> None:
         """Turn the assistance dial (``assist_more`` / ``assist_less``), if there is one."""
@@ -200,7 +241,7 @@ def copilot_flight(
         AssistanceDial(run.intervention.penalty_range, model.penalty) if model.conditioned else None
     )
     columns = _config_columns(model, "human", pad)
-    return Flight("assisted", batch, policy, title, columns, dial)
+    return Flight("assisted", batch, policy, title, columns, dial, model)
 
 
 # -- the loop ------------------------------------------------------------------------
@@ -241,6 +282,9 @@ class PlayApp:
     """
 
     def __init__(self, config: PlayConfig, script: ControlScript | None = None) -> None:
+        # the copilot's and pilots' networks are tiny: a second thread costs more than it
+        # gives, and on a busy machine it made single frames take 50 ms (as in training)
+        torch.set_num_threads(1)
         self.config = config
         self.script = script
         self.pilot = HumanPilot()
@@ -266,11 +310,36 @@ class PlayApp:
         self.frame_number = 0
         self.quit_requested = False
         self.folder = Path(config.out or f"sessions/play-{datetime.now():%Y%m%d-%H%M%S}")
-        if (self.folder / SESSION_FILE).exists():
-            raise ConfigError(
-                f"out: {str(self.folder)!r} already holds a session; choose another folder"
-            )
+        self.resumed = (self.folder / SESSION_FILE).exists()
+        if self.resumed:
+            check_resumable(self.folder, read_meta(self.folder), self.session_meta())
         check_writable(self.folder)  # before the window opens, not at the first episode
+        self.position, self.next_number, self.time_offset, finished = self._progress()
+        self._finished: list[str] = finished
+        self.learner: OnlineLearner | None = None
+        if config.learn:
+            flight = self.flights["assisted"]
+            self.learner = OnlineLearner.resume(
+                self.folder, flight.model, flight.batch.rule, config.online(), config.seed
+            )
+            flight.policy = self.learner.policy  # it flies with the weights it learns
+
+    def _progress(self) -> tuple[int, int, float, list[str]]:
+        """Where a resumed session stands: the plan position (episodes finished by the
+        lander), the next episode number, the last recorded time and the outcomes."""
+        if not self.resumed:
+            return 0, 0, 0.0, []
+        recorded = recorded_episodes(self.folder)
+        episodes, steps = load_session(self.folder)
+        finished = episodes[~episodes["partial"]]["outcome"].tolist()
+        if len(finished) >= len(self.plan):
+            raise ConfigError(
+                f"out: {str(self.folder)!r} holds a finished session (all {len(self.plan)} "
+                "planned episodes are recorded); choose another folder"
+            )
+        number = max((n for n, _ in recorded), default=-1) + 1
+        offset = float(steps["time"].max()) if len(steps) else 0.0
+        return len(finished), number, offset, finished
 
     # -- input -----------------------------------------------------------------------
     def poll(self, episode: _Episode, phase: str) -> tuple[set[str], set[str]]:
@@ -305,9 +374,16 @@ class PlayApp:
     def _hud_state(self, episode: _Episode, **overrides: Any) -> HudState:
         flight, last = episode.flight, episode.last
         note = ""
+        phase = flight.condition
+        if self.learner is not None and flight.condition == "assisted":
+            phase += ", learning" if episode.planned.learning else ", frozen"
         if self.config.protocol is not None:
             block = episode.planned.block
-            note = f"protocol block {block + 1}/2: {flight.condition}"
+            blocks = 3 if self.config.learn else 2
+            note = f"protocol block {block + 1}/{blocks}: {phase}"
+        if self.learner is not None and episode.planned.learning:
+            learner = self.learner
+            note += f"{'   ' if note else ''}LEARNING: {learner.updates} updates"
         state = HudState(
             title=flight.title,
             episode=len(self._finished) + 1,
@@ -344,6 +420,15 @@ class PlayApp:
         state = batch.states[0].copy()
         copilot_action = episode.flight.policy(observations, batch.pilot_actions)
         reward, terminated, truncated, infos = batch.step(np.asarray(copilot_action))
+        learning = episode.planned.learning and self.learner is not None
+        if learning:
+            self.learner.record(
+                observations,
+                int(infos["copilot_action"][0]),
+                float(infos["raw_reward"][0]),
+                bool(infos["charged"][0]),
+                bool(terminated[0]),
+            )
         row: dict[str, Any] = {
             "time": round(time.perf_counter() - self.started, 4),
             "episode": episode.number,
@@ -361,6 +446,7 @@ class PlayApp:
             "penalty": float(infos["penalty"][0]),
             "budget_left": int(infos["budget_left"][0]) if "budget_left" in infos else -1,
             "outcome": str(infos["outcome"][0]),
+            "learning": int(learning),
         }
         self.writer.record(row)
         episode.step += 1
@@ -369,21 +455,40 @@ class PlayApp:
         episode.last = row
         return bool(terminated[0] or truncated[0]), row
 
+    def _learn_until(self, frame_started: float, fps: float) -> None:
+        """Owed updates in the frame's spare time (see :mod:`iasa.learning.online`)."""
+        if self.learner is None:
+            return
+        deadline = None if not fps else frame_started + self.learner.config.frame_share / fps
+        self.learner.work(deadline)
+
+    def _end_episode(self, episode: _Episode, status: str) -> None:
+        """Close the episode's file; after a learning episode save the model it made."""
+        self.writer.end_episode(status)
+        if self.learner is None or not episode.planned.learning:
+            return
+        if self.learner.end_episode(episode.flight.batch.observations()):
+            self.learner.save(self.folder, episode.number)
+
     def _fly(self, planned: PlannedEpisode, number: int) -> str:
         """Fly one episode: ``"finished"``, ``"restarted"`` or ``"quit"``."""
         flight = self.flights[planned.condition]
         episode = _Episode(number, planned, flight)
         flight.batch.reset_one(0, planned.seed)
+        if self.learner is not None:
+            self.learner.start_episode(number, planned.learning and flight.condition == "assisted")
         self.writer.start_episode(number)
         picture = self._picture(flight)
         paused = False
+        fps = self.config.fps
         while True:
+            frame_started = time.perf_counter()
             held, commands = self.poll(episode, "paused" if paused else "flying")
             if "quit" in commands:
-                self.writer.end_episode("quit")
+                self._end_episode(episode, "quit")
                 return "quit"
             if "restart" in commands:
-                self.writer.end_episode("restarted")
+                self._end_episode(episode, "restarted")
                 return "restarted"
             if "pause" in commands:
                 paused = not paused
@@ -391,14 +496,16 @@ class PlayApp:
                 flight.turn(command)
             if paused:
                 self._show(picture, self._hud_state(episode, paused=True))
-                self.clock.tick(min(self.config.fps or 30, 30))
+                self._learn_until(frame_started, min(fps or 30, 30))
+                self.clock.tick(min(fps or 30, 30))
                 continue
             ended, row = self._step(episode, held)
             picture = self._picture(flight)
             self._show(picture, self._hud_state(episode))
-            self.clock.tick(self.config.fps)
+            self._learn_until(frame_started, fps)
+            self.clock.tick(fps)
             if ended:
-                self.writer.end_episode("finished")
+                self._end_episode(episode, "finished")
                 self._finished.append(row["outcome"])
                 return self._banner(episode, picture, row["outcome"])
 
@@ -428,10 +535,14 @@ class PlayApp:
             "seed": config.seed,
             "fps": config.fps,
             "copilot": config.copilot,
+            "copilot_path": _resolved(config.copilot),
             "protocol": config.protocol,
             "max_episode_steps": config.max_episode_steps,
+            "learn": config.learn,
+            "online": asdict(config.online()) if config.learn else None,
             "plan": [
-                {"condition": p.condition, "seed": p.seed, "block": p.block} for p in self.plan
+                {"condition": p.condition, "seed": p.seed, "block": p.block, "learning": p.learning}
+                for p in self.plan
             ],
             "columns": {name: flight.columns for name, flight in self.flights.items()},
             "titles": {name: flight.title for name, flight in self.flights.items()},
@@ -445,10 +556,9 @@ class PlayApp:
             self.keyboard = KeyboardControls()
             self.gamepads = GamepadControls()
             self.clock = pygame.time.Clock()
-            self.writer = SessionWriter(self.folder, self.session_meta())
-            self.started = time.perf_counter()
-            self._finished: list[str] = []
-            position = number = 0
+            self.writer = SessionWriter(self.folder, self.session_meta(), resume=self.resumed)
+            self.started = time.perf_counter() - self.time_offset
+            position, number = self.position, self.next_number
             try:
                 while position < len(self.plan) and not self.quit_requested:
                     result = self._fly(self.plan[position], number)
@@ -465,3 +575,48 @@ class PlayApp:
             pygame.joystick.quit()
             pygame.display.quit()
         return self.folder
+
+
+def _resolved(copilot: str) -> str:
+    return copilot if copilot == "none" else str(model_dir(copilot).resolve())
+
+
+#: What a session folder must agree on to be resumed (fps, window and pauses may differ).
+RESUME_KEYS = (
+    "pilot", "pad", "seed", "copilot_path", "protocol", "max_episode_steps", "learn", "online",
+    "columns",
+)  # fmt: skip
+
+
+def _comparable(key: str, meta: dict[str, Any]) -> Any:
+    """``meta[key]`` as it compares across versions (JSON text: NaN equals NaN)."""
+    value = meta.get(key)
+    if key == "copilot_path" and value is None:  # sessions before resuming: the path given
+        value = _resolved(meta.get("copilot", "none"))
+    if key == "columns":  # the model's path as given differs by working folder
+        value = {c: {k: v for k, v in cols.items() if k != "model"} for c, cols in value.items()}
+    if key == "learn":
+        value = bool(value)
+    return json.dumps(value, sort_keys=True)
+
+
+def check_resumable(folder: Path, recorded: dict[str, Any], wanted: dict[str, Any]) -> None:
+    """Raise unless the session in ``folder`` was started with the settings wanted now."""
+    for key in RESUME_KEYS:
+        before, now = _comparable(key, recorded), _comparable(key, wanted)
+        if before != now:
+            shown = {"copilot_path": "copilot", "columns": "copilot settings"}.get(key, key)
+            detail = f": {before} there, {now} now" if len(before) + len(now) < 160 else ""
+            raise ConfigError(
+                f"out: {str(folder)!r} holds another session (its {shown} differs{detail}); "
+                "choose another folder, or the same options to resume it"
+            )
+    # more episodes (a larger --episodes) extend a plan; others must match it
+    before, now = ([{"learning": False, **e} for e in m["plan"]] for m in (recorded, wanted))
+    shared = min(len(before), len(now))
+    if before[:shared] != now[:shared]:
+        raise ConfigError(
+            f"out: {str(folder)!r} holds another session (its episode plan differs: other "
+            "seeds, protocol or conditions); choose another folder, or the same options to "
+            "resume it"
+        )

@@ -34,7 +34,8 @@ def play(
     protocol: Annotated[
         int | None,
         typer.Option(
-            help="Study protocol: N solo and N assisted episodes, block order by seed parity."
+            help="Study protocol: N solo and N assisted episodes, block order by seed parity "
+            "(with --learn: N solo, N learning and N frozen assisted episodes)."
         ),
     ] = None,
     end_pause: Annotated[
@@ -47,6 +48,18 @@ def play(
     target_rate: Annotated[
         float | None,
         typer.Option(help="Start a conditioned copilot at the lambda calibrated to this rate."),
+    ] = None,
+    learn: Annotated[
+        bool,
+        typer.Option(
+            "--learn",
+            help="The copilot keeps learning from your assisted episodes; its model is saved "
+            "in --out after each one (needs --out; the same --out resumes).",
+        ),
+    ] = False,
+    updates_per_step: Annotated[
+        float | None,
+        typer.Option(help="With --learn: Double DQN updates per step (default: as trained)."),
     ] = None,
 ) -> None:
     """Fly the lander yourself (W/Up main engine, A/Left D/Right side engines), recorded."""
@@ -68,9 +81,20 @@ def play(
         end_pause=end_pause,
         penalty=penalty,
         target_rate=target_rate,
+        learn=learn,
+        updates_per_step=updates_per_step,
     )
-    folder = PlayApp(config).run()
+    app = PlayApp(config)
+    if app.resumed:
+        console.print(f"resuming the session in {app.folder} at planned episode {app.position + 1}")
+    folder = app.run()
     console.print(f"session recorded in {folder}")
+    if app.learner is not None:
+        from iasa.learning.online import saved_models
+
+        saved = saved_models(folder)
+        if saved:
+            console.print(f"the copilot's latest model: {saved[-1]}")
     episodes_table, _ = load_session(folder)
     if not episodes_table.empty:
         show_session_summary(summarize_session(episodes_table), f"session {folder}", console)

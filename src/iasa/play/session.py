@@ -15,6 +15,12 @@ A session is a folder:
 - ``episodes.csv``: the episode table, rebuilt (atomically) after every
   episode for convenience; :func:`load_session` always rebuilds it from the
   step files, which are the record.
+- with ``--learn``, ``models/model-NNNN``: the copilot after each learning
+  episode (:mod:`iasa.learning.online`).
+
+A session is resumed by writing into the same folder again
+(``SessionWriter(..., resume=True)``): new episodes are numbered after the
+recorded ones.
 
 :func:`load_session` returns the same columns as the evaluation tables
 (:mod:`iasa.evaluation`, :mod:`iasa.rollout`), with ``pilot="human"``, so the
@@ -79,6 +85,7 @@ def step_fields(pad: str) -> tuple[str, ...]:
         "penalty",  # lambda in force
         "budget_left",  # after the step; -1 without a budget
         "outcome",  # on the episode's last step only
+        "learning",  # 1 in an episode the copilot learned from (--learn), else 0
     )
 
 
@@ -88,16 +95,26 @@ def episode_path(folder: Path, episode: int, status: str = "finished") -> Path:
 
 
 class SessionWriter:
-    """Appends steps to the current episode's file; renames it when the episode ends."""
+    """Appends steps to the current episode's file; renames it when the episode ends.
 
-    def __init__(self, folder: str | Path, meta: dict[str, Any]) -> None:
+    ``resume=True`` continues the session already in ``folder`` (its
+    ``session.json`` is kept, with this start added to ``resumed``).
+    """
+
+    def __init__(self, folder: str | Path, meta: dict[str, Any], resume: bool = False) -> None:
         self.folder = Path(folder)
-        if (self.folder / SESSION_FILE).exists():
+        if (self.folder / SESSION_FILE).exists() and not resume:
             raise ConfigError(
                 f"out: {str(self.folder)!r} already holds a session; choose another folder"
             )
         self.folder.mkdir(parents=True, exist_ok=True)
-        self.meta = {"format": SESSION_FORMAT, "format_version": SESSION_FORMAT_VERSION, **meta}
+        if resume:
+            previous = read_meta(self.folder)
+            resumed = [*previous.get("resumed", []), meta["started"]]
+            self.meta = {**previous, "plan": meta["plan"], "resumed": resumed, "closed": False}
+        else:
+            self.meta = {"format": SESSION_FORMAT, "format_version": SESSION_FORMAT_VERSION}
+            self.meta.update(meta)
         self.fields = step_fields(self.meta["pad"])
         write_json_atomic(self.folder / SESSION_FILE, self.meta)
         self._file: IO[str] | None = None
@@ -191,8 +208,19 @@ def _episode_row(steps: pd.DataFrame, status: str) -> dict[str, Any]:
         "intervention_rate": interventions / len(steps),
         "outcome": outcome,
         "condition": str(last["condition"]),
+        "learning": bool(last.get("learning", 0)),  # sessions before --learn have no column
         "partial": status != "finished",
     }
+
+
+def recorded_episodes(folder: str | Path) -> list[tuple[int, str]]:
+    """``(episode, status)`` of every episode file in ``folder``, in order
+    (status: ``finished``, ``partial``, ``restarted`` or ``quit``)."""
+    return sorted(
+        (int(m.group(1)), m.group(2) or "finished")
+        for path in Path(folder).iterdir()
+        if (m := _EPISODE_FILE.match(path.name))
+    )
 
 
 def load_session(folder: str | Path) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -222,21 +250,25 @@ def load_session(folder: str | Path) -> tuple[pd.DataFrame, pd.DataFrame]:
         step_tables.append(steps.assign(partial=row["partial"]))
     columns = meta["columns"]  # per condition: the evaluation's config columns
     config_names = [name for name in CONFIG_COLUMNS if name in next(iter(columns.values()))]
-    extra = ["condition", "partial", "session"]
-    episodes = pd.DataFrame(episode_rows, columns=[*EPISODE_COLUMNS, "condition", "partial"])
+    extra = ["condition", "learning", "partial", "session"]
+    names = [*EPISODE_COLUMNS, "condition", "learning", "partial"]
+    episodes = pd.DataFrame(episode_rows, columns=names)
     episodes = _with_config(episodes, columns, folder.name)
     episodes = episodes[[*EPISODE_COLUMNS, *config_names, *extra]]
     if step_tables:
         steps = pd.concat(step_tables, ignore_index=True)
     else:
         steps = pd.DataFrame(columns=[*step_fields(meta["pad"]), "partial"])
+    if "learning" not in steps.columns:  # recorded before --learn existed
+        steps["learning"] = 0
     steps = _with_config(steps, columns, folder.name)
     steps["outcome"] = steps["outcome"].astype(object).where(steps["outcome"].notna(), "")
     for name in ("episode", "step", "pilot_action", "copilot_action", "executed_action"):
         steps[name] = steps[name].astype(np.int64)
-    for name in ("intervened", "charged", "partial"):
+    for name in ("intervened", "charged", "partial", "learning"):
         steps[name] = steps[name].astype(bool)
-    episodes["partial"] = episodes["partial"].astype(bool)
+    for name in ("partial", "learning"):
+        episodes[name] = episodes[name].astype(bool)
     rest = [c for c in steps.columns if c not in STEP_COLUMNS and c not in config_names]
     steps = steps[[*STEP_COLUMNS, *[c for c in rest if c not in extra], *config_names, *extra]]
     return episodes.reset_index(drop=True), steps.reset_index(drop=True)
@@ -256,16 +288,30 @@ def _with_config(table: pd.DataFrame, columns: dict[str, dict], session: str) ->
 
 
 # -- summary ---------------------------------------------------------------------
+def session_phases(episodes: pd.DataFrame) -> pd.Series:
+    """Each episode's phase: its condition, except that in a session where the copilot
+    learned the assisted episodes are ``assisted, learning`` or ``assisted, frozen``."""
+    phases = episodes["condition"].astype(object).copy()
+    learning = episodes["learning"] if "learning" in episodes else pd.Series(False, episodes.index)
+    if learning.any():
+        assisted = episodes["condition"] == "assisted"
+        phases[assisted & learning] = "assisted, learning"
+        phases[assisted & ~learning] = "assisted, frozen"
+    return phases
+
+
 def summarize_session(episodes: pd.DataFrame) -> pd.DataFrame:
-    """One row per condition (solo, assisted) of finished episodes: means and outcome rates.
+    """One row per condition (solo, assisted) of finished episodes: means and outcome rates;
+    with learning, one row per phase (solo, assisted learning, assisted frozen).
 
     Columns: condition, the metrics of :func:`iasa.rollout.summarize`
     (episodes, return, penalised_return, intervention_rate, success, off_pad, crash,
     timeout, steps) and ``partial`` (episodes that did not end by the lander, left out).
     """
     rows = []
-    for condition in CONDITIONS:
-        group = episodes[episodes["condition"] == condition]
+    phases = session_phases(episodes)
+    for condition in ("solo", "assisted", "assisted, learning", "assisted, frozen"):
+        group = episodes[phases == condition]
         if group.empty:
             continue
         finished = group[~group["partial"] & group["outcome"].isin(OUTCOMES)]
