@@ -38,6 +38,7 @@ STYLES = {
     "adaptive (default)": {"color": "tab:red", "marker": "D"},
     "conditioned": {"color": "tab:olive", "marker": "v"},
     "conditioned, lambda to 100": {"color": "tab:purple", "marker": "v", "linestyle": "-."},
+    "conditioned, relabelled": {"color": "tab:blue", "marker": "o", "linestyle": "-."},
     "penalty": {"color": "tab:green", "marker": "^", "linestyle": "none"},
 }
 
@@ -91,6 +92,27 @@ def load(
     return tables
 
 
+def load_sweeps(sweep: Path, relabel: Path | None, paper: Path | None) -> dict[str, pd.DataFrame]:
+    """The same tables from one sweep's ``copilots.parquet`` holding adaptive, fixed-penalty
+    and conditioned copilots (``experiments/assistance-500k.toml``), the relabelled
+    conditioned copilots of another sweep, and optionally the paper rule's evaluations."""
+    tables = {}
+    if paper is not None and paper.is_file():
+        table = pd.read_parquet(paper)
+        tables["paper rule"] = table[table["checkpoint"] == "within"]
+    table = pd.read_parquet(sweep)
+    tables["alone"] = table[table["method"] == "none"]
+    table = table[table["pilot"] == table["trained_pilot"]].rename(columns={"value": "target"})
+    tables["adaptive (default)"] = table[table["method"] == "adaptive"]
+    tables["conditioned"] = table[table["method"] == "conditioned"]
+    tables["penalty"] = table[table["method"] == "penalty"].rename(columns={"target": "value"})
+    if relabel is not None and relabel.is_file():
+        other = pd.read_parquet(relabel)
+        mine = (other["method"] == "conditioned") & (other["pilot"] == other["trained_pilot"])
+        tables["conditioned, relabelled"] = other[mine].rename(columns={"value": "target"})
+    return tables
+
+
 def interpolate_return(curve: pd.DataFrame, rate: float) -> float:
     """The fixed-penalty curve's return at ``rate`` (linear between its settings; NaN outside)."""
     curve = curve.sort_values("intervention_rate")
@@ -113,20 +135,34 @@ def main() -> None:
         default=f"{tables_dir}/conditioned-wide-copilots.parquet",
         help="copilots.parquet of the conditioned-wide sweep",
     )
+    parser.add_argument(
+        "--sweep",
+        default=None,
+        help="copilots.parquet of one sweep with adaptive, penalty and conditioned copilots "
+        "(experiments/assistance-500k.toml); replaces --default, --copilots and --wide",
+    )
+    parser.add_argument(
+        "--relabel", default=None, help="with --sweep: copilots.parquet of relabelled ones"
+    )
     parser.add_argument("--out", default="docs/images/assistance.png")
     args = parser.parse_args()
-    wide = None if args.wide is None else Path(args.wide)
-    tables = load(Path(args.paper), Path(args.default), Path(args.copilots), wide)
+    if args.sweep is not None:
+        relabel = None if args.relabel is None else Path(args.relabel)
+        tables = load_sweeps(Path(args.sweep), relabel, Path(args.paper))
+    else:
+        wide = None if args.wide is None else Path(args.wide)
+        tables = load(Path(args.paper), Path(args.default), Path(args.copilots), wide)
 
     dialled = {}
     for name in ("paper rule", "adaptive (default)"):
         if name in tables:
             dialled[name] = settings(tables[name], ["pilot", "target"])
     curves = {}
-    for name in ("conditioned", "conditioned, lambda to 100"):
+    for name in ("conditioned", "conditioned, lambda to 100", "conditioned, relabelled"):
         if name in tables:
             calibrated = tables[name][tables[name]["parameter"] == "target_rate"]
-            dialled[name] = settings(calibrated, ["pilot", "target"])
+            if len(calibrated):
+                dialled[name] = settings(calibrated, ["pilot", "target"])
             curves[name] = settings(tables[name], ["pilot", "parameter", "target"])
     if "penalty" in tables:
         penalty = settings(tables["penalty"], ["pilot", "value"])

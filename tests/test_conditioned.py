@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -123,6 +124,50 @@ def test_the_network_uses_its_lambda_input(monkeypatch: pytest.MonkeyPatch) -> N
     # every lambda it trained with was observed and learned with
     assert result.curve["penalty"].between(*RANGE).all()
     assert result.curve["penalty"].nunique() == len(result.curve)
+
+
+def test_relabelling_learns_each_transition_at_a_fresh_lambda_from_its_own_stream() -> None:
+    from iasa.learning.population import _Relabel
+    from iasa.learning.replay import Batch
+
+    obs = torch.zeros(2, 64, 15)
+    obs[:, :, -1] = 0.5  # flown at lambda 10 ** 0.5
+    sample = Batch(obs, obs[..., 0].long(), obs[..., 0], obs[..., 0], obs.clone(), obs[..., 0])
+    pair, alone = _Relabel([3, 4], RANGE), _Relabel([4], RANGE)
+    relabelled = pair(sample)
+    features = relabelled.obs[:, :, -1]
+    torch.testing.assert_close(relabelled.next_obs[:, :, -1], features)  # s and s' alike
+    assert features.min() >= -2 and features.max() <= 1 and len(features.unique()) == 128
+    torch.testing.assert_close(
+        alone(sample._replace(obs=obs[1:], next_obs=obs[1:]))[0][:, :, -1], features[1:]
+    )  # a member's draws do not depend on the others
+    assert bool((sample.obs[:, :, -1] == 0.5).all())  # the replay's copy is left as flown
+    torch.testing.assert_close(relabelled.obs[:, :, :-1], sample.obs[:, :, :-1])
+
+
+def test_a_relabelled_copilot_trains_in_a_population_as_alone(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    on_landers(monkeypatch, population, lambda: PaysForActionZero(episode_length=20))
+    intervention = InterventionConfig("penalty", penalty_range=RANGE, relabel=True)
+    runs = [replace(conditioned_run(seed, steps=400), intervention=intervention) for seed in (0, 1)]
+    together = population.train_population(runs)
+    alone = population.train(runs[1])
+    for name, value in alone.state.items():
+        np.testing.assert_array_equal(together[1].state[name], value)
+    plain = population.train(conditioned_run(1, steps=400))
+    assert any(not np.array_equal(plain.state[k], v) for k, v in alone.state.items())
+
+
+def test_relabel_belongs_to_a_conditioned_copilot_and_off_is_the_old_name() -> None:
+    with pytest.raises(ConfigError, match="relabel: True belongs to a conditioned copilot"):
+        InterventionConfig("penalty", penalty=0.5, relabel=True)
+    with pytest.raises(ConfigError, match="relabel: 'yes' is not allowed"):
+        InterventionConfig("penalty", penalty_range=RANGE, relabel="yes")
+    off = InterventionConfig("penalty", penalty_range=RANGE, relabel=False)
+    assert off == InterventionConfig("penalty", penalty_range=RANGE)  # same run, same folder
+    on = InterventionConfig("penalty", penalty_range=RANGE, relabel=True)
+    assert on.label.endswith("-relabel") and InterventionConfig.from_dict(on.to_dict()) == on
 
 
 def threshold_model(path: Path) -> Model:

@@ -69,6 +69,7 @@ def intervention_config(
     exhausted_penalty: float | None = None,
     dual: str | None = None,
     penalty_range: tuple[float, float] | None = None,
+    relabel: bool | None = None,
 ) -> InterventionConfig:
     """The validated method configuration from command-line options."""
     return InterventionConfig(
@@ -82,6 +83,7 @@ def intervention_config(
         exhausted_penalty=exhausted_penalty,
         dual=dual,
         penalty_range=penalty_range,
+        relabel=relabel,
     )
 
 
@@ -166,6 +168,14 @@ def train(
             "range (penalty method; lambda drawn log-uniformly per training episode)."
         ),
     ] = None,
+    relabel: Annotated[
+        bool,
+        typer.Option(
+            "--relabel",
+            help="With --penalty-range: learn each sampled transition at a lambda drawn "
+            "afresh from the range, not only the one it was flown at.",
+        ),
+    ] = False,
     target_rate: Annotated[str | None, typer.Option(help="Target rate(s), e.g. 0.1,0.3.")] = None,
     dual: DualOpt = None,
     dual_lr: DualLrOpt = None,
@@ -269,6 +279,7 @@ def train(
             exhausted_penalty=exhausted_penalty,
             dual=dual,
             penalty_range=conditioned,
+            relabel=relabel or None,
         )
         runs += [
             RunConfig(pilot=pilot, intervention=config, seed=seed, steps=steps, pad=pad, ddqn=ddqn)

@@ -19,7 +19,8 @@ learner and the play mode.
 
 A step's reward is ``raw_reward - penalty * charged`` (:func:`penalised_reward`);
 ``charged`` is the intervention flag for penalty/adaptive and the
-exhausted-budget attempt for budget.
+exhausted-budget attempt for budget (:func:`settle_attempts`, shared with the
+continuous gate of :mod:`iasa.continuous_interventions`).
 
 Every method needs its main parameter (:data:`MAIN_PARAMETER`); there is no
 default, so a missing one is a :class:`~iasa.errors.ConfigError`. "The pilot
@@ -39,6 +40,7 @@ from iasa.dual import DUAL_RULES, DualState
 from iasa.errors import (
     ConfigError,
     check_choice,
+    check_flag,
     check_number,
     check_table,
     check_whole,
@@ -91,6 +93,9 @@ class InterventionConfig:
     exhausted_penalty: float | None = None
     dual: str | None = None  # adaptive: the dual rule (see iasa.dual), default DEFAULT_DUAL
     penalty_range: tuple[float, float] | None = None  # penalty: a conditioned copilot
+    # conditioned: learn each sampled transition at a lambda drawn afresh from the range
+    # (its reward recomputed), not only at the one it was flown at; False is stored as None
+    relabel: bool | None = None
 
     def __post_init__(self) -> None:
         check_choice("method", self.method, METHODS)
@@ -127,7 +132,16 @@ class InterventionConfig:
         check_choice("dual", self.dual, DUAL_RULES)
 
     def _check_penalty_range(self) -> bool:
-        """Validate ``penalty_range``; whether this is a conditioned copilot."""
+        """Validate ``penalty_range`` (and ``relabel``); whether this is a conditioned copilot."""
+        if self.relabel is not None:
+            check_flag("relabel", self.relabel)
+            if self.penalty_range is None:
+                raise ConfigError(
+                    f"relabel: {self.relabel!r} belongs to a conditioned copilot; give "
+                    "penalty_range too"
+                )
+            if not self.relabel:
+                object.__setattr__(self, "relabel", None)  # one spelling of "off"
         if self.penalty_range is None:
             return False
         if self.method != "penalty":
@@ -176,7 +190,7 @@ class InterventionConfig:
         """The setting in a run's name: ``{method}-{value}`` (adaptive: ``-{dual rule}`` too)."""
         if self.conditioned:
             low, high = self.penalty_range
-            return f"penalty-{low:g}to{high:g}"
+            return f"penalty-{low:g}to{high:g}" + ("-relabel" if self.relabel else "")
         label = f"{self.method}-{self.parameter:g}"
         return label if self.dual is None else f"{label}-{self.dual}"
 
@@ -246,6 +260,18 @@ def parse_penalty_range(value: Any) -> tuple[float, float]:
 
 
 # -- pure rules over arrays ----------------------------------------------------
+def tolerance_threshold(
+    q_values: np.ndarray, alpha: float | np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Reddy et al.'s acceptance test over candidate values ``[N, M]``: the shifted
+    values ``Q' = Q - min Q`` (per row) and the threshold ``(1 - alpha) * max Q'`` (``[N]``)
+    that an acceptable candidate's ``Q'`` reaches (inclusive)."""
+    q = np.asarray(q_values, dtype=np.float64)
+    alpha = np.broadcast_to(np.asarray(alpha, dtype=np.float64), q.shape[:1])
+    shifted = q - q.min(axis=1, keepdims=True)
+    return shifted, (1.0 - alpha) * shifted.max(axis=1)
+
+
 def tolerance_action(
     q_values: np.ndarray, pilot_actions: np.ndarray, alpha: float | np.ndarray
 ) -> np.ndarray:
@@ -257,11 +283,8 @@ def tolerance_action(
     action; the best action's main engine with the pilot's lateral part; the
     best action (always acceptable).
     """
-    q = np.asarray(q_values, dtype=np.float64)
     pilot = np.asarray(pilot_actions, dtype=np.int64)
-    alpha = np.broadcast_to(np.asarray(alpha, dtype=np.float64), pilot.shape)
-    shifted = q - q.min(axis=1, keepdims=True)
-    threshold = (1.0 - alpha) * shifted.max(axis=1)
+    shifted, threshold = tolerance_threshold(q_values, alpha)
     best = shifted.argmax(axis=1)
     candidates = (
         pilot,
@@ -282,7 +305,7 @@ class Decision(NamedTuple):
     """What the intervention rule made of one step, one entry per environment."""
 
     executed: np.ndarray  # action sent to the lander
-    intervened: np.ndarray  # executed != pilot's action
+    intervened: np.ndarray  # the copilot's action was executed instead of the pilot's
     charged: np.ndarray  # whether this step pays the penalty
 
 
@@ -301,13 +324,27 @@ def decide(
     """
     copilot = np.asarray(copilot_actions, dtype=np.int64)
     pilot = np.asarray(pilot_actions, dtype=np.int64)
-    differs = copilot != pilot
+    intervened, charged = settle_attempts(copilot != pilot, budget_left, method)
+    return Decision(np.where(intervened, copilot, pilot), intervened, charged)
+
+
+def settle_attempts(
+    attempted: np.ndarray, budget_left: np.ndarray | None, method: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """Which attempted interventions happen (``intervened``) and which steps are ``charged``.
+
+    The method-independent core of every decision (discrete: an attempt is a copilot
+    action that differs from the pilot's; continuous: an open gate). Under ``budget`` an
+    attempt happens while ``budget_left > 0`` and is charged once it is spent (the
+    attempt that spends the last unit is free); penalty/adaptive charge every
+    intervention; tolerance charges nothing.
+    """
+    attempted = np.asarray(attempted, dtype=bool)
     if method == "budget":
         exhausted = np.asarray(budget_left) <= 0
-        executed = np.where(exhausted, pilot, copilot)
-        return Decision(executed, differs & ~exhausted, differs & exhausted)
-    charged = differs if method in ("penalty", "adaptive") else np.zeros_like(differs)
-    return Decision(copilot, differs, charged)
+        return attempted & ~exhausted, attempted & exhausted
+    charged = attempted if method in ("penalty", "adaptive") else np.zeros_like(attempted)
+    return attempted, charged
 
 
 def penalised_reward(
@@ -426,7 +463,13 @@ class InterventionRule:
         Environments outside an ``active`` mask are idle: they neither intervene
         nor are charged, so they spend no budget.
         """
-        decision = decide(copilot_actions, pilot_actions, self.budget_left, self.method)
+        return self.spend(
+            decide(copilot_actions, pilot_actions, self.budget_left, self.method), active
+        )
+
+    def spend(self, decision: Decision, active: np.ndarray | None = None) -> Decision:
+        """Mask idle environments (outside ``active``) out of a decision made against
+        :attr:`budget_left`, and spend one unit of budget per intervention."""
         if active is not None:
             decision = decision._replace(
                 intervened=decision.intervened & active, charged=decision.charged & active

@@ -13,6 +13,7 @@ from iasa.dual import DUAL_RULES
 from iasa.errors import (
     ConfigError,
     check_choice,
+    check_flag,
     check_instance,
     check_list,
     check_number,
@@ -54,6 +55,7 @@ class ConditionedConfig:
     penalties: tuple[float, ...] = ()
     target_rates: tuple[float, ...] = ()
     calibration_episodes: int = 30
+    relabel: bool = False  # learn each transition at a lambda drawn afresh (see iasa.learning)
 
     def __post_init__(self) -> None:
         low, high = check_penalty_range(self.penalty_range)
@@ -66,11 +68,14 @@ class ConditionedConfig:
                 "penalties and target_rates: both empty; give penalties, target_rates or both "
                 "to evaluate at"
             )
+        check_flag("relabel", self.relabel)
         episodes = check_whole("calibration_episodes", self.calibration_episodes, 1)
         object.__setattr__(self, "calibration_episodes", episodes)
 
     def intervention(self) -> InterventionConfig:
-        return InterventionConfig("penalty", penalty_range=self.penalty_range)
+        return InterventionConfig(
+            "penalty", penalty_range=self.penalty_range, relabel=self.relabel or None
+        )
 
 
 def _pilot(name: str, value: Any) -> str:
@@ -214,6 +219,8 @@ class SweepConfig:
         for key in ("dual", "conditioned"):  # absent when unset: older sweeps still resume
             if data[key] is None:
                 del data[key]
+        if "conditioned" in data and not data["conditioned"]["relabel"]:
+            del data["conditioned"]["relabel"]  # likewise
         return data
 
     @classmethod

@@ -177,6 +177,7 @@ class RunConfig:
             self.method,
             None if self.intervention is None else self.intervention.dual,
             None if self.intervention is None else self.intervention.penalty_range,
+            None if self.intervention is None else self.intervention.relabel,
             self.steps,
             self.ddqn,
             self.eval_every,

@@ -42,7 +42,7 @@ from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS, BestTrainingMean
 from iasa.learning.config import RunConfig
 from iasa.learning.ddqn import PopulationLearner
 from iasa.learning.policy import PopulationPolicy, greedy_actions, tolerance_alphas
-from iasa.learning.replay import PopulationReplay
+from iasa.learning.replay import Batch, PopulationReplay
 from iasa.rollout import episode_metrics, run_episodes
 from iasa.schema import EPISODE_METRICS
 from iasa.seeding import member_rng, member_seed
@@ -159,6 +159,31 @@ def learning_penalty(
     return torch.from_numpy(penalty.astype(np.float32))[:, None]
 
 
+class _Relabel:
+    """Hindsight lambda for a conditioned copilot: each sampled transition is learned at a
+    lambda drawn log-uniformly from the range, from each member's own stream.
+
+    The reward is ``raw - lambda * charged`` and the dynamics do not depend on
+    lambda, so a transition flown at one lambda is as good a sample for any
+    other (as goals are relabelled in universal value functions): every
+    transition then trains every level, not just the one it was flown at.
+    Both ``s`` and ``s'`` get the new ``log10 lambda`` input.
+    """
+
+    def __init__(self, seeds: list[int], penalty_range: tuple[float, float]) -> None:
+        self.rngs = [member_rng(seed, "relabel") for seed in seeds]
+        self.low, self.high = (float(np.log10(bound)) for bound in penalty_range)
+
+    def __call__(self, sample: Batch) -> Batch:
+        size = sample.obs.shape[1]
+        draws = np.stack([rng.random(size) for rng in self.rngs])
+        feature = torch.from_numpy((self.low + draws * (self.high - self.low)).astype(np.float32))
+        obs, next_obs = sample.obs.clone(), sample.next_obs.clone()
+        obs[:, :, -1] = feature
+        next_obs[:, :, -1] = feature
+        return sample._replace(obs=obs, next_obs=next_obs)
+
+
 def non_finite_lambda(penalty: np.ndarray) -> tuple[str, int] | None:
     """``("lambda", member)`` of the first member whose lambda is NaN or infinite, or ``None``."""
     finite = np.isfinite(penalty)
@@ -180,8 +205,11 @@ class TrainingLoop:
         seeds = [run.seed for run in runs]
         self.batch = make_batch(runs)
         self.conditioned = self.batch.rule.conditioned
+        self.relabel = None
         if self.conditioned:
             self.batch.rule.sample_penalties([member_rng(seed, "penalty") for seed in seeds])
+            if first.intervention.relabel:
+                self.relabel = _Relabel(seeds, first.intervention.penalty_range)
         obs_size = self.batch.observation_space.shape[0]
         self.learner = PopulationLearner(
             [obs_size, *self.config.hidden, NUM_ACTIONS], seeds, self.config
@@ -282,6 +310,8 @@ class TrainingLoop:
         config, rule = self.config, self.batch.rule
         if step >= config.learning_starts and step % config.train_freq == 0:
             sample = self.replay.sample()
+            if self.relabel is not None:
+                sample = self.relabel(sample)
             penalty = learning_penalty(sample.obs, rule.penalty, self.conditioned)
             losses = self.learner.update(sample, penalty)
             self._stop_if(self.learner.non_finite(losses), step)
