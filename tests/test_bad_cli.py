@@ -4,18 +4,16 @@ sweep-file and config table; this one goes through ``iasa`` in a subprocess)."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from cli_helpers import run_iasa
 
 from iasa.interventions import InterventionConfig
 from iasa.learning.config import DDQNConfig, RunConfig
 from iasa.learning.network import StackedMLP
 from iasa.models import observation_layout, save_model
 
-IASA = [sys.executable, "-m", "iasa.cli"]
 TRAIN = ["train", "--steps", "50", "--out", "runs"]
 
 ROWS: list[tuple[list[str], str]] = [
@@ -74,9 +72,7 @@ def test_a_bad_command_line_is_refused_in_one_line_and_writes_nothing(
     workdir: Path, args: list[str], fragment: str
 ) -> None:
     before = sorted(p.relative_to(workdir) for p in workdir.rglob("*"))
-    done = subprocess.run(
-        [*IASA, *args], cwd=workdir, capture_output=True, text=True, timeout=120, check=False
-    )
+    done = run_iasa(*args, cwd=workdir)
     assert done.returncode == 2, (done.stdout, done.stderr)
     assert fragment in done.stderr, done.stderr
     assert "Traceback" not in done.stderr

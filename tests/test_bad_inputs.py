@@ -9,13 +9,12 @@ the command exits with status 2, prints no traceback and leaves no folder behind
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from cli_helpers import run_iasa
 
 from iasa.errors import ConfigError
 from iasa.experiments.presets import PRESETS
@@ -532,7 +531,6 @@ def test_valid_configs_are_unchanged_by_the_checks() -> None:
     assert RunConfig.from_dict(run.to_dict()) == run
 
 
-IASA = [sys.executable, "-m", "iasa.cli"]
 CLI_ROWS = [
     ("steps = 300.5", "steps: 300.5 is not allowed"),
     ("[ddqn]\nlearning_rate = inf", "ddqn.learning_rate: inf is not allowed"),
@@ -548,14 +546,7 @@ def test_iasa_sweep_refuses_a_bad_file_before_writing_anything(
     tmp_path: Path, snippet: str, fragment: str
 ) -> None:
     (tmp_path / "bad.toml").write_text(sweep_toml(snippet))
-    done = subprocess.run(
-        [*IASA, "sweep", "--config", "bad.toml", "--out", "out"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
+    done = run_iasa("sweep", "--config", "bad.toml", "--out", "out", cwd=tmp_path)
     assert done.returncode == 2, done.stderr
     assert f"error: bad.toml: {fragment}" in done.stderr
     assert "Traceback" not in done.stderr + done.stdout

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from cli_helpers import IASA, TIMEOUT, run_iasa
 from run_names import folder_of, labels_in
 
 import iasa
@@ -26,15 +27,6 @@ from iasa.schema import (
     SWEEP_FILE,
     SWEEP_TABLES,
 )
-
-IASA = [sys.executable, "-m", "iasa.cli"]
-TIMEOUT = 300
-
-
-def run_iasa(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [*IASA, *args], cwd=cwd, capture_output=True, text=True, timeout=TIMEOUT, check=False
-    )
 
 
 def squeeze(text: str) -> str:

@@ -8,15 +8,14 @@ recorded with the play session writer, so the sessions are exactly what
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 import torch
+from cli_helpers import run_iasa
 from play_helpers import save_random_copilot
 
 from iasa.clone_pilot import log_probabilities
@@ -295,29 +294,21 @@ def test_evaluate_pilot_alone_takes_a_clone(clone: Path) -> None:
 
 
 # -- the command line -----------------------------------------------------------------------
-def run_iasa(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "iasa.cli", *args],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        timeout=180,
-        check=False,
-        env={**os.environ, "COLUMNS": "200"},
-    )
+def run_wide(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    return run_iasa(*args, cwd=cwd, columns=200)
 
 
 def test_train_pilot_from_sessions_then_rollout_with_bc(person: Path, tmp_path: Path) -> None:
     args = ("train-pilot", "--from-sessions", str(person), "--seeds", "0", "--out", "p01")
-    done = run_iasa(*args, "--max-epochs", "40", cwd=tmp_path)
+    done = run_wide(*args, "--max-epochs", "40", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     assert "held-out action agreement" in done.stdout and "person" in done.stdout
     table = pd.read_csv(tmp_path / "p01" / FIDELITY_FILE)
     assert table["pilot"].tolist() == ["person", f"bc:{(tmp_path / 'p01').resolve()}"]
     meta = json.loads((tmp_path / "p01" / "model.json").read_text())
     assert meta["clone"]["command"].startswith("iasa train-pilot --from-sessions")
-    flown = run_iasa("rollout", "--pilot", "bc:p01", "--episodes", "2", "--envs", "2", cwd=tmp_path)
+    flown = run_wide("rollout", "--pilot", "bc:p01", "--episodes", "2", "--envs", "2", cwd=tmp_path)
     assert flown.returncode == 0, flown.stderr
     assert "bc:p01 alone" in flown.stdout
-    bad = run_iasa("rollout", "--pilot", f"bc:{person}", cwd=tmp_path)
+    bad = run_wide("rollout", "--pilot", f"bc:{person}", cwd=tmp_path)
     assert bad.returncode == 2 and "holds no model" in bad.stderr

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_helpers import run_iasa
 from play_helpers import save_random_copilot
 
 from iasa.errors import ConfigError
@@ -101,11 +100,11 @@ def test_iasa_export_writes_a_dataset_and_refuses_to_overwrite(
     sessions: dict[str, Path], tmp_path: Path
 ) -> None:
     out = tmp_path / "ds"
-    command = [sys.executable, "-m", "iasa.cli", "export", str(sessions["solo"]), "--out", str(out)]
-    done = subprocess.run(command, capture_output=True, text=True, timeout=120, check=False)
+    command = ["export", str(sessions["solo"]), "--out", str(out)]
+    done = run_iasa(*command)
     assert done.returncode == 0, done.stderr
     assert load_dataset(out).total_episodes == 3
-    again = subprocess.run(command, capture_output=True, text=True, timeout=120, check=False)
+    again = run_iasa(*command)
     assert again.returncode == 2 and "exists" in again.stderr and "Traceback" not in again.stderr
 
 

@@ -94,3 +94,14 @@ def test_a_copilot_learns_to_prefer_the_action_that_pays_after_penalties(
     assert curve["penalised_return"].tail(10).mean() >= best_penalised - 0.1 * EPISODE_LENGTH
     expected_rate = 0.0 if preferred == NOOP else 1.0
     assert abs(curve["intervention_rate"].tail(10).mean() - expected_rate) <= 0.1
+
+
+def test_runs_that_end_before_their_first_update_are_warned_of() -> None:
+    from iasa.learning.runner import never_updated
+
+    config = InterventionConfig("penalty", penalty=0.5)
+    idle = RunConfig("noop", config, steps=200, ddqn=DDQNConfig(learning_starts=200))
+    busy = RunConfig("noop", config, seed=1, steps=201, ddqn=DDQNConfig(learning_starts=200))
+    warning = never_updated([idle, busy])
+    assert warning is not None and "learning_starts (200)" in warning and "1 of 2 runs" in warning
+    assert never_updated([busy]) is None

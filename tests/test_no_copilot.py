@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
+from cli_helpers import run_iasa
 
 import iasa.evaluation as evaluation
 from iasa.interventions import InterventionConfig
@@ -47,13 +46,12 @@ def test_the_solo_flight_uses_the_pilot_alone_rule() -> None:
 
 
 def test_rollout_needs_the_penalty_of_a_scripted_copilot(tmp_path: Path) -> None:
-    base = [sys.executable, "-m", "iasa.cli", "rollout", "--pilot", "noop", "--episodes", "1"]
-    run: dict[str, Any] = {"cwd": tmp_path, "capture_output": True, "text": True, "timeout": 300}
-    alone = subprocess.run(base, **run, check=False)
+    base = ["rollout", "--pilot", "noop", "--episodes", "1"]
+    alone = run_iasa(*base, cwd=tmp_path)
     assert alone.returncode == 0, alone.stderr
-    refused = subprocess.run([*base, "--copilot", "heuristic"], **run, check=False)
+    refused = run_iasa(*base, "--copilot", "heuristic", cwd=tmp_path)
     assert refused.returncode == 2
     assert "penalty: missing; method 'penalty' needs it" in refused.stderr
     assert "Traceback" not in refused.stderr
-    given = subprocess.run([*base, "--copilot", "heuristic", "--penalty", "0"], **run, check=False)
+    given = run_iasa(*base, "--copilot", "heuristic", "--penalty", "0", cwd=tmp_path)
     assert given.returncode == 0, given.stderr

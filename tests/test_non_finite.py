@@ -4,13 +4,13 @@ the step, before anything of it is saved; a model with non-finite weights is ref
 from __future__ import annotations
 
 import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 import torch
+from cli_helpers import run_iasa
 from fake_lander import FakeLander
 
 import iasa.copilot_env as copilot_env
@@ -187,11 +187,6 @@ def test_load_model_refuses_weights_that_are_not_finite(tmp_path: Path) -> None:
     message = str(error.value)
     assert str(tmp_path / "m" / WEIGHTS_FILE) in message
     assert "tensor layers.1.bias holds 1 NaN or infinite value(s)" in message
-
-
-def run_iasa(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
-    command = [sys.executable, "-m", "iasa.cli", *args]
-    return subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=300)
 
 
 def assert_one_line_error(result: subprocess.CompletedProcess[str], *says: str) -> None:

@@ -16,15 +16,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_helpers import IASA
 
+import iasa.learning.runner as runner
+import iasa.models as models
 from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig
+from iasa.io import write_atomic
 from iasa.learning.config import DDQNConfig, RunConfig
-from iasa.learning.runner import train_runs
+from iasa.learning.runner import recorded_run, result_files, train_runs
 from iasa.models import load_model, save_model
 
 TINY = DDQNConfig(hidden=(16,), learning_starts=50, buffer_size=500, checkpoint_window=0)
-IASA = [sys.executable, "-m", "iasa.cli"]
 NOBODY = 65534
 
 
@@ -70,6 +73,34 @@ def test_a_folder_holding_another_run_is_refused_unless_overwrite(tmp_path: Path
     assert weights(tmp_path / other.name) == original  # refused before any training
     (replaced,) = train_runs([other], tmp_path, workers=1, tensorboard=False, overwrite=True)
     assert not replaced.reloaded and load_model(tmp_path / other.name).run == other
+
+
+class KilledError(Exception):
+    """Stands for a kill between two writes."""
+
+
+def test_a_rewrite_killed_part_way_leaves_an_unfinished_folder_not_old_beside_new(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    (kept,) = train_runs([run(0)], tmp_path, workers=1, tensorboard=False)
+    folder = tmp_path / kept.run.name
+    calls = []
+
+    def dies_on_the_second_file(path: Path, write) -> None:
+        calls.append(path.name)
+        if len(calls) == 2:
+            raise KilledError  # killed between two files of the rewrite
+        write_atomic(path, write)
+
+    monkeypatch.setattr(runner, "write_atomic", dies_on_the_second_file)
+    with pytest.raises(KilledError):
+        runner.write_files(folder, result_files(kept))
+    assert recorded_run(folder) is None  # unfinished: the next run trains it again
+    monkeypatch.setattr(models, "write_atomic", dies_on_the_second_file)
+    calls.clear()
+    with pytest.raises(KilledError):
+        save_model(folder, kept.run, kept.state, kept.penalty)  # weights, then sidecar
+    assert calls == ["model.safetensors", "model.json"] and recorded_run(folder) is None
 
 
 def test_a_killed_run_restarts_cleanly_without_stale_files(tmp_path: Path) -> None:

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from cli_helpers import run_iasa
 
 from iasa.errors import ConfigError
 from iasa.evaluation import evaluate_pilot_alone, summarize_over_seeds
@@ -94,23 +93,9 @@ def test_a_sweep_file_names_pilots_with_parameters(tmp_path: Path) -> None:
 
 def test_the_command_line_takes_a_spec_wherever_a_pilot_is_named(tmp_path: Path) -> None:
     args = ["rollout", "--pilot", "noisy:p=0.6", "--episodes", "2"]
-    done = subprocess.run(
-        [sys.executable, "-m", "iasa.cli", *args],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
+    done = run_iasa(*args, cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     assert "noisy:p=0.6 alone" in done.stdout
-    bad = subprocess.run(
-        [sys.executable, "-m", "iasa.cli", "rollout", "--pilot", "noisy:p=7"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
+    bad = run_iasa("rollout", "--pilot", "noisy:p=7", cwd=tmp_path)
     assert bad.returncode == 2 and "p: 7.0 is not allowed" in bad.stderr
     assert "Traceback" not in bad.stderr

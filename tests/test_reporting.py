@@ -21,6 +21,7 @@ from iasa.reporting.comparisons import (
     best_return_at_rate,
     cross_evaluation,
     lowest_rate_for_return,
+    qualitative_findings,
     summarize_settings,
 )
 from iasa.reporting.figures import (
@@ -127,6 +128,39 @@ def test_best_return_at_rate_counts_a_mean_equal_to_the_target():
 def test_best_return_at_rate_without_eligible_setting_is_not_reached(hand_made):
     table = best_return_at_rate(hand_made, 0.05).set_index("method")
     assert not table["reached"].any()
+
+
+def findings_of(rows: list[dict], sides: tuple[float, float] | None = None) -> pd.Series:
+    table = qualitative_findings(pd.DataFrame(rows), 200.0, interventions_left_right=sides)
+    return table.set_index("finding")["holds"]
+
+
+def test_findings_count_a_conditioned_copilot_as_the_penalty_method():
+    rows = [
+        *copilot_rows("laggy", "none", "none", np.nan, [20.0], [0.0]),
+        *copilot_rows("laggy", "tolerance", "alpha", 0.7, [205.0, 205.0], [0.40, 0.40]),
+        *copilot_rows("laggy", "conditioned", "penalty", 5.0, [210.0, 220.0], [0.10, 0.12]),
+        *copilot_rows("laggy", "budget", "budget", 50.0, [10.0, 12.0], [0.20, 0.20]),
+    ]
+    holds = findings_of(rows, sides=(0.3, 0.25))
+    cheapest = "the penalty method reaches a return of 200 at the lowest intervention rate"
+    assert holds[cheapest] is True
+    assert bool(holds["the budget method does poorly with the laggy pilot"])
+    # budget (10-12) does not beat the pilot alone (20): not every method improves it
+    assert not holds["every method improves most pilots"]
+    assert bool(holds["with the sensor pilot, interventions concentrate on both sides of the pad"])
+    # the tolerance copilot now reaches 200 at a lower rate than the conditioned one
+    rows[1:3] = copilot_rows("laggy", "tolerance", "alpha", 0.7, [205.0, 205.0], [0.05, 0.05])
+    assert findings_of(rows)[cheapest] is False
+
+
+def test_findings_say_cannot_tell_without_the_evidence():
+    rows = copilot_rows("laggy", "tolerance", "alpha", 0.7, [100.0, 120.0], [0.3, 0.3])
+    holds = findings_of(rows)
+    cheapest = "the penalty method reaches a return of 200 at the lowest intervention rate"
+    sides = "with the sensor pilot, interventions concentrate on both sides of the pad"
+    assert holds[cheapest] is None  # nobody reaches 200
+    assert holds[sides] is None
 
 
 def test_summarize_settings_means_and_cis_over_seeds(hand_made):

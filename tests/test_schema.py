@@ -13,6 +13,7 @@ from iasa.errors import ConfigError
 from iasa.experiments.presets import preset
 from iasa.experiments.sweep import check_or_write_config
 from iasa.schema import (
+    CONDITIONED,
     FIGURE3_SETTINGS,
     METHODS,
     RESULTS_LAYOUT,
@@ -95,4 +96,5 @@ def test_settings_and_methods_have_one_definition() -> None:
 
     assert sweep.FIGURE3_SETTINGS is FIGURE3_SETTINGS is figures.FIGURE3_SETTINGS
     assert results.METHODS is METHODS
-    assert set(FIGURE3_SETTINGS) == set(METHODS)
+    assert set(FIGURE3_SETTINGS) == {*METHODS, CONDITIONED}  # the conditioned: penalty's lambda
+    assert FIGURE3_SETTINGS[CONDITIONED] == FIGURE3_SETTINGS["penalty"]

@@ -19,6 +19,7 @@ from iasa.experiments.presets import PRESETS, paper, preset, quick, tiny
 from iasa.experiments.sweep import EVALUATION_FILE, run_sweep
 from iasa.experiments.sweep_config import SweepConfig
 from iasa.learning.config import DDQNConfig
+from iasa.schema import CONDITIONED, FIGURE3_SETTINGS
 
 TWO_METHODS = """
 name = "two-methods"
@@ -155,10 +156,15 @@ def test_presets_hold_the_grids_they_promise() -> None:
     assert grid.settings["penalty"][:4] == (0.0, 0.01, 0.02, 0.05)
     assert grid.settings["penalty"][-1] == pytest.approx(50.0)
     assert len(grid.seeds) == 10 and grid.eval_episodes == 100
-    small = quick()
-    assert set(small.pilots) == {"noop", "laggy", "noisy", "sensor"}
-    assert set(small.settings) == {"tolerance", "budget", "penalty", "adaptive"}
-    assert len(small.seeds) >= 3 and all(len(v) >= 3 for v in small.settings.values())
+    main = quick()
+    assert set(main.pilots) == {"noop", "laggy", "noisy", "sensor"}
+    assert main.steps >= 300_000 and len(main.seeds) >= 2
+    assert set(main.settings) == {"tolerance", "budget", "adaptive"}
+    assert main.conditioned is not None and len(main.conditioned.penalties) >= 5
+    assert all(len(v) >= 2 for v in main.settings.values())
+    figure3 = {**main.settings, CONDITIONED: main.conditioned.penalties}
+    assert all(value in figure3[m] for m, value in FIGURE3_SETTINGS.items() if m != "penalty")
+    assert main.cross_eval is not None and main.cross_eval.seeds == main.seeds
     assert set(PRESETS) == {"paper", "quick", "tiny"}
     with pytest.raises(ConfigError, match="preset: 'huge'"):
         preset("huge")

@@ -139,8 +139,10 @@ def save_model(
     score: dict[str, Any] | None = None,
     extra: dict[str, Any] | None = None,
 ) -> Path:
-    """Write weights then sidecar atomically (the sidecar marks a complete model)."""
+    """Write weights then sidecar atomically (the sidecar marks a complete model; an old
+    one goes first, so a kill part-way never leaves it beside new weights)."""
     folder = Path(folder)
+    (folder / SIDECAR_FILE).unlink(missing_ok=True)
     for name, data in model_files(model_meta(run, state, penalty, score, extra), state).items():
         write_atomic(folder / name, lambda tmp, data=data: tmp.write_bytes(data))
     return folder

@@ -67,8 +67,15 @@ SUMMARY_METRICS = (RETURN, "intervention_rate", *OUTCOMES)
 #: The method label of a penalty-conditioned copilot in result tables (its own curve).
 CONDITIONED = "conditioned"
 #: Figure 3's settings in the paper (method -> value of its main parameter): evaluation
-#: positions are recorded for these and the figure draws them.
-FIGURE3_SETTINGS = {"tolerance": 0.7, "budget": 50.0, "penalty": 5.0, "adaptive": 0.7}
+#: positions are recorded for these and the figure draws them. A conditioned copilot is
+#: the penalty method with lambda as an input: it is drawn at the penalty's lambda.
+FIGURE3_SETTINGS = {
+    "tolerance": 0.7,
+    "budget": 50.0,
+    "penalty": 5.0,
+    "adaptive": 0.7,
+    CONDITIONED: 5.0,
+}
 
 # -- files ------------------------------------------------------------------------------
 #: The version of these names a sweep folder is written in (recorded in its ``sweep.json``);

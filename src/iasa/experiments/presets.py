@@ -1,9 +1,10 @@
-"""Named sweeps: ``paper`` (the seed's Table 1 grid) and ``quick`` (2 cores, <= 30 min)."""
+"""Named sweeps: ``paper`` (the seed's Table 1 grid), ``quick`` (the main job: 2 cores,
+<= 45 min) and ``tiny`` (for tests)."""
 
 from __future__ import annotations
 
 from iasa.errors import check_choice
-from iasa.experiments.sweep_config import CrossEvalConfig, SweepConfig
+from iasa.experiments.sweep_config import ConditionedConfig, CrossEvalConfig, SweepConfig
 from iasa.learning.config import DDQNConfig
 
 SIMULATED_PILOTS = ("noop", "laggy", "noisy", "sensor")
@@ -38,25 +39,35 @@ def paper() -> SweepConfig:
 
 
 def quick() -> SweepConfig:
-    """All four pilots and methods, three settings each, three seeds, on 2 cores in <= 30 min."""
+    """The main job: every pilot and method at 300k steps, 2 seeds, on 2 cores in <= 45 min.
+
+    300k steps is the least the "main job" issue allows (the README says what the
+    copilots reach by then, and what longer runs add). The penalty curve
+    comes from one penalty-conditioned copilot per pilot and seed (lambda 0.01-100, flown
+    at seven lambdas) instead of a separately trained copilot per lambda; the adaptive
+    copilots use the default dual rule. Settings include Figure 3's (alpha 0.7, budget
+    50, lambda 5, target 0.7); tolerance alpha 1 and budget 0, which are the pilot alone,
+    are not trained. The cross-evaluation trains on the random pad with Reddy et al.'s
+    three pilots, to compare with their diagonal.
+    """
+    seeds = (0, 1)
     return SweepConfig(
         name="quick",
         pilots=SIMULATED_PILOTS,
         settings={
-            "tolerance": (0.3, 0.7, 1.0),
-            "budget": (0, 50, 300),
-            "penalty": (0.05, 0.5, 5.0),
-            "adaptive": (0.1, 0.3, 0.7),
+            "tolerance": (0.3, 0.7),
+            "budget": (50, 200),
+            "adaptive": (0.05, 0.7),
         },
-        seeds=(0, 1, 2),
-        steps=60_000,
-        eval_episodes=30,
+        seeds=seeds,
+        steps=300_000,
+        eval_episodes=50,
         ddqn=DDQNConfig(),
         cross_eval=CrossEvalConfig(
-            pilots=("noop", "sensor", "laggy", "noisy"),
-            method="penalty",
-            value=0.5,
-            seeds=(0, 1, 2),
+            pilots=("sensor", "laggy", "noisy"), method="penalty", value=0.5, seeds=seeds
+        ),
+        conditioned=ConditionedConfig(
+            penalty_range=(0.01, 100.0), penalties=(0.01, 0.1, 0.5, 2.0, 5.0, 30.0, 100.0)
         ),
     )
 

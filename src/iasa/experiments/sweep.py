@@ -35,6 +35,7 @@ from iasa.learning.config import RunConfig
 from iasa.learning.runner import (
     EXECUTORS,
     ProgressFn,
+    never_updated,
     plan_units,
     result_files,
     run_units,
@@ -229,6 +230,8 @@ def run_sweep(
     runs = config.runs()
     pending = pending_runs(config, out)
     log(f"sweep {config.name}: {len(runs)} copilots, {len(runs) - len(pending)} already done")
+    if warning := never_updated(runs):
+        log(warning)
     cross = list(config.cross_eval.pilots) if config.cross_eval else []
     units = plan_units(pending, workers)
     tensorboard = "" if executor == "ray" else str(out / RUNS_FOLDER)

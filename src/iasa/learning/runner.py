@@ -81,6 +81,20 @@ def check_unique(runs: list[RunConfig]) -> None:
         raise ConfigError(f"runs: the same run is listed twice: {', '.join(duplicated)}")
 
 
+def never_updated(runs: list[RunConfig]) -> str | None:
+    """A warning when some runs end before their first update (``learning_starts >= steps``):
+    allowed (an untrained copilot is a baseline), but rarely what was meant."""
+    idle = [run for run in runs if run.ddqn.learning_starts >= run.steps]
+    if not idle:
+        return None
+    first = idle[0]
+    return (
+        f"warning: learning_starts ({first.ddqn.learning_starts}) is not below steps "
+        f"({first.steps}) for {len(idle)} of {len(runs)} runs: they are never updated and keep "
+        "their initial weights (give more steps or a smaller learning_starts)"
+    )
+
+
 # -- one run folder -----------------------------------------------------------------------
 
 
@@ -152,7 +166,13 @@ def result_files(result: TrainResult) -> RunFiles:
 
 
 def write_files(folder: Path, files: RunFiles) -> Path:
-    """Write each file atomically, in order (the last one marks the folder complete)."""
+    """Write each file atomically, in order (the last one marks the folder complete).
+
+    A folder written before (``--overwrite``) loses its marker first, so a kill
+    part-way leaves an unfinished folder, never old marker beside new files.
+    """
+    if files:
+        (folder / list(files)[-1]).unlink(missing_ok=True)
     for name, data in files.items():
         write_atomic(folder / name, lambda tmp, data=data: tmp.write_bytes(data))
     return folder
@@ -471,6 +491,8 @@ def train_runs(
     """
     check_unique(runs)
     check_choice("executor", executor, EXECUTORS)
+    if log is not None and (warning := never_updated(runs)):
+        log(warning)
     out_path = None if out is None else Path(out)
     by_name: dict[str, TrainResult] = {}
     if out_path is not None:

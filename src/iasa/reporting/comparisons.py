@@ -19,7 +19,7 @@ import pandas as pd
 
 from iasa.evaluation import summarize_settings
 from iasa.reporting.results import order_methods, order_pilots
-from iasa.schema import SETTING_COLUMNS
+from iasa.schema import CONDITIONED, SETTING_COLUMNS
 
 #: Slack for comparing means of floats with a target (0.1 averaged twice is not 0.1).
 _TOLERANCE = 1e-9
@@ -227,11 +227,11 @@ def _penalty_cheapest(lowest: pd.DataFrame, target_return: float) -> dict:
         rate = group["intervention_rate"].astype(float)
         cheapest = group.loc[rate <= rate.min() + _TOLERANCE, "method"].tolist()
         winners.append(f"{pilot}: {'/'.join(cheapest)} ({rate.min():.1%})")
-        verdicts.append("penalty" in cheapest)
+        verdicts.append(bool({"penalty", CONDITIONED} & set(cheapest)))
     return _finding(
         f"the penalty method reaches a return of {target_return:g} at the lowest intervention rate",
-        f"per pilot, among settings with mean return >= {target_return:g}, penalty has the "
-        "lowest intervention rate",
+        f"per pilot, among settings with mean return >= {target_return:g}, penalty (trained "
+        "per lambda or conditioned on it) has the lowest intervention rate",
         "; ".join(winners) or f"no method reaches {target_return:g}",
         all(verdicts) if verdicts else None,
     )
