@@ -17,8 +17,22 @@ from iasa.learning.policy import greedy_actions
 from iasa.learning.population import train_population
 
 
-def state(rule: str, target: float = 0.2, lr: float = 0.1, start: float = 1.0) -> DualState:
-    return DualState(rule, np.array([target]), np.array([lr]), np.array([start]))
+class Owner:
+    """Lambda and its dual rule, as InterventionRule holds them (lambda is the owner's)."""
+
+    def __init__(self, dual: DualState, start: float) -> None:
+        self.dual, self.penalty = dual, np.array([start])
+
+    def on_step(self, executed: np.ndarray, greedy: np.ndarray, settled: bool) -> None:
+        self.penalty = self.dual.on_step(self.penalty, executed, greedy, settled)
+
+    def on_episode(self, index: int, greedy_interventions: int, steps: int, settled: bool) -> None:
+        moved = self.dual.on_episode(self.penalty, index, greedy_interventions, steps, settled)
+        self.penalty[index] = moved
+
+
+def state(rule: str, target: float = 0.2, lr: float = 0.1, start: float = 1.0) -> Owner:
+    return Owner(DualState(rule, np.array([target]), np.array([lr]), np.array([start])), start)
 
 
 def test_paper_rule_steps_on_every_executed_intervention_exploration_included() -> None:
@@ -58,7 +72,7 @@ def test_window_rule_steps_on_the_mean_excess_of_recent_episodes() -> None:
         window = [*window, excess][-WINDOW:]
         expected += 0.01 * np.mean(window)
         assert dual.penalty[0] == pytest.approx(expected, rel=1e-12)
-    assert list(dual.excess[0]) == [0.0] * (WINDOW - 1) + [-20.0]
+    assert list(dual.dual.excess[0]) == [0.0] * (WINDOW - 1) + [-20.0]
     for _ in range(1000):  # never below zero
         dual.on_episode(0, greedy_interventions=0, steps=100, settled=True)
     assert dual.penalty[0] == 0.0

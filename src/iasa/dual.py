@@ -53,11 +53,12 @@ def dual_step(
 
 
 class DualState:
-    """The dual variable of ``N`` copilots under one rule (see the module docstring).
+    """What the dual rule of ``N`` copilots remembers besides lambda (see the module docstring).
 
-    ``penalty`` (lambda, ``[N]``) is read and written by the owner
-    (:class:`~iasa.interventions.InterventionRule`); :meth:`restart` puts a
-    copilot's rule state back to a given lambda (a seeded reset).
+    Lambda itself (``[N]``) is owned by :class:`~iasa.interventions.InterventionRule`:
+    :meth:`on_step` and :meth:`on_episode` take it and return it moved, so it is
+    stored in one place. ``penalty`` at construction and in :meth:`restart` only
+    starts the PID rule's integral.
     """
 
     def __init__(
@@ -68,39 +69,47 @@ class DualState:
         self.rule = rule
         self.target_rate = np.asarray(target_rate, dtype=np.float64)
         self.dual_lr = np.asarray(dual_lr, dtype=np.float64)
-        self.penalty = np.asarray(penalty, dtype=np.float64).copy()
-        n = len(self.penalty)
+        start = np.asarray(penalty, dtype=np.float64)
+        n = len(start)
         self.excess: list[deque[float]] = [deque(maxlen=WINDOW) for _ in range(n)]
-        self.integral = self.penalty.copy()
+        self.integral = start.copy()
         self.delta_p = np.zeros(n)
         self.cost_d = np.zeros(n)
         self.cost_history: list[deque[float]] = [deque(maxlen=PID_DELAY) for _ in range(n)]
 
     def restart(self, index: int, penalty: float) -> None:
         """Copilot ``index`` starts again from ``penalty`` with an empty history."""
-        self.penalty[index] = penalty
         self.excess[index].clear()
         self.integral[index] = penalty
         self.delta_p[index] = self.cost_d[index] = 0.0
         self.cost_history[index].clear()
 
-    def on_step(self, executed: np.ndarray, greedy: np.ndarray, settled: bool) -> None:
-        """A training step: ``executed``/``greedy`` intervention flags, one per copilot."""
+    def on_step(
+        self, penalty: np.ndarray, executed: np.ndarray, greedy: np.ndarray, settled: bool
+    ) -> np.ndarray:
+        """Lambda after a training step (``executed``/``greedy`` intervention flags)."""
         if self.rule == "paper":
-            self.penalty = dual_step(self.penalty, self.target_rate, self.dual_lr, executed)
-        elif self.rule == "greedy" and settled:
-            self.penalty = dual_step(self.penalty, self.target_rate, self.dual_lr, greedy)
+            return dual_step(penalty, self.target_rate, self.dual_lr, executed)
+        if self.rule == "greedy" and settled:
+            return dual_step(penalty, self.target_rate, self.dual_lr, greedy)
+        return penalty
 
-    def on_episode(self, index: int, greedy_interventions: int, steps: int, settled: bool) -> None:
-        """Copilot ``index`` finished an episode of ``steps`` steps."""
+    def on_episode(
+        self,
+        penalty: np.ndarray,
+        index: int,
+        greedy_interventions: int,
+        steps: int,
+        settled: bool,
+    ) -> float:
+        """Copilot ``index``'s lambda after it finished an episode of ``steps`` steps."""
         if self.rule not in ("window", "pid") or not settled:
-            return
+            return float(penalty[index])
         excess = greedy_interventions - self.target_rate[index] * steps
         if self.rule == "window":
             self.excess[index].append(excess)
             mean = float(np.mean(self.excess[index]))
-            self.penalty[index] = max(0.0, self.penalty[index] + self.dual_lr[index] * mean)
-            return
+            return max(0.0, float(penalty[index]) + self.dual_lr[index] * mean)
         self.integral[index] = max(0.0, self.integral[index] + self.dual_lr[index] * excess)
         self.delta_p[index] = PID_EMA * self.delta_p[index] + (1 - PID_EMA) * excess
         self.cost_d[index] = PID_EMA * self.cost_d[index] + (1 - PID_EMA) * greedy_interventions
@@ -108,4 +117,4 @@ class DualState:
         derivative = max(0.0, self.cost_d[index] - history[0]) if history else 0.0
         history.append(self.cost_d[index])
         output = PID_KP * self.delta_p[index] + self.integral[index] + PID_KD * derivative
-        self.penalty[index] = min(max(0.0, output), PENALTY_CAP)
+        return min(max(0.0, output), PENALTY_CAP)

@@ -491,13 +491,9 @@ class InterventionRule:
         The lambda of environments outside an ``active`` mask (idle) does not move."""
         if self.dual is None:
             return
-        before = self.penalty.copy()
-        self.dual.penalty = self.penalty
-        self.dual.on_step(intervened, intervened if greedy is None else greedy, settled)
-        self.penalty = self.dual.penalty
-        if active is not None:
-            self.penalty = np.where(active, self.penalty, before)
-            self.dual.penalty = self.penalty
+        greedy = intervened if greedy is None else greedy
+        moved = self.dual.on_step(self.penalty, intervened, greedy, settled)
+        self.penalty = moved if active is None else np.where(active, moved, self.penalty)
 
     def end_episode(
         self, index: int, greedy_interventions: int, steps: int, settled: bool = True
@@ -505,6 +501,6 @@ class InterventionRule:
         """Environment ``index`` finished an episode (the episode-level dual rules step here)."""
         if self.dual is None:
             return
-        self.dual.penalty = self.penalty
-        self.dual.on_episode(index, greedy_interventions, steps, settled)
-        self.penalty = self.dual.penalty
+        self.penalty[index] = self.dual.on_episode(
+            self.penalty, index, greedy_interventions, steps, settled
+        )
