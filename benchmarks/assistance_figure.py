@@ -110,7 +110,7 @@ def load_sweeps(sweep: Path, relabel: Path | None, paper: Path | None) -> dict[s
         other = pd.read_parquet(relabel)
         mine = (other["method"] == "conditioned") & (other["pilot"] == other["trained_pilot"])
         tables["conditioned, relabelled"] = other[mine].rename(columns={"value": "target"})
-    return tables
+    return {name: table for name, table in tables.items() if len(table)}
 
 
 def interpolate_return(curve: pd.DataFrame, rate: float) -> float:
@@ -239,18 +239,29 @@ def main() -> None:
 
     for name, table in dialled.items():
         print(f"\n{name}: target -> achieved rate, return, success (mean [95% CI] over seeds)")
+        misses = (table["intervention_rate"] - table["target"]).abs()
+        print(
+            f"mean |miss| {misses.mean():.3f}, worst {misses.max():.3f}, within 0.03: "
+            f"{int((misses <= 0.03).sum())}/{len(table)}"
+        )
+        compared = at_least = 0
         for _, row in table.sort_values(["pilot", "target"]).iterrows():
             versus = ""
             if "penalty" in tables and name != "paper rule":
                 fixed = penalty[penalty["pilot"] == row["pilot"]]
                 at_rate = interpolate_return(fixed, row["intervention_rate"])
                 versus = f"; fixed penalty at this rate {at_rate:.1f}"
+                if not np.isnan(at_rate):
+                    compared += 1
+                    at_least += bool(row["return_high"] >= at_rate)
             print(
                 f"| {row['pilot']} | {row['target']:g} | {row['intervention_rate']:.3f} "
                 f"[{row['intervention_rate_low']:.3f}, {row['intervention_rate_high']:.3f}] | "
                 f"{row['return']:.1f} [{row['return_low']:.1f}, {row['return_high']:.1f}] | "
                 f"{row['success']:.0%} | n={row['seeds']}{versus}"
             )
+        if compared:
+            print(f"return at least the fixed penalty's within its CI: {at_least}/{compared}")
     if "adaptive checkpoints" in tables:
         table = tables["adaptive checkpoints"]
         means = (

@@ -9,6 +9,7 @@ mid-episode; ``learn OUT COPILOT EPISODES SLOW_FROM`` flies a scripted
 from __future__ import annotations
 
 import os
+import signal
 import struct
 import subprocess
 import sys
@@ -146,6 +147,23 @@ def xvfb_server(folder: Path) -> Iterator[tuple[str, Path]]:
     finally:
         server.terminate()
         server.wait(10)
+
+
+def kill_mid_episode(process: subprocess.Popen, partial: Path, timeout: float) -> None:
+    """SIGKILL a flying session once its partial episode file holds more than 10 steps
+    (within ``timeout`` seconds: the subprocess starts slowly on a busy machine)."""
+    deadline = time.monotonic() + timeout
+    try:
+        while time.monotonic() < deadline and process.poll() is None:
+            if partial.exists() and len(partial.read_text().splitlines()) > 10:
+                break
+            time.sleep(0.02)
+        assert process.poll() is None, "the session ended before it could be killed"
+        os.kill(process.pid, signal.SIGKILL)
+        process.wait(10)
+    finally:
+        if process.poll() is None:
+            process.kill()
 
 
 if __name__ == "__main__":

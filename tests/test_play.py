@@ -11,7 +11,6 @@ from __future__ import annotations
 import itertools
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -22,7 +21,13 @@ import pandas as pd
 import pygame
 import pytest
 import typer
-from play_helpers import count_colour, read_xvfb_screen, save_random_copilot, xvfb_server
+from play_helpers import (
+    count_colour,
+    kill_mid_episode,
+    read_xvfb_screen,
+    save_random_copilot,
+    xvfb_server,
+)
 from typer.testing import CliRunner
 
 from iasa.actions import NUM_ACTIONS
@@ -291,19 +296,7 @@ def test_session_killed_mid_episode_keeps_finished_and_partial_episodes(tmp_path
         [sys.executable, str(TESTS / "play_helpers.py"), "fly", str(out)],
         env=subprocess_env(SDL_VIDEODRIVER="dummy"),
     )
-    partial = out / "episode-0001.partial.csv"
-    deadline = time.monotonic() + 120  # the subprocess starts slowly on a busy machine
-    try:
-        while time.monotonic() < deadline and process.poll() is None:
-            if partial.exists() and len(partial.read_text().splitlines()) > 10:
-                break
-            time.sleep(0.02)
-        assert process.poll() is None, "the session ended before it could be killed"
-        os.kill(process.pid, signal.SIGKILL)
-        process.wait(10)
-    finally:
-        if process.poll() is None:
-            process.kill()
+    kill_mid_episode(process, out / "episode-0001.partial.csv", timeout=120)
     episodes, steps = load_session(out)
     assert episodes["episode"].tolist() == [0, 1]
     assert episodes["partial"].tolist() == [False, True]

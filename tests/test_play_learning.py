@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -20,7 +19,7 @@ import numpy as np
 import pytest
 import typer
 from fake_lander import FakeLander, cycling_pilot
-from play_helpers import learning_person, save_random_copilot, xvfb_server
+from play_helpers import kill_mid_episode, learning_person, save_random_copilot, xvfb_server
 from typer.testing import CliRunner
 
 from iasa.copilot_env import CopilotBatch
@@ -336,19 +335,7 @@ def test_a_killed_learning_session_keeps_its_model_and_resumes_from_it(
 ) -> None:
     out = tmp_path / "session"
     game = fly_in_window(display, out, copilot, episodes=4, slow_from=2)
-    partial = out / "episode-0002.partial.csv"
-    deadline = time.monotonic() + 150  # the subprocess starts slowly on a busy machine
-    try:
-        while time.monotonic() < deadline and game.poll() is None:
-            if partial.exists() and len(partial.read_text().splitlines()) > 10:
-                break
-            time.sleep(0.02)
-        assert game.poll() is None, f"the session ended before it was killed: {game.stderr.read()}"
-        os.kill(game.pid, signal.SIGKILL)
-        game.wait(10)
-    finally:
-        if game.poll() is None:
-            game.kill()
+    kill_mid_episode(game, out / "episode-0002.partial.csv", timeout=150)
     episodes, _ = load_session(out)
     assert episodes["partial"].tolist() == [False, False, True]
     assert episodes["learning"].all()
