@@ -18,8 +18,7 @@ import numpy as np
 import pytest
 from cli_helpers import IASA
 
-import iasa.learning.runner as runner
-import iasa.models as models
+import iasa.io as iasa_io
 from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig
 from iasa.io import write_atomic
@@ -92,11 +91,10 @@ def test_a_rewrite_killed_part_way_leaves_an_unfinished_folder_not_old_beside_ne
             raise KilledError  # killed between two files of the rewrite
         write_atomic(path, write)
 
-    monkeypatch.setattr(runner, "write_atomic", dies_on_the_second_file)
+    monkeypatch.setattr(iasa_io, "write_atomic", dies_on_the_second_file)
     with pytest.raises(KilledError):
-        runner.write_files(folder, result_files(kept))
+        iasa_io.write_files(folder, result_files(kept))
     assert recorded_run(folder) is None  # unfinished: the next run trains it again
-    monkeypatch.setattr(models, "write_atomic", dies_on_the_second_file)
     calls.clear()
     with pytest.raises(KilledError):
         save_model(folder, kept.run, kept.state, kept.penalty)  # weights, then sidecar

@@ -30,6 +30,21 @@ def write_atomic(path: str | Path, write: Callable[[Path], None]) -> Path:
     return path
 
 
+def write_files(folder: str | Path, files: dict[str, bytes]) -> Path:
+    """Write each file atomically, in order; the last one marks the folder complete.
+
+    A folder written before (``--overwrite``, a model saved again) loses its
+    marker first, so a kill part-way leaves an unfinished folder, never an old
+    marker beside new files.
+    """
+    folder = Path(folder)
+    if files:
+        (folder / list(files)[-1]).unlink(missing_ok=True)
+    for name, data in files.items():
+        write_atomic(folder / name, lambda tmp, data=data: tmp.write_bytes(data))
+    return folder
+
+
 def check_writable(folder: str | Path, what: str = "out") -> Path:
     """Raise :class:`ConfigError` unless ``folder`` is (or can be made) a writable folder.
 

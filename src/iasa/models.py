@@ -23,7 +23,7 @@ from safetensors.numpy import load_file, save
 from iasa import __version__
 from iasa.actions import ACTION_NAMES
 from iasa.errors import ConfigError
-from iasa.io import write_atomic
+from iasa.io import write_files
 from iasa.learning.config import RunConfig
 from iasa.pilots import CLONE_KIND
 
@@ -139,13 +139,9 @@ def save_model(
     score: dict[str, Any] | None = None,
     extra: dict[str, Any] | None = None,
 ) -> Path:
-    """Write weights then sidecar atomically (the sidecar marks a complete model; an old
-    one goes first, so a kill part-way never leaves it beside new weights)."""
-    folder = Path(folder)
-    (folder / SIDECAR_FILE).unlink(missing_ok=True)
-    for name, data in model_files(model_meta(run, state, penalty, score, extra), state).items():
-        write_atomic(folder / name, lambda tmp, data=data: tmp.write_bytes(data))
-    return folder
+    """Write weights then sidecar atomically (the sidecar marks a complete model; see
+    :func:`iasa.io.write_files`)."""
+    return write_files(folder, model_files(model_meta(run, state, penalty, score, extra), state))
 
 
 def load_model(path: str | Path) -> Model:

@@ -30,7 +30,7 @@ from iasa.calibration import at_penalty, calibrate
 from iasa.errors import ConfigError, check_choice
 from iasa.evaluation import evaluate_models, evaluate_pilot_alone, per_seed
 from iasa.experiments.sweep_config import ConditionedConfig, SweepConfig
-from iasa.io import check_writable, remove_leftovers, write_atomic, write_json_atomic
+from iasa.io import check_writable, remove_leftovers, write_atomic, write_files, write_json_atomic
 from iasa.learning.config import RunConfig
 from iasa.learning.runner import (
     EXECUTORS,
@@ -40,7 +40,6 @@ from iasa.learning.runner import (
     result_files,
     run_units,
     train_unit,
-    write_files,
 )
 from iasa.models import SIDECAR_FILE, Model
 from iasa.schema import (

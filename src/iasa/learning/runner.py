@@ -33,7 +33,7 @@ from typing import Any
 import pandas as pd
 
 from iasa.errors import ConfigError, TrainingDivergedError, check_choice
-from iasa.io import check_writable, remove_leftovers, write_atomic
+from iasa.io import check_writable, remove_leftovers, write_files
 from iasa.learning.config import RunConfig
 from iasa.learning.population import TrainResult, train_population
 from iasa.models import SIDECAR_FILE, load_model, model_files, model_meta
@@ -163,19 +163,6 @@ def result_files(result: TrainResult) -> RunFiles:
         CHECKPOINT_EVALUATIONS_FILE: result.evaluations.to_csv(index=False).encode(),
         **model_files(meta, result.state),
     }
-
-
-def write_files(folder: Path, files: RunFiles) -> Path:
-    """Write each file atomically, in order (the last one marks the folder complete).
-
-    A folder written before (``--overwrite``) loses its marker first, so a kill
-    part-way leaves an unfinished folder, never old marker beside new files.
-    """
-    if files:
-        (folder / list(files)[-1]).unlink(missing_ok=True)
-    for name, data in files.items():
-        write_atomic(folder / name, lambda tmp, data=data: tmp.write_bytes(data))
-    return folder
 
 
 def save_result(out: Path, result: TrainResult) -> Path:
