@@ -47,7 +47,7 @@ def compose(main: np.ndarray, lateral: np.ndarray) -> np.ndarray:
 
 def one_hot(actions: np.ndarray) -> np.ndarray:
     """One-hot rows (float32) for a batch of actions."""
-    actions = np.asarray(actions, dtype=np.int64)
-    out = np.zeros((*actions.shape, NUM_ACTIONS), dtype=np.float32)
-    np.put_along_axis(out, actions[..., None], 1.0, axis=-1)
-    return out
+    return _IDENTITY[np.asarray(actions, dtype=np.int64)]  # rows of the identity: a copy
+
+
+_IDENTITY = np.eye(NUM_ACTIONS, dtype=np.float32)

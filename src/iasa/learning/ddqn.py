@@ -8,8 +8,6 @@ stop before non-finite weights are kept.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
-from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -56,25 +54,23 @@ def learning_rewards(
 
 
 def clip_grad_norm_per_member(
-    params: list[torch.Tensor], max_norm: float, squares: torch.Tensor | None = None
+    params: list[torch.Tensor], max_norm: float, squares: list[torch.Tensor] | None = None
 ) -> torch.Tensor:
     """Scale each member's gradient (slice 0 of every parameter) to norm <= ``max_norm``.
 
-    ``squares``, if given, is a buffer already holding every gradient element
-    squared, laid out like the parameters' flat buffer (:class:`FlatAdam`).
+    ``squares``, if given, holds every parameter's gradient squared, as ``[P, n]``
+    views (:class:`_UpdateBuffers` keeps them over one buffer, to skip the slicing).
+    The operations are PyTorch's ``sum``, ``sqrt``, ``+ 1e-6`` and ``max_norm / x``
+    (which is ``x.reciprocal() * max_norm``), in place where they can be: the same bits.
     """
-    total = None
-    offset = 0
-    for p in params:
-        if squares is None:
-            square = p.grad.pow(2).flatten(1)
-        else:  # the same elements, the same [P, n] layout: the same sums
-            square = squares[offset : offset + p.numel()].view(len(p), -1)
-            offset += p.numel()
-        total = square.sum(1) if total is None else total + square.sum(1)
-    norms = total.sqrt()
-    scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
-    if bool((scale < 1.0).any()):  # scaling by exactly 1 changes nothing: skip it
+    if squares is None:
+        squares = [p.grad.pow(2).flatten(1) for p in params]
+    total = squares[0].sum(1)
+    for square in squares[1:]:
+        total.add_(square.sum(1))
+    norms = total.sqrt_()
+    scale = torch.add(norms, 1e-6).reciprocal_().mul_(max_norm).clamp_(max=1.0)
+    if float(scale.min()) < 1.0:  # scaling by exactly 1 changes nothing: skip it
         for p in params:
             p.grad.mul_(scale.view(-1, *([1] * (p.grad.dim() - 1))))
     return norms
@@ -92,8 +88,7 @@ def first_non_finite(values: torch.Tensor) -> int | None:
     return int(bad.nonzero()[0, 0]) if bool(bad.any()) else None  # else: the sum overflowed
 
 
-@contextmanager
-def denormals_flushed() -> Iterator[None]:
+class denormals_flushed:  # noqa: N801 (used like a function: ``with denormals_flushed():``)
     """Treat subnormal floats as zero (FTZ/DAZ) inside the block, on this thread.
 
     Adam's first moment of a weight whose gradient stays zero (a dead unit, an
@@ -104,11 +99,15 @@ def denormals_flushed() -> Iterator[None]:
     the weights come out the same (tested against runs without it). Only the
     update runs flushed; the physics and the pilots never do (the flag is per
     thread and PyTorch has no getter, so it is switched back off after).
+
+    A class rather than ``contextlib.contextmanager``: it is entered once per
+    update, and a generator-based manager costs several microseconds each time.
     """
-    torch.set_flush_denormal(True)
-    try:
-        yield
-    finally:
+
+    def __enter__(self) -> None:
+        torch.set_flush_denormal(True)
+
+    def __exit__(self, *exc: object) -> None:
         torch.set_flush_denormal(False)
 
 
@@ -223,18 +222,20 @@ class PopulationLearner:
             next_values = next_values.gather(2, next_actions).squeeze(2)
             penalty = penalty[:, None] if penalty.dim() == 1 else penalty
             rewards = learning_rewards(batch.raw_rewards, batch.charged, penalty)
-            targets = rewards + self.config.gamma * (1.0 - batch.terminated) * next_values
+            # rewards + gamma * (1 - terminated) * next_values, the same products in place
+            targets = torch.rsub(batch.terminated, 1.0).mul_(self.config.gamma)
+            targets.mul_(next_values).add_(rewards)
             actions = batch.actions.unsqueeze(2)
             q = q_all[:, :size].gather(2, actions).squeeze(2)
-            losses = torch.nn.functional.huber_loss(q, targets, reduction="none").mean(dim=1)
+            losses = _huber(q, targets, 0, 1.0).mean(dim=1)  # F.huber_loss's kernel, no wrapper
             # d loss / d q: huber's gradient (delta 1) times the mean's 1/B
             d_q = torch.sub(q, targets).clamp_(-1.0, 1.0).mul_(buffers.inverse_size)
             d_out = buffers.d_output.zero_().scatter_add_(2, actions, d_q.unsqueeze(2))
             self._backward(hidden, d_out, size)
             grads = self.optimizer.grads
-            squares = torch.mul(grads, grads, out=buffers.squares)  # pow(2) is x * x
+            torch.mul(grads, grads, out=buffers.squares)  # pow(2) is x * x
             max_norm = self.config.max_grad_norm
-            self.grad_norms = clip_grad_norm_per_member(self.params, max_norm, squares)
+            self.grad_norms = clip_grad_norm_per_member(self.params, max_norm, buffers.blocks)
             self.optimizer.step()
         return losses
 
@@ -279,6 +280,7 @@ class PopulationLearner:
 
 
 _relu_backward = torch.ops.aten.threshold_backward.grad_input  # what autograd calls for relu
+_huber = torch._C._nn.huber_loss  # (input, target, reduction 0 = none, delta)
 
 
 class _UpdateBuffers:
@@ -288,6 +290,11 @@ class _UpdateBuffers:
         self.shape = (members, size)
         network = learner.online
         self.squares = torch.empty_like(learner.optimizer.grads)
+        self.blocks = []  # each parameter's [P, n] view of squares (FlatAdam's layout)
+        offset = 0
+        for p in learner.params:
+            self.blocks.append(self.squares[offset : offset + p.numel()].view(len(p), -1))
+            offset += p.numel()
         sizes = network.sizes
         self.inputs = torch.empty(members, 2 * size, sizes[0])
         self.hidden = [torch.empty(members, 2 * size, width) for width in sizes[1:]]

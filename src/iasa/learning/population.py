@@ -315,8 +315,9 @@ class TrainingLoop:
             penalty = learning_penalty(sample.obs, rule.penalty, self.conditioned)
             losses = self.learner.update(sample, penalty)
             self._stop_if(self.learner.non_finite(losses), step)
-        rule.adapt(info["intervened"], greedy_intervened, settled)  # after the policy update
-        self._stop_if(non_finite_lambda(rule.penalty), step)
+        if rule.dual is not None:  # only the adaptive method moves lambda
+            rule.adapt(info["intervened"], greedy_intervened, settled)  # after the policy update
+            self._stop_if(non_finite_lambda(rule.penalty), step)
         if (step + 1) % WEIGHTS_CHECK_EVERY == 0 or step + 1 == self.steps:
             self._stop_if(self.learner.non_finite_weights(), step)
         if (step + 1) % config.target_update == 0:
