@@ -133,7 +133,9 @@ def test_relabelling_learns_each_transition_at_a_fresh_lambda_from_its_own_strea
     obs = torch.zeros(2, 64, 15)
     obs[:, :, -1] = 0.5  # flown at lambda 10 ** 0.5
     sample = Batch(obs, obs[..., 0].long(), obs[..., 0], obs[..., 0], obs.clone(), obs[..., 0])
-    pair, alone = _Relabel([3, 4], RANGE), _Relabel([4], RANGE)
+    intervention = InterventionConfig("penalty", penalty_range=RANGE, relabel=True)
+    run = {s: replace(conditioned_run(s), intervention=intervention) for s in (3, 4)}
+    pair, alone = _Relabel([run[3], run[4]]), _Relabel([run[4]])
     relabelled = pair(sample)
     features = relabelled.obs[:, :, -1]
     torch.testing.assert_close(relabelled.next_obs[:, :, -1], features)  # s and s' alike

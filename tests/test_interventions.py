@@ -332,3 +332,48 @@ def test_config_fills_defaults_and_round_trips_through_a_dict() -> None:
 def test_config_from_dict_rejects_unknown_keys() -> None:
     with pytest.raises(ConfigError, match="lambda"):
         InterventionConfig.from_dict({"method": "penalty", "penalty": 0.1, "lambda": 1})
+
+
+@pytest.mark.parametrize(
+    "configs",
+    [
+        [
+            InterventionConfig("penalty", penalty=0.5),
+            InterventionConfig("adaptive", target_rate=0.2),
+            InterventionConfig("tolerance", alpha=0.3),
+        ],
+        [
+            InterventionConfig("budget", budget=2),
+            InterventionConfig("penalty", penalty_range=(0.1, 10.0)),
+        ],
+    ],
+)
+def test_a_rule_over_several_methods_treats_each_environment_by_its_own(
+    configs: list[InterventionConfig],
+) -> None:
+    mixed = InterventionRule(configs, len(configs))
+    alone = [InterventionRule(config, 1) for config in configs]
+    assert mixed.method == "mixed" and not mixed.conditioned
+    rng = np.random.default_rng(0)
+    for _ in range(6):  # a budget runs out on the way
+        copilot = rng.integers(0, 6, len(configs))
+        pilot = rng.integers(0, 6, len(configs))
+        decision = mixed.apply(copilot, pilot)
+        mixed.adapt(decision.intervened)
+        for i, rule in enumerate(alone):
+            own = rule.apply(copilot[i : i + 1], pilot[i : i + 1])
+            rule.adapt(own.intervened)
+            for field in ("executed", "intervened", "charged"):
+                assert getattr(decision, field)[i] == getattr(own, field)[0]
+            assert mixed.budget_left[i] == rule.budget_left[0]
+            assert mixed.penalty[i] == rule.penalty[0]  # only an adaptive one moves
+        for i in range(len(configs)):
+            mixed.end_episode(i, 3, 10)
+            alone[i].end_episode(0, 3, 10)
+            assert mixed.penalty[i] == alone[i].penalty[0]
+
+
+def test_a_rule_refuses_copilots_that_observe_different_inputs() -> None:
+    configs = [InterventionConfig("budget", budget=2), InterventionConfig("penalty", penalty=1)]
+    with pytest.raises(ConfigError, match="inputs of one size"):
+        InterventionRule(configs, 2)

@@ -136,9 +136,9 @@ def test_training_curve_has_one_row_per_episode_with_the_penalised_return(
 def test_runs_that_cannot_share_a_population_are_refused() -> None:
     with pytest.raises(ConfigError, match="empty population"):
         train_population([])
-    with pytest.raises(ConfigError, match="same pad, method"):
+    with pytest.raises(ConfigError, match="input size"):
         train_population([copilot("penalty", penalty=0.1), copilot("budget", budget=3)])
-    with pytest.raises(ConfigError, match="same pad, method"):
+    with pytest.raises(ConfigError, match="same pad, steps"):
         train_population([copilot("penalty", penalty=0.1), copilot("penalty", 1, 900, penalty=0.1)])
 
 
@@ -296,6 +296,45 @@ def test_budget_copilot_never_exceeds_its_budget_in_training() -> None:
 
 
 # -- runner -------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "runs",
+    [
+        [
+            copilot("tolerance", 0, alpha=0.3),
+            copilot("adaptive", 1, target_rate=0.2),
+            copilot("penalty", 2, pilot="laggy", penalty=0.5),
+        ],
+        [
+            copilot("budget", 3, budget=20),
+            copilot("penalty", 4, penalty_range=(0.01, 10.0), relabel=True),
+            copilot("penalty", 5, pilot="noisy", penalty_range=(0.1, 1.0)),
+        ],
+    ],
+    ids=["state-inputs", "one-more-input"],
+)
+def test_copilots_of_several_methods_share_a_population_and_train_like_solo(
+    runs: list[RunConfig],
+) -> None:
+    runs = [replace(run, eval_every=400, eval_episodes=2) for run in runs]
+    assert len({run.population_key() for run in runs}) == 1
+    assert plan_units(runs, workers=1) == [runs]
+    for run, member in zip(runs, train_population(runs), strict=True):
+        solo = train(run)
+        assert_same_training(member, solo)
+        pd.testing.assert_frame_equal(member.evaluations, solo.evaluations)
+        assert (member.checkpoint, member.checkpoint_step) == (
+            solo.checkpoint,
+            solo.checkpoint_step,
+        )
+
+
+def test_copilots_that_observe_different_inputs_are_not_mixed() -> None:
+    budget, tolerance = copilot("budget", budget=3), copilot("tolerance", 1, alpha=0.3)
+    assert len(plan_units([budget, tolerance], workers=1)) == 2
+    with pytest.raises(ConfigError, match="inputs of one size"):
+        CopilotBatch(2, "noop", [budget.intervention, tolerance.intervention])
+
+
 def test_plan_units_splits_a_population_only_to_feed_every_worker() -> None:
     same = [copilot("penalty", seed=s, penalty=0.1) for s in range(5)]
     other = copilot("budget", budget=3)

@@ -52,6 +52,13 @@ InitialOpt = Annotated[float | None, typer.Option(help="Starting lambda (adaptiv
 ExhaustedOpt = Annotated[
     float | None, typer.Option(help="Cost of an attempt once the budget is spent (default 1).")
 ]
+ActionsOpt = Annotated[
+    str,
+    typer.Option(
+        help="discrete (six actions, Double DQN copilots) or continuous ([main, lateral, "
+        "gate], SAC copilots; pilots heuristic, noop, sensor, laggy or noisy)."
+    ),
+]
 DualOpt = Annotated[
     str | None,
     typer.Option(help="How the adaptive lambda moves: paper, greedy, window or pid (see README)."),
@@ -123,40 +130,76 @@ def rollout(
     episodes: Annotated[int, typer.Option(help="Number of episodes.", min=1)] = 20,
     seed: Annotated[int, typer.Option(help="Episode k is reset with seed + k.")] = 0,
     envs: Annotated[int, typer.Option(help="Environments stepped side by side.", min=1)] = 8,
+    actions: ActionsOpt = "discrete",
 ) -> None:
     """Fly a pilot alone or with a scripted copilot and print return, interventions, outcomes."""
+    from iasa.continuous_env import ContinuousCopilotBatch
     from iasa.copilot_env import CopilotBatch
     from iasa.lander import observation_size
-    from iasa.pilots import heuristic_policy
-    from iasa.rollout import pilot_alone, run_episodes, scripted_copilot, summarize
+    from iasa.learning.config import ACTION_KINDS
+    from iasa.pilots import heuristic_commands, heuristic_policy
+    from iasa.rollout import (
+        gate_closed,
+        pilot_alone,
+        run_episodes,
+        scripted_continuous_copilot,
+        scripted_copilot,
+        summarize,
+    )
 
+    check_choice("--actions", actions, ACTION_KINDS)
     check_choice("copilot", copilot, ("none", "heuristic"))
+    seed = check_seed("--seed", seed)
+    continuous = actions == "continuous"
     if copilot == "none":
         config = InterventionConfig.pilot_alone()
-        policy = pilot_alone
+        policy = gate_closed if continuous else pilot_alone
     else:
         config = intervention_config(
             method, alpha, budget, penalty, target_rate, dual_lr, initial_penalty, exhausted_penalty
         )
-        policy = scripted_copilot(
-            heuristic_policy, observation_size(pad), config.alpha if method == "tolerance" else None
-        )
-    seed = check_seed("--seed", seed)
-    batch = CopilotBatch(min(envs, episodes), pilot, config, pad=pad)
+        tolerance = config.alpha if method == "tolerance" else None
+        if continuous:
+            policy = scripted_continuous_copilot(
+                heuristic_commands, observation_size(pad), tolerance, seed
+            )
+        else:
+            policy = scripted_copilot(heuristic_policy, observation_size(pad), tolerance)
+    batch_class = ContinuousCopilotBatch if continuous else CopilotBatch
+    batch = batch_class(min(envs, episodes), pilot, config, pad=pad)
     result = run_episodes(batch, policy, episodes, seed)
     name = f"{pilot} alone" if copilot == "none" else f"{pilot} + {copilot} ({config.method})"
     print_summary(
-        f"rollout, pad={pad}, seeds {seed}..{seed + episodes - 1}",
+        f"rollout, {actions} actions, pad={pad}, seeds {seed}..{seed + episodes - 1}",
         [(name, summarize(result.episodes))],
     )
 
 
 DDQN_FIELDS = ("batch_size", "buffer_size", "learning_starts", "target_update", "learning_rate")
+#: train's learner options that SAC copilots (--actions continuous) take too
+SAC_FIELDS = ("hidden", "batch_size", "buffer_size", "learning_starts", "learning_rate")
+#: train's options for Double DQN copilots only
+DDQN_ONLY = ("target_update", "checkpoint", "checkpoint_window", "adaptive_checkpoint")
+
+
+def parse_widths(option: str, text: str) -> tuple[int, ...]:
+    """``"64,64"`` -> (64, 64): hidden layer widths, whole numbers >= 1 (repeats allowed)."""
+    from iasa.errors import refuse
+
+    try:
+        widths = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        refuse(option, text, "whole numbers >= 1 like 64,64")
+    if not all(width >= 1 for width in widths):
+        refuse(option, text, "whole numbers >= 1 like 64,64")
+    return widths
 
 
 @app.command()
 def train(
+    ctx: typer.Context,
     pilot: PilotOpt = "laggy",
+    actions: ActionsOpt = "discrete",
     method: MethodOpt = "penalty",
     alpha: Annotated[str | None, typer.Option(help="Tolerance value(s), e.g. 0.3,0.7.")] = None,
     budget: Annotated[str | None, typer.Option(help="Budget value(s), e.g. 25,50.")] = None,
@@ -191,6 +234,10 @@ def train(
     learning_starts: Annotated[int, typer.Option(help="Steps before the first update.")] = 1_000,
     target_update: Annotated[int, typer.Option(help="Steps between target copies.")] = 1_500,
     learning_rate: Annotated[float, typer.Option(help="Adam step size.")] = 1e-3,
+    hidden: Annotated[
+        str | None,
+        typer.Option(help="Hidden layer widths, e.g. 64,64 (default: 64,64; continuous 128,128)."),
+    ] = None,
     checkpoint: Annotated[
         str,
         typer.Option(
@@ -228,10 +275,15 @@ def train(
     """Train copilots: every seed x every value of the method's parameter, at once.
 
     Runs already trained in OUT are kept (run the same command again to resume).
+    With --actions continuous they are SAC copilots on the continuous lander (penalty
+    or budget method); --batch-size, --buffer-size, --learning-starts, --learning-rate
+    and --hidden then set SAC's settings, whose defaults are SAC's own.
     """
-    from iasa.learning.config import DDQNConfig, RunConfig
+    from iasa.learning.config import ACTION_KINDS, DDQNConfig, RunConfig
     from iasa.learning.runner import train_runs
+    from iasa.learning.sac_config import SACConfig
 
+    check_choice("--actions", actions, ACTION_KINDS)
     check_executor(executor, address)
     values = {"alpha": alpha, "budget": budget, "penalty": penalty, "target_rate": target_rate}
     check_choice("method", method, METHODS)
@@ -255,16 +307,30 @@ def train(
                 f"{name}: {text!r} does not belong to method {method!r}; "
                 f"its parameter is {main_name}"
             )
-    ddqn = DDQNConfig(
-        batch_size=batch_size,
-        buffer_size=buffer_size,
-        learning_starts=learning_starts,
-        target_update=target_update,
-        learning_rate=learning_rate,
-        checkpoint=checkpoint,
-        checkpoint_window=checkpoint_window,
-        adaptive_checkpoint=adaptive_checkpoint,
-    )
+    widths = {} if hidden is None else {"hidden": parse_widths("--hidden", hidden)}
+    learner = {"ddqn": DDQNConfig(), "sac": SACConfig()}
+    if actions == "continuous":
+        given = {n for n in ctx.params if ctx.get_parameter_source(n).name == "COMMANDLINE"}
+        if not_used := sorted(set(DDQN_ONLY) & given):
+            names = ", ".join(f"--{n.replace('_', '-')}" for n in not_used)
+            raise ConfigError(
+                f"{names}: Double DQN settings, not used with --actions continuous "
+                "(SAC copilots, which keep their final weights); leave them out"
+            )
+        chosen = {name: ctx.params[name] for name in SAC_FIELDS if name in given}
+        learner["sac"] = SACConfig(**{**chosen, **widths})
+    else:
+        learner["ddqn"] = DDQNConfig(
+            batch_size=batch_size,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            target_update=target_update,
+            learning_rate=learning_rate,
+            checkpoint=checkpoint,
+            checkpoint_window=checkpoint_window,
+            adaptive_checkpoint=adaptive_checkpoint,
+            **widths,
+        )
     runs = []
     seed_list = parse_seeds("--seeds", seeds)
     conditioned = parse_penalty_range(penalty_range) if penalty_range is not None else None
@@ -282,10 +348,19 @@ def train(
             relabel=relabel or None,
         )
         runs += [
-            RunConfig(pilot=pilot, intervention=config, seed=seed, steps=steps, pad=pad, ddqn=ddqn)
+            RunConfig(
+                pilot=pilot,
+                intervention=config,
+                seed=seed,
+                steps=steps,
+                pad=pad,
+                actions=actions,
+                **learner,
+            )
             for seed in seed_list
         ]
-    console.print(f"training {len(runs)} copilot(s) x {steps} steps -> {out}")
+    kind = " (SAC, continuous actions)" if actions == "continuous" else ""
+    console.print(f"training {len(runs)} copilot(s){kind} x {steps} steps -> {out}")
     with TrainingProgress(len(runs) * steps, f"{pilot}/{method}") as bar:
         results = train_runs(
             runs,
@@ -416,9 +491,18 @@ def evaluate(
                 f"pad: {pad!r} does not fit model {model.path}, trained on the {model.run.pad} "
                 "pad (its observation differs); leave out --pad to fly each model on its own"
             )
+    kinds = sorted({model.actions for model in loaded})
+    if len(kinds) > 1:  # their summaries would share rows (the tables have no action column)
+        raise ConfigError(
+            "models: discrete- and continuous-action copilots given together; "
+            "evaluate each kind in its own command"
+        )
     tables = []
-    if "none" in models:
-        tables.append(evaluate_pilot_alone(pilot, pad or "center", episodes, seed).episodes)
+    if "none" in models:  # the pilot alone flies the models' lander
+        alone = evaluate_pilot_alone(
+            pilot, pad or "center", episodes, seed, actions=kinds[0] if kinds else "discrete"
+        )
+        tables.append(alone.episodes)
     if loaded:
         if penalty is not None or target_rate is not None:
             loaded = [deploy(m, penalty, target_rate, calibration_episodes, pilot) for m in loaded]

@@ -93,7 +93,7 @@ class ContinuousCopilotBatch(CopilotBatch):
             raise ConfigError(f"action: {actions.shape[1]} values per environment; give 3")
         actions = np.clip(actions, -1.0, 1.0)
         rule = self.rule
-        decision = decide_gate(actions, self.pilot_actions, rule.budget_left, rule.method)
+        decision = decide_gate(actions, self.pilot_actions, rule.budget_left, rule.methods)
         return actions, self.pilot_actions, rule.spend(decision, active)
 
 

@@ -36,7 +36,7 @@ def decide_gate(
     copilot_actions: np.ndarray,
     pilot_commands: np.ndarray,
     budget_left: np.ndarray | None = None,
-    method: str = "penalty",
+    method: str | np.ndarray = "penalty",
 ) -> Decision:
     """What is executed and what is charged, for ``[N, 3]`` actions and ``[N, 2]`` commands.
 

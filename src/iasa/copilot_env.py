@@ -22,7 +22,13 @@ from gymnasium.vector import AutoresetMode
 
 from iasa.actions import NUM_ACTIONS, one_hot
 from iasa.errors import ConfigError
-from iasa.interventions import Decision, InterventionConfig, InterventionRule, penalised_reward
+from iasa.interventions import (
+    MIXED,
+    Decision,
+    InterventionConfig,
+    InterventionRule,
+    penalised_reward,
+)
 from iasa.lander import MAX_EPISODE_STEPS, make_lander, observation_size
 from iasa.pilot_factory import make_pilot, make_pilots
 from iasa.pilots import Pilot, pilot_rng
@@ -66,6 +72,16 @@ def copilot_observation_space(
         low.append(np.log10([penalty_range[0]]).astype(np.float32))
         high.append(np.log10([penalty_range[1]]).astype(np.float32))
     return spaces.Box(np.concatenate(low), np.concatenate(high), dtype=np.float32)
+
+
+def extra_input(rule: InterventionRule) -> np.ndarray:
+    """The last input of each copilot of a mixed batch: the budget left as a fraction for a
+    budget copilot, ``log10 lambda`` for a conditioned one (the population's key makes
+    every member take one, or none)."""
+    extra = rule.budget_fraction()
+    conditioned = rule.is_conditioned
+    extra[conditioned] = penalty_feature(rule.penalty[conditioned])
+    return extra
 
 
 def penalty_feature(penalty: np.ndarray) -> np.ndarray:
@@ -130,8 +146,11 @@ class CopilotBatch:
         self.observation_space = (
             state_space
             if self.pilot is None
-            else copilot_observation_space(
-                self.rule.method, state_space, self.rule.penalty_range, self.pilot_space
+            else copilot_observation_space(  # a mixed batch's methods share its shape
+                self.rule.config.method,
+                state_space,
+                self.rule.config.penalty_range,
+                self.pilot_space,
             )
         )
         self.action_space = self._copilot_action_space()
@@ -184,10 +203,15 @@ class CopilotBatch:
         if self.pilot is None:
             return self.states.copy()
         parts = [self.states, self._pilot_features()]
-        if self.rule.uses_budget:
-            parts.append(self.rule.budget_fraction()[:, None])
-        if self.rule.conditioned:
-            parts.append(penalty_feature(self.rule.penalty)[:, None])
+        rule = self.rule
+        if rule.method == MIXED:  # copilots of several methods: see extra_input
+            if rule.uses_budget or rule.is_conditioned.any():
+                parts.append(extra_input(rule)[:, None])
+        else:
+            if rule.uses_budget:
+                parts.append(rule.budget_fraction()[:, None])
+            if rule.conditioned:
+                parts.append(penalty_feature(rule.penalty)[:, None])
         obs = np.concatenate(parts, axis=1)
         if self.pad == "random":
             obs[:, self.state_size - 1] = 0.0  # the copilot must infer the goal

@@ -4,7 +4,9 @@ One row per episode (:data:`~iasa.schema.EPISODE_COLUMNS`: return, the task's;
 penalised return; steps, interventions, intervention rate, outcome) plus the
 run's config columns. Episode ``k`` is seeded
 ``EVAL_SEED + k`` for every model, so all copilots face the same episodes.
-Lambda is frozen at the value saved with the model.
+Lambda is frozen at the value saved with the model. A continuous (SAC) copilot
+flies the continuous lander (:class:`~iasa.continuous_env.ContinuousCopilotBatch`)
+with its deterministic action; the table is the same.
 """
 
 from __future__ import annotations
@@ -15,13 +17,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from iasa.continuous_env import ContinuousCopilotBatch
 from iasa.copilot_env import CopilotBatch
-from iasa.errors import ConfigError
+from iasa.errors import ConfigError, check_choice
 from iasa.interventions import InterventionConfig
-from iasa.learning.policy import PopulationPolicy
+from iasa.learning.config import ACTION_KINDS
+from iasa.learning.continuous_policy import copilot_policy
 from iasa.models import Model, observation_layout
 from iasa.pilots import canonical_pilot
-from iasa.rollout import outcome_shares, pilot_alone, run_episodes
+from iasa.rollout import gate_closed, outcome_shares, pilot_alone, run_episodes
 from iasa.schema import CONDITIONED, GROUP_COLUMNS, PENALISED_RETURN, SUMMARY_METRICS
 from iasa.seeding import EVAL_SEED
 from iasa.stats import bootstrap_ci, interquartile_mean
@@ -106,20 +110,23 @@ def evaluate_models(
             )
         flown_by = pilot or run.pilot
         params = pilot_params if pilot is not None else dict(run.pilot_params)
-        model.check_fits(observation_layout(run.pad, run.method, run.conditioned))
+        layout = observation_layout(run.pad, run.method, run.conditioned, run.actions)
+        model.check_fits(layout, run.actions)
         key = (
             flown_by,
             tuple(sorted((params or {}).items())),
             run.pad,
             run.method,
             tuple(model.meta["network"]["sizes"]),
+            run.actions,
         )
         groups.setdefault(key, []).append(model)
     k = max(1, min(envs_per_model, episodes))
     tables, step_tables = [], []
-    for (flown_by, params, pad, _, _), members in groups.items():
+    for (flown_by, params, pad, _, _, actions), members in groups.items():
         configs = [m.run.intervention for m in members for _ in range(k)]
-        batch = CopilotBatch(
+        batch_class = ContinuousCopilotBatch if actions == "continuous" else CopilotBatch
+        batch = batch_class(
             len(configs),
             flown_by,
             configs,
@@ -130,7 +137,7 @@ def evaluate_models(
         batch.rule.set_penalty(np.repeat([m.penalty for m in members], k))
         result = run_episodes(
             batch,
-            PopulationPolicy.from_models(members, k),
+            copilot_policy(members, batch, k),
             episodes,
             seed,
             record_steps,
@@ -153,17 +160,22 @@ def evaluate_pilot_alone(
     pilot_params: dict[str, Any] | None = None,
     envs: int = 8,
     record_steps: bool = False,
+    actions: str = "discrete",
 ) -> Evaluation:
-    """The ``none`` copilot: the pilot flies alone, through the same episode code."""
+    """The ``none`` copilot: the pilot flies alone, through the same episode code, on the
+    lander of ``actions`` (``discrete`` or ``continuous``)."""
+    check_choice("actions", actions, ACTION_KINDS)
     pilot = canonical_pilot(pilot, pilot_params)  # tables name the pilot with its parameters
-    batch = CopilotBatch(
+    continuous = actions == "continuous"
+    batch = (ContinuousCopilotBatch if continuous else CopilotBatch)(
         max(1, min(envs, episodes)),
         pilot,
         InterventionConfig.pilot_alone(),
         pad=pad,
         adapt_penalty=False,
     )
-    result = run_episodes(batch, pilot_alone, episodes, seed, record_steps)
+    agree = gate_closed if continuous else pilot_alone
+    result = run_episodes(batch, agree, episodes, seed, record_steps)
     columns = _config_columns(None, pilot, pad)
     episodes_table = result.episodes.drop(columns="member").assign(**columns)
     steps = None if result.steps is None else result.steps.drop(columns="member").assign(**columns)

@@ -48,6 +48,8 @@ from iasa.errors import (
 )
 
 METHODS = ("tolerance", "budget", "penalty", "adaptive")
+CHARGING_METHODS = ("penalty", "adaptive")  # the methods that pay lambda per intervention
+MIXED = "mixed"  # InterventionRule.method of a batch whose environments differ in method
 DEFAULT_DUAL = "pid"  # the adaptive method's dual rule when none is given (measured: README)
 
 #: The parameter that sets how much each method intervenes.
@@ -313,7 +315,7 @@ def decide(
     copilot_actions: np.ndarray,
     pilot_actions: np.ndarray,
     budget_left: np.ndarray | None = None,
-    method: str = "penalty",
+    method: str | np.ndarray = "penalty",
 ) -> Decision:
     """What is executed and what is charged (budget: while budget is left, see below).
 
@@ -321,6 +323,7 @@ def decide(
     afterwards the pilot's is, and a differing copilot action is charged. The
     intervention that spends the last unit is not charged. Other methods
     always execute the copilot's action; penalty/adaptive charge every intervention.
+    ``method`` is one name or one per environment (see :func:`settle_attempts`).
     """
     copilot = np.asarray(copilot_actions, dtype=np.int64)
     pilot = np.asarray(pilot_actions, dtype=np.int64)
@@ -329,7 +332,7 @@ def decide(
 
 
 def settle_attempts(
-    attempted: np.ndarray, budget_left: np.ndarray | None, method: str
+    attempted: np.ndarray, budget_left: np.ndarray | None, method: str | np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Which attempted interventions happen (``intervened``) and which steps are ``charged``.
 
@@ -337,14 +340,19 @@ def settle_attempts(
     action that differs from the pilot's; continuous: an open gate). Under ``budget`` an
     attempt happens while ``budget_left > 0`` and is charged once it is spent (the
     attempt that spends the last unit is free); penalty/adaptive charge every
-    intervention; tolerance charges nothing.
+    intervention; tolerance charges nothing. ``method`` is one name, or one per
+    environment (a population of copilots of several methods).
     """
     attempted = np.asarray(attempted, dtype=bool)
-    if method == "budget":
-        exhausted = np.asarray(budget_left) <= 0
-        return attempted & ~exhausted, attempted & exhausted
-    charged = attempted if method in ("penalty", "adaptive") else np.zeros_like(attempted)
-    return attempted, charged
+    if isinstance(method, str):
+        if method == "budget":
+            exhausted = np.asarray(budget_left) <= 0
+            return attempted & ~exhausted, attempted & exhausted
+        charged = attempted if method in CHARGING_METHODS else np.zeros_like(attempted)
+        return attempted, charged
+    exhausted = (method == "budget") & (np.asarray(budget_left) <= 0)
+    charges = np.isin(method, CHARGING_METHODS)
+    return attempted & ~exhausted, attempted & (exhausted | charges)
 
 
 def penalised_reward(
@@ -357,13 +365,14 @@ def penalised_reward(
 class InterventionRule:
     """The per-environment state of a method: budgets left and the lambda in force.
 
-    One config for every environment, or one config per environment (same
-    method, different parameters: a population of copilots stepped together).
-    ``penalty`` (lambda, one per environment) belongs to the copilot: it
-    persists across episodes and can be read and set with :meth:`set_penalty`
-    (to save it with a model and load it back). A *seeded* reset restarts it
-    from the value last set (or the method's initial value), so that a seed
-    fixes a whole trajectory.
+    One config for every environment, or one config per environment (a
+    population of copilots stepped together; their methods may differ, see
+    :attr:`methods`). ``penalty`` (lambda, one per environment) belongs to the
+    copilot: it persists across episodes and can be read and set with
+    :meth:`set_penalty` (to save it with a model and load it back). A *seeded*
+    reset restarts it from the value last set (or the method's initial value),
+    so that a seed fixes a whole trajectory. Only adaptive environments move
+    lambda (one dual rule per batch); only conditioned ones draw it per episode.
     """
 
     def __init__(
@@ -372,13 +381,21 @@ class InterventionRule:
         configs = [config] * num_envs if isinstance(config, InterventionConfig) else list(config)
         if len(configs) != num_envs:
             raise ConfigError(f"intervention: {len(configs)} configs for {num_envs} environments")
-        methods = {c.method for c in configs}
-        if len(methods) != 1:
-            raise ConfigError(f"intervention: one method per batch, got {sorted(methods)}")
         self.configs = configs
         self.config = configs[0]
-        self.method = self.config.method
+        names = [c.method for c in configs]
+        uniform = len(set(names)) == 1
+        #: the method of each environment: one name when they share it (the fast path)
+        self.methods: str | np.ndarray = names[0] if uniform else np.array(names)
+        self.method = names[0] if uniform else MIXED
         self.num_envs = num_envs
+        self.is_budget = np.array([n == "budget" for n in names])
+        self.is_conditioned = np.array([c.conditioned for c in configs])
+        if len(set(self.is_budget | self.is_conditioned)) > 1:
+            raise ConfigError(
+                "intervention: the copilots of one batch must take inputs of one size; budget "
+                "and conditioned copilots observe one number more than the others"
+            )
         self.budget = np.array([c.budget or 0 for c in configs], dtype=np.int64)
         self.alpha = np.array([c.alpha or 0.0 for c in configs])
         self.target_rate = np.array([c.target_rate or 0.0 for c in configs])
@@ -386,17 +403,29 @@ class InterventionRule:
         self.budget_left = self.budget.copy()
         self.penalty = np.array([self.initial_penalty(c) for c in configs], dtype=np.float64)
         self._restart_penalty = self.penalty.copy()
+        is_adaptive = np.array([n == "adaptive" for n in names])
+        adaptive = np.flatnonzero(is_adaptive)
+        if len({configs[i].dual for i in adaptive}) > 1:
+            raise ConfigError("intervention: one dual rule per batch")
+        #: the adaptive environments, whose lambda the dual rule moves (all of them: a slice)
+        self._adaptive: slice | np.ndarray = slice(None) if is_adaptive.all() else adaptive
+        self._dual_row = np.cumsum(is_adaptive) - 1  # environment -> its row in the dual state
         self.dual = (
-            DualState(self.config.dual, self.target_rate, self.dual_lr, self.penalty)
-            if self.method == "adaptive"
+            DualState(
+                configs[adaptive[0]].dual,
+                self.target_rate[self._adaptive],
+                self.dual_lr[self._adaptive],
+                self.penalty[self._adaptive],
+            )
+            if len(adaptive)
             else None
         )
-        if self.dual is not None and len({c.dual for c in configs}) != 1:
-            raise ConfigError("intervention: one dual rule per batch")
-        self.penalty_range = self.config.penalty_range
-        if len({c.penalty_range for c in configs}) != 1:
-            raise ConfigError("intervention: one penalty range per batch")
-        self._penalty_rngs: list[np.random.Generator] | None = None
+        self.penalty_ranges = [c.penalty_range for c in configs]
+        #: the range lambda is drawn from when every environment shares one (else ``None``)
+        self.penalty_range = (
+            self.config.penalty_range if len(set(self.penalty_ranges)) == 1 else None
+        )
+        self._penalty_rngs: list[np.random.Generator | None] | None = None
 
     @staticmethod
     def initial_penalty(config: InterventionConfig) -> float:
@@ -410,21 +439,26 @@ class InterventionRule:
 
     @property
     def conditioned(self) -> bool:
-        """Whether the copilot observes lambda (a penalty-conditioned copilot)."""
-        return self.penalty_range is not None
+        """Whether every environment's copilot observes lambda (penalty-conditioned copilots)."""
+        return bool(self.is_conditioned.all())
 
-    def sample_penalties(self, rngs: list[np.random.Generator] | None) -> None:
+    def sample_penalties(self, rngs: list[np.random.Generator | None] | None) -> None:
         """Draw lambda log-uniformly from the range at every reset (training a conditioned
-        copilot), one stream per environment; ``None`` stops drawing (lambda as set)."""
-        if rngs is not None and not self.conditioned:
-            raise ConfigError("intervention: only a conditioned copilot draws its penalty")
+        copilot), one stream per environment (``None`` for one that is not conditioned);
+        ``None`` stops drawing (lambda as set)."""
         if rngs is not None and len(rngs) != self.num_envs:
             raise ConfigError(f"intervention: {len(rngs)} streams for {self.num_envs} envs")
+        if rngs is not None and any(
+            rng is not None and not conditioned
+            for rng, conditioned in zip(rngs, self.is_conditioned, strict=True)
+        ):
+            raise ConfigError("intervention: only a conditioned copilot draws its penalty")
         self._penalty_rngs = rngs
 
     @property
     def uses_budget(self) -> bool:
-        return self.method == "budget"
+        """Whether any environment has a budget."""
+        return bool(self.is_budget.any())
 
     def set_penalty(self, values: float | np.ndarray) -> None:
         """Set lambda (all environments, or one value each) and restart seeded resets from it."""
@@ -433,24 +467,34 @@ class InterventionRule:
         ).copy()
         self._restart_penalty = self.penalty.copy()
         if self.dual is not None:
-            for index, value in enumerate(self.penalty):
-                self.dual.restart(index, float(value))
+            for index in np.arange(self.num_envs)[self._adaptive]:
+                self.dual.restart(int(self._dual_row[index]), float(self.penalty[index]))
 
     def reset(self, index: int, restart_penalty: bool = False) -> None:
         """A new episode in environment ``index``: the budget is refilled; lambda persists
         unless ``restart_penalty`` (a seeded reset) puts it back to its last set value."""
         self.budget_left[index] = self.budget[index]
-        if self._penalty_rngs is not None:
-            low, high = np.log(self.penalty_range)
-            self.penalty[index] = float(np.exp(self._penalty_rngs[index].uniform(low, high)))
+        rng = None if self._penalty_rngs is None else self._penalty_rngs[index]
+        if rng is not None:
+            low, high = np.log(self.penalty_ranges[index])
+            self.penalty[index] = float(np.exp(rng.uniform(low, high)))
         elif restart_penalty:
             self.penalty[index] = self._restart_penalty[index]
-            if self.dual is not None:
-                self.dual.restart(index, float(self.penalty[index]))
+            if self._moves(index):
+                self.dual.restart(int(self._dual_row[index]), float(self.penalty[index]))
+
+    def _moves(self, index: int) -> bool:
+        """Whether environment ``index``'s lambda is moved by the dual rule."""
+        return self.dual is not None and self.configs[index].method == "adaptive"
 
     def budget_fraction(self) -> np.ndarray:
         """Remaining budget as a fraction of the budget (0 when the budget is 0)."""
         return (self.budget_left / np.maximum(self.budget, 1)).astype(np.float32)
+
+    def decide(self, copilot_actions: np.ndarray, pilot_actions: np.ndarray) -> Decision:
+        """What this step would execute and charge, against :attr:`budget_left` (nothing is
+        spent: see :meth:`apply`)."""
+        return decide(copilot_actions, pilot_actions, self.budget_left, self.methods)
 
     def apply(
         self,
@@ -463,9 +507,7 @@ class InterventionRule:
         Environments outside an ``active`` mask are idle: they neither intervene
         nor are charged, so they spend no budget.
         """
-        return self.spend(
-            decide(copilot_actions, pilot_actions, self.budget_left, self.method), active
-        )
+        return self.spend(self.decide(copilot_actions, pilot_actions), active)
 
     def spend(self, decision: Decision, active: np.ndarray | None = None) -> Decision:
         """Mask idle environments (outside ``active``) out of a decision made against
@@ -474,8 +516,10 @@ class InterventionRule:
             decision = decision._replace(
                 intervened=decision.intervened & active, charged=decision.charged & active
             )
-        if self.uses_budget:
+        if self.method == "budget":
             self.budget_left -= decision.intervened
+        elif self.uses_budget:
+            self.budget_left -= decision.intervened & self.is_budget
         return decision
 
     def adapt(
@@ -485,22 +529,29 @@ class InterventionRule:
         settled: bool = True,
         active: np.ndarray | None = None,
     ) -> None:
-        """A step's dual update (adaptive only): executed and greedy intervention flags;
-        ``settled``: exploration has reached its floor. Without ``greedy`` every action
-        is taken as the copilot's greedy choice (a standalone environment cannot tell).
-        The lambda of environments outside an ``active`` mask (idle) does not move."""
+        """A step's dual update (adaptive environments only): executed and greedy
+        intervention flags; ``settled``: exploration has reached its floor. Without
+        ``greedy`` every action is taken as the copilot's greedy choice (a standalone
+        environment cannot tell). The lambda of environments outside an ``active``
+        mask (idle) does not move."""
         if self.dual is None:
             return
         greedy = intervened if greedy is None else greedy
-        moved = self.dual.on_step(self.penalty, intervened, greedy, settled)
-        self.penalty = moved if active is None else np.where(active, moved, self.penalty)
+        rows = self._adaptive
+        old = self.penalty[rows]
+        moved = self.dual.on_step(old, intervened[rows], greedy[rows], settled)
+        self.penalty[rows] = moved if active is None else np.where(active[rows], moved, old)
 
     def end_episode(
         self, index: int, greedy_interventions: int, steps: int, settled: bool = True
     ) -> None:
         """Environment ``index`` finished an episode (the episode-level dual rules step here)."""
-        if self.dual is None:
+        if not self._moves(index):
             return
         self.penalty[index] = self.dual.on_episode(
-            self.penalty, index, greedy_interventions, steps, settled
+            self.penalty[self._adaptive],
+            int(self._dual_row[index]),
+            greedy_interventions,
+            steps,
+            settled,
         )

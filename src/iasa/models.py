@@ -7,6 +7,13 @@ pilot, the package version, training steps and score. Loading checks both
 files, that every weight is finite and that the model fits the environment it
 is used with; problems are reported as :class:`~iasa.errors.ConfigError`
 naming the file.
+
+A continuous-action (SAC) copilot's sidecar also says ``"actions": "continuous"``
+and names its outputs (``action_names``); its weights are the actor's
+(``actor.layers.{k}.*``, sizes in ``network``: the last layer gives the mean then the
+log-std of each action), both critics and their targets (``q1.*``, ``q2.*``,
+``q1_target.*``, ``q2_target.*``, sizes in ``critic``) and ``log_alpha``. A
+sidecar without ``actions`` is a discrete (Double DQN) model.
 """
 
 from __future__ import annotations
@@ -21,7 +28,7 @@ from safetensors import SafetensorError
 from safetensors.numpy import load_file, save
 
 from iasa import __version__
-from iasa.actions import ACTION_NAMES
+from iasa.actions import ACTION_NAMES, NUM_ACTIONS
 from iasa.errors import ConfigError
 from iasa.io import write_files
 from iasa.learning.config import RunConfig
@@ -32,17 +39,24 @@ FORMAT_VERSION = 1
 WEIGHTS_FILE = "model.safetensors"
 SIDECAR_FILE = "model.json"
 STATE_NAMES = ("x", "y", "vx", "vy", "angle", "angular_velocity", "left_leg", "right_leg")
+#: A continuous pilot's command as the copilot observes it, and the copilot's action.
+COMMAND_NAMES = ("main", "lateral")
+GATED_ACTION_NAMES = (*COMMAND_NAMES, "gate")
+SAC_CRITICS = ("q1", "q2", "q1_target", "q2_target")
 #: The kind of a pilot cloned from a person's sessions (see :mod:`iasa.cloning`): a pilot
 #: model on the full state whose sidecar records under ``clone`` its sessions, episode
 #: counts, training settings and validation accuracy / log-likelihood.
 
 
-def observation_layout(pad: str, method: str | None, conditioned: bool = False) -> list[str]:
+def observation_layout(
+    pad: str, method: str | None, conditioned: bool = False, actions: str = "discrete"
+) -> list[str]:
     """Names of the observation entries a model of this kind reads."""
     names = list(STATE_NAMES) + (["pad_x"] if pad == "random" else [])
     if method is None or method == "pilot":
         return names
-    names += [f"pilot_{name}" for name in ACTION_NAMES]
+    pilot = COMMAND_NAMES if actions == "continuous" else ACTION_NAMES
+    names += [f"pilot_{name}" for name in pilot]
     names += ["budget_fraction"] if method == "budget" else []
     return names + (["log10_penalty"] if conditioned else [])
 
@@ -76,8 +90,29 @@ class Model:
     def name(self) -> str:
         return self.run.name
 
-    def check_fits(self, layout: list[str]) -> None:
-        """Raise unless the model reads exactly the observation ``layout``."""
+    @property
+    def actions(self) -> str:
+        """How it acts: ``discrete`` (six actions, Double DQN) or ``continuous`` (SAC)."""
+        return str(self.meta.get("actions", "discrete"))
+
+    @property
+    def actor_state(self) -> dict[str, np.ndarray]:
+        """A continuous copilot's actor weights as ``layers.{k}.*`` (a StackedMLP member)."""
+        prefix = "actor."
+        return {k.removeprefix(prefix): v for k, v in self.state.items() if k.startswith(prefix)}
+
+    def check_actions(self, actions: str) -> None:
+        """Raise unless the model acts in an environment whose actions are ``actions``."""
+        if self.actions != actions:
+            raise ConfigError(
+                f"model {self.path}: a {self.actions}-action copilot cannot fly the "
+                f"{actions}-action lander; use a {self.actions}-action environment "
+                f"(--actions {self.actions})"
+            )
+
+    def check_fits(self, layout: list[str], actions: str = "discrete") -> None:
+        """Raise unless the model acts with ``actions`` and reads exactly ``layout``."""
+        self.check_actions(actions)
         if self.layout != layout:
             raise ConfigError(
                 f"model {self.path}: it reads observations {self.layout}, "
@@ -99,10 +134,17 @@ def model_meta(
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The sidecar of a model with these weights."""
-    layers = len(state) // 2
-    sizes = [int(state["layers.0.weight"].shape[0])] + [
-        int(state[f"layers.{k}.weight"].shape[1]) for k in range(layers)
-    ]
+    continuous = run.actions == "continuous"
+    kind: dict[str, Any] = {}
+    if continuous:
+        kind = {
+            "actions": "continuous",
+            "action_names": list(GATED_ACTION_NAMES),
+            "critic": {"sizes": network_sizes(state, "q1."), "twins": 2},
+        }
+    network = {"sizes": network_sizes(state, "actor." if continuous else ""), "activation": "relu"}
+    if continuous:
+        network["output"] = "mean and log-std per action; deterministic action tanh(mean)"
     return {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -116,12 +158,21 @@ def model_meta(
         "penalty": float(penalty),
         "conditioned": run.conditioned,
         "penalty_range": (list(run.intervention.penalty_range) if run.conditioned else None),
-        "observation": observation_layout(run.pad, run.method, run.conditioned),
-        "network": {"sizes": sizes, "activation": "relu"},
+        "observation": observation_layout(run.pad, run.method, run.conditioned, run.actions),
+        "network": network,
         "training_steps": run.steps,
         "score": score or {},
+        **kind,
         **(extra or {}),
     }
+
+
+def network_sizes(state: dict[str, np.ndarray], prefix: str = "") -> list[int]:
+    """Layer sizes (inputs, hidden..., outputs) of the MLP ``{prefix}layers.{k}.*`` in ``state``."""
+    layers = sum(1 for k in state if k.startswith(f"{prefix}layers.") and k.endswith(".weight"))
+    return [int(state[f"{prefix}layers.0.weight"].shape[0])] + [
+        int(state[f"{prefix}layers.{k}.weight"].shape[1]) for k in range(layers)
+    ]
 
 
 def model_files(meta: dict[str, Any], state: dict[str, np.ndarray]) -> dict[str, bytes]:
@@ -185,15 +236,37 @@ def _check_consistent(model: Model) -> None:
         raise ConfigError(f"{where}: the recorded run is not valid ({error})") from None
     except (KeyError, TypeError, ValueError) as error:
         raise ConfigError(f"{where}: sidecar lacks or garbles {error}") from None
-    expected = {}
-    for k in range(len(sizes) - 1):
-        expected[f"layers.{k}.weight"] = (sizes[k], sizes[k + 1])
-        expected[f"layers.{k}.bias"] = (sizes[k + 1],)
+    actions = model.meta.get("actions", "discrete")
+    if actions not in ("discrete", "continuous") or actions != model.run.actions:
+        raise ConfigError(f"{where}: actions {actions!r} do not match its run")
+    if actions == "continuous":
+        _check_continuous(model, sizes, layout)
+        return
+    expected = _mlp_shapes(sizes)
     found = {k: tuple(v.shape) for k, v in model.state.items()}
     if found != expected:
         raise ConfigError(
             f"{where}: weights {found} do not match the network {sizes} in the sidecar"
         )
+    _check_finite(model)
+    if len(sizes) < 2 or sizes[0] != len(layout) or sizes[-1] != len(ACTION_NAMES):
+        raise ConfigError(
+            f"{where}: network {sizes} does not fit {len(layout)} inputs and {NUM_ACTIONS} actions"
+        )
+    if layout != observation_layout(pad, method, model.run.conditioned):
+        raise ConfigError(f"{where}: observation layout does not match its pad/method")
+
+
+def _mlp_shapes(sizes: list[int], prefix: str = "") -> dict[str, tuple[int, ...]]:
+    """The weight shapes of an MLP of these layer sizes (as :func:`network_sizes` reads them)."""
+    expected: dict[str, tuple[int, ...]] = {}
+    for k in range(len(sizes) - 1):
+        expected[f"{prefix}layers.{k}.weight"] = (sizes[k], sizes[k + 1])
+        expected[f"{prefix}layers.{k}.bias"] = (sizes[k + 1],)
+    return expected
+
+
+def _check_finite(model: Model) -> None:
     for name in sorted(model.state):
         bad = int(np.count_nonzero(~np.isfinite(model.state[name])))
         if bad:
@@ -202,11 +275,37 @@ def _check_consistent(model: Model) -> None:
                 "value(s), so it cannot be used; delete its folder and train it again (with a "
                 "lower --learning-rate if its training diverged)"
             )
-    if len(sizes) < 2 or sizes[0] != len(layout) or sizes[-1] != len(ACTION_NAMES):
+
+
+def _check_continuous(model: Model, sizes: list[int], layout: list[str]) -> None:
+    """A SAC copilot: actor, twin critics and targets, temperature, as the sidecar says."""
+    where = f"model {model.path}"
+    run = model.run
+    try:
+        critic = [int(size) for size in model.meta["critic"]["sizes"]]
+    except (KeyError, TypeError, ValueError) as error:
+        raise ConfigError(f"{where}: sidecar lacks or garbles {error}") from None
+    outputs, inputs = len(GATED_ACTION_NAMES), len(layout)
+    hidden = list(run.sac.hidden)
+    if sizes != [inputs, *hidden, 2 * outputs] or critic != [inputs + outputs, *hidden, 1]:
         raise ConfigError(
-            f"{where}: network {sizes} does not fit {len(layout)} inputs and 6 actions"
+            f"{where}: actor {sizes} and critics {critic} do not fit {inputs} inputs, "
+            f"hidden {hidden} and {outputs} actions"
         )
-    if layout != observation_layout(pad, method, model.run.conditioned):
+    expected = _mlp_shapes(sizes, "actor.")
+    for name in SAC_CRITICS:
+        expected.update(_mlp_shapes(critic, f"{name}."))
+    expected["log_alpha"] = (1,)
+    found = {k: tuple(v.shape) for k, v in model.state.items()}
+    wrong = sorted(k for k in expected.keys() | found.keys() if expected.get(k) != found.get(k))
+    if wrong:
+        more = " ..." if len(wrong) > 3 else ""
+        raise ConfigError(
+            f"{where}: weights {', '.join(wrong[:3])}{more} do not match the actor {sizes} "
+            f"and critics {critic} in the sidecar"
+        )
+    _check_finite(model)
+    if layout != observation_layout(run.pad, run.method, run.conditioned, "continuous"):
         raise ConfigError(f"{where}: observation layout does not match its pad/method")
 
 

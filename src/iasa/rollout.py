@@ -1,7 +1,8 @@
 """Run whole episodes of a copilot with its pilot, many environments side by side.
 
 A *copilot policy* is a batched callable ``(observations, pilot_actions) ->
-actions``. Episode ``k`` of a run with seed ``s`` is always reset with seed
+actions`` (discrete: ``[N]`` action indices; continuous: ``[N, 3]`` main, lateral,
+gate). Episode ``k`` of a run with seed ``s`` is always reset with seed
 ``s + k``, whatever the number of environments stepped together, so results
 do not depend on the batch size.
 """
@@ -14,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from iasa.continuous_interventions import GATE, tolerance_gate
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError
 from iasa.interventions import tolerance_action
@@ -25,6 +27,40 @@ CopilotPolicy = Callable[[np.ndarray, np.ndarray], np.ndarray]
 def pilot_alone(observations: np.ndarray, pilot_actions: np.ndarray) -> np.ndarray:
     """The copilot that always agrees: the pilot flies alone."""
     return pilot_actions
+
+
+def gate_closed(observations: np.ndarray, pilot_actions: np.ndarray) -> np.ndarray:
+    """The continuous copilot that always agrees: the pilot's command, gate closed (-1)."""
+    closed = -np.ones((len(pilot_actions), 1), dtype=np.float32)
+    return np.concatenate([np.asarray(pilot_actions, dtype=np.float32), closed], axis=1)
+
+
+def scripted_continuous_copilot(
+    policy: Callable[[np.ndarray], np.ndarray],
+    state_size: int,
+    alpha: float | None = None,
+    seed: int = 0,
+) -> CopilotPolicy:
+    """A continuous copilot proposing a scripted policy's ``[main, lateral]`` command with
+    its gate open (the pad x it sees is zeroed).
+
+    With ``alpha`` (tolerance method) the gate is set by the continuous tolerance rule
+    (:func:`~iasa.continuous_interventions.tolerance_gate`) on a critic that values a
+    command by its closeness to the policy's; its sampled commands come from ``seed``.
+    """
+    rng = np.random.default_rng(seed)
+
+    def closeness(observations: np.ndarray, commands: np.ndarray) -> np.ndarray:
+        target = np.asarray(policy(observations[:, :state_size]), dtype=np.float64)
+        return -np.linalg.norm(commands - target, axis=1)
+
+    def act(observations: np.ndarray, pilot_actions: np.ndarray) -> np.ndarray:
+        proposed = np.asarray(policy(observations[:, :state_size]), dtype=np.float32)
+        if alpha is not None:
+            return tolerance_gate(closeness, observations, pilot_actions, proposed, alpha, rng)
+        return np.concatenate([proposed, np.ones((len(proposed), 1), np.float32)], axis=1)
+
+    return act
 
 
 def scripted_copilot(
@@ -120,7 +156,12 @@ def run_episodes(
     while (running >= 0).any():
         active = running >= 0
         obs = batch.observations()
-        actions = np.where(active, copilot(obs, batch.pilot_actions), batch.pilot_actions)
+        proposed = copilot(obs, batch.pilot_actions)
+        if np.ndim(proposed) > 1:  # continuous [N, 3]: an idle environment's gate stays closed
+            actions = np.array(proposed, dtype=np.float32)
+            actions[~active, GATE] = -1.0
+        else:
+            actions = np.where(active, proposed, batch.pilot_actions)
         reward, terminated, truncated, info = batch.step(actions, active)
         returns += info["raw_reward"]
         penalised_returns += reward
@@ -153,7 +194,9 @@ def run_episodes(
     steps = None
     if record_steps:
         keys = ["member", *STEP_COLUMNS]
-        steps = pd.DataFrame({k: np.concatenate([r[k] for r in step_rows]) for k in keys})
+        stacked = {k: np.concatenate([r[k] for r in step_rows]) for k in keys}
+        # continuous actions are vectors: one array per row
+        steps = pd.DataFrame({k: list(v) if v.ndim > 1 else v for k, v in stacked.items()})
         steps = steps.sort_values(["member", "episode", "step"], kind="stable")
         steps = steps.reset_index(drop=True)
     return RolloutResult(table.reset_index(drop=True), steps)

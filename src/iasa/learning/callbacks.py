@@ -91,7 +91,8 @@ class EvaluationCheckpoint(CheckpointRule):
     Held-out seeds are ``TRAINING_EVAL_SEED + k``, with lambda frozen at its
     current value. Without ``targets`` the best mean (penalised) return is kept;
     with them (adaptive) the best return within the band around each member's
-    target, else the closest (:func:`~iasa.learning.checkpoint.keep_near_target`).
+    target, else the closest (:func:`~iasa.learning.checkpoint.keep_near_target`);
+    a member whose target is NaN (not adaptive, in a mixed population) keeps its best.
     ``rows[member]`` lists every evaluation.
     """
 
@@ -125,7 +126,7 @@ class EvaluationCheckpoint(CheckpointRule):
                     "success": float(success.loc[member]),
                 }
             )
-            if self.targets is not None:
+            if self.targets is not None and not np.isnan(self.targets[member]):
                 keep, best, self.closest[member] = keep_near_target(
                     score, abs(rate - self.targets[member]), self.best[member], self.closest[member]
                 )

@@ -66,7 +66,8 @@ class BestTrainingMean:
     """Per member: the weights, lambda and step at its best ``window``-episode training mean.
 
     With ``target_rates`` (the adaptive method) windows are chosen by ``rule``
-    (see the module docstring); ``final`` keeps nothing here.
+    (see the module docstring); ``final`` keeps nothing here. A NaN target (a
+    member of another method in a mixed population) keeps the best penalised window.
     """
 
     def __init__(
@@ -95,7 +96,7 @@ class BestTrainingMean:
         """Record a finished training episode; keep the weights if the window is the best yet."""
         if self.window == 0:
             return
-        constrained = self.target_rates is not None
+        constrained = self.target_rates is not None and not np.isnan(self.target_rates[member])
         band = constrained and self.rule == "band"
         scores, rates = self.scores[member], self.rates[member]
         scores.append(row["return"] if constrained else row["penalised_return"])

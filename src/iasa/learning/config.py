@@ -21,9 +21,10 @@ from iasa.errors import (
     from_table,
     refuse,
 )
-from iasa.interventions import InterventionConfig
+from iasa.interventions import DEFAULT_DUAL, InterventionConfig
 from iasa.lander import PAD_MODES
 from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS, CHECKPOINTS
+from iasa.learning.sac_config import SAC_METHODS, SACConfig
 from iasa.pilots import canonical_pilot, pilot_label
 
 
@@ -96,12 +97,21 @@ _NUMBER_BOUNDS = {
 }
 
 
+#: How a copilot acts: six discrete actions (Double DQN) or [main, lateral, gate] (SAC).
+ACTION_KINDS = ("discrete", "continuous")
+
+
 @dataclass(frozen=True)
 class RunConfig:
     """One copilot (or pilot) to train: what it assists, how, for how long, from which seed.
 
     ``intervention=None`` trains an agent that flies alone on the full state
     (the optimal pilot); then ``pilot`` must be ``None`` too.
+
+    ``actions="continuous"`` trains a SAC copilot (settings ``sac``) on the continuous
+    lander (:mod:`iasa.continuous_env`) instead of a Double DQN one (``ddqn``): it
+    needs a continuous pilot and a method of :data:`SAC_METHODS`. A discrete run's
+    dict (so its name and folder) holds neither ``actions`` nor ``sac``.
     """
 
     pilot: str | None
@@ -113,8 +123,12 @@ class RunConfig:
     ddqn: DDQNConfig = field(default_factory=DDQNConfig)
     eval_every: int = 0  # evaluate greedily every this many steps and keep the best (0: final)
     eval_episodes: int = 20
+    actions: str = "discrete"  # discrete (Double DQN) or continuous (SAC)
+    sac: SACConfig = field(default_factory=SACConfig)
 
     def __post_init__(self) -> None:
+        if self.actions == "continuous":  # as given: the canonical form drops base=optimal
+            self._check_continuous_pilot()
         self._check_pilot()
         if (self.pilot is None) != (self.intervention is None):
             raise ConfigError("pilot and intervention: give both (a copilot) or neither (a pilot)")
@@ -123,6 +137,40 @@ class RunConfig:
         for name, low in (("seed", 0), ("steps", 1), ("eval_every", 0), ("eval_episodes", 1)):
             object.__setattr__(self, name, check_whole(name, getattr(self, name), low))
         check_instance("ddqn", self.ddqn, DDQNConfig)
+        check_choice("actions", self.actions, ACTION_KINDS)
+        check_instance("sac", self.sac, SACConfig)
+        if self.actions == "continuous":
+            self._check_continuous()
+        elif self.sac != SACConfig():
+            raise ConfigError("sac: only used with actions 'continuous'; leave it out")
+
+    def _check_continuous_pilot(self) -> None:
+        """Refuse a pilot with no continuous version (optimal, bc:PATH, base=optimal)."""
+        from iasa.continuous_pilots import make_continuous_pilot
+
+        if isinstance(self.pilot, str) and isinstance(self.pilot_params, Mapping):
+            make_continuous_pilot(self.pilot, **self.pilot_params)
+
+    def _check_continuous(self) -> None:
+        """A SAC copilot: a method SAC trains, no Double DQN settings."""
+        if self.intervention is None:
+            raise ConfigError(
+                "actions: 'continuous' trains copilots only; give a pilot and an intervention"
+            )
+        if self.intervention.method not in SAC_METHODS or self.intervention.conditioned:
+            raise ConfigError(
+                f"intervention: {self.intervention.label!r} is not trained with continuous "
+                f"actions yet; allowed methods: {', '.join(SAC_METHODS)} (not conditioned)"
+            )
+        if self.ddqn != DDQNConfig():
+            raise ConfigError(
+                "ddqn: not used with actions 'continuous' (a SAC copilot); set sac instead"
+            )
+        if self.eval_every:
+            raise ConfigError(
+                f"eval_every: {self.eval_every!r} is not allowed with actions 'continuous'; "
+                "it must be 0 (SAC copilots keep their final weights)"
+            )
 
     def _check_pilot(self) -> None:
         """The pilot as its canonical spec (``noisy:p=0.25``): parameters given in
@@ -147,11 +195,13 @@ class RunConfig:
 
     @property
     def label(self) -> str:
-        """The readable part of the name: ``{pilot}__{method}-{value}__{pad}__s{seed}``."""
+        """The readable part of the name: ``{pilot}__{method}-{value}__{pad}__s{seed}``
+        (continuous runs: ``__continuous`` before the seed)."""
         if self.intervention is None:
             return f"pilot__{self.pad}__s{self.seed}"
         pilot = pilot_label(self.pilot)  # noisy:p=0.25 -> noisy-p=0.25, bc:/x/p01 -> bc-p01
-        return f"{pilot}__{self.intervention.label}__{self.pad}__s{self.seed}"
+        kind = "__continuous" if self.actions == "continuous" else ""
+        return f"{pilot}__{self.intervention.label}__{self.pad}{kind}__s{self.seed}"
 
     @property
     def name(self) -> str:
@@ -169,25 +219,44 @@ class RunConfig:
 
         Members may have different pilots (each environment has its own),
         unless pilot parameters are set, which belong to one kind of pilot.
+        They may have different methods too, as long as their networks take
+        inputs of one size (tolerance, penalty and adaptive copilots observe the
+        state and the pilot's action; budget and conditioned copilots one number
+        more), their weights are kept by the same rule, and the adaptive ones
+        share a dual rule (the others go with the default's).
         """
+        intervention = self.intervention
+        extra_inputs, dual = 0, DEFAULT_DUAL
+        if intervention is not None:
+            extra_inputs = int(intervention.method == "budget") + int(intervention.conditioned)
+            dual = intervention.dual or DEFAULT_DUAL
+        kept_by = (
+            self.ddqn.adaptive_checkpoint if self.method == "adaptive" else self.ddqn.checkpoint
+        )
         return (
             self.pilot if self.pilot_params else self.pilot is None,
             tuple(sorted(self.pilot_params.items())),
             self.pad,
-            self.method,
-            None if self.intervention is None else self.intervention.dual,
-            None if self.intervention is None else self.intervention.penalty_range,
-            None if self.intervention is None else self.intervention.relabel,
+            extra_inputs,
+            dual,
+            kept_by,
             self.steps,
             self.ddqn,
             self.eval_every,
             self.eval_episodes,
+            self.actions,
+            self.sac,
         )
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
         data["intervention"] = None if self.intervention is None else self.intervention.to_dict()
         data["ddqn"] = {**asdict(self.ddqn), "hidden": list(self.ddqn.hidden)}
+        if self.actions == "discrete":  # as before continuous runs existed: names unchanged
+            del data["actions"], data["sac"]
+        else:  # a SAC copilot has no Double DQN settings (they are the defaults)
+            del data["ddqn"]
+            data["sac"] = {**asdict(self.sac), "hidden": list(self.sac.hidden)}
         return data
 
     @classmethod
@@ -198,6 +267,8 @@ class RunConfig:
             data["intervention"] = from_table("intervention", InterventionConfig, table, build)
         if "ddqn" in data:
             data["ddqn"] = from_table("ddqn", DDQNConfig, data["ddqn"])
+        if "sac" in data:
+            data["sac"] = from_table("sac", SACConfig, data["sac"])
         return cls(**data)
 
     def with_seed(self, seed: int) -> RunConfig:

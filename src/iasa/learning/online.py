@@ -228,7 +228,7 @@ class OnlineLearner:
     def _update(self) -> None:
         """One Double DQN update as in training; the target copy when due."""
         sample = self.replay.sample()
-        penalty = learning_penalty(sample.obs, self.rule.penalty, self.rule.conditioned)
+        penalty = learning_penalty(sample.obs, self.rule.penalty, self.rule.is_conditioned)
         losses = self.learner.update(sample, penalty)
         found = self.learner.non_finite(losses) or self.learner.non_finite_weights()
         if found is not None:

@@ -21,17 +21,28 @@ if TYPE_CHECKING:
 def greedy_actions(
     q_values: np.ndarray, pilot_actions: np.ndarray, alpha: np.ndarray | None = None
 ) -> np.ndarray:
-    """Best actions of ``[N, 6]`` Q-values; with ``alpha`` (tolerance method) the cascade's."""
+    """Best actions of ``[N, 6]`` Q-values; with ``alpha`` (tolerance method) the cascade's,
+    in the rows whose alpha is not NaN (a population of several methods)."""
     if alpha is None:
         return q_values.argmax(axis=1)
-    return tolerance_action(q_values, pilot_actions, alpha)
+    tolerance = ~np.isnan(alpha)
+    if tolerance.all():
+        return tolerance_action(q_values, pilot_actions, alpha)
+    actions = q_values.argmax(axis=1)
+    actions[tolerance] = tolerance_action(
+        q_values[tolerance], np.asarray(pilot_actions)[tolerance], alpha[tolerance]
+    )
+    return actions
 
 
 def tolerance_alphas(runs: Sequence[RunConfig]) -> np.ndarray | None:
-    """Each run's alpha when the method is tolerance (its cascade needs it), else ``None``."""
-    if runs[0].method != "tolerance":
+    """Each run's alpha where the method is tolerance (its cascade needs it; NaN for the
+    other runs), or ``None`` when no run is a tolerance copilot."""
+    if not any(run.method == "tolerance" for run in runs):
         return None
-    return np.array([run.intervention.alpha for run in runs])
+    return np.array(
+        [run.intervention.alpha if run.method == "tolerance" else np.nan for run in runs]
+    )
 
 
 class PopulationPolicy:

@@ -25,7 +25,7 @@ import torch
 from iasa.actions import NUM_ACTIONS
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError, TrainingDivergedError
-from iasa.interventions import InterventionConfig, decide
+from iasa.interventions import InterventionConfig
 from iasa.learning.callbacks import (
     Callback,
     CheckpointRule,
@@ -93,7 +93,10 @@ def check_population(runs: list[RunConfig]) -> None:
         raise ConfigError("runs: an empty population cannot be trained")
     keys = {run.population_key() for run in runs}
     if len(keys) > 1:
-        raise ConfigError("runs: a population needs the same pad, method, steps and DDQN settings")
+        raise ConfigError(
+            "runs: a population needs the same pad, steps, DDQN settings, checkpoint rule and "
+            "input size (budget and conditioned copilots observe one number more)"
+        )
 
 
 def make_batch(
@@ -147,16 +150,20 @@ def evaluate_members(
 
 
 def learning_penalty(
-    batch_obs: torch.Tensor, penalty: np.ndarray, conditioned: bool
+    batch_obs: torch.Tensor, penalty: np.ndarray, conditioned: np.ndarray
 ) -> torch.Tensor:
     """The lambda each sampled transition is learned with, broadcastable to ``[P, B]``.
 
-    A conditioned copilot learns each transition with the lambda it observed
-    then (its last input); otherwise every member's lambda in force now.
+    A conditioned copilot (``conditioned[i]``) learns each transition with the
+    lambda it observed then (its last input); the others with their lambda in force now.
     """
-    if conditioned:  # the inverse of iasa.copilot_env.penalty_feature
-        return torch.pow(10.0, batch_obs[:, :, -1])
-    return torch.from_numpy(penalty.astype(np.float32))[:, None]
+    now = torch.from_numpy(penalty.astype(np.float32))[:, None]
+    if not conditioned.any():
+        return now
+    observed = torch.pow(10.0, batch_obs[:, :, -1])  # the inverse of penalty_feature
+    if conditioned.all():
+        return observed
+    return torch.where(torch.from_numpy(conditioned)[:, None], observed, now)
 
 
 class _Relabel:
@@ -170,17 +177,24 @@ class _Relabel:
     Both ``s`` and ``s'`` get the new ``log10 lambda`` input.
     """
 
-    def __init__(self, seeds: list[int], penalty_range: tuple[float, float]) -> None:
-        self.rngs = [member_rng(seed, "relabel") for seed in seeds]
-        self.low, self.high = (float(np.log10(bound)) for bound in penalty_range)
+    def __init__(self, runs: list[RunConfig]) -> None:
+        """Relabel the members whose run asks for it (``relabel``), each within its range."""
+        self.members = np.array([bool(run.intervention.relabel) for run in runs])
+        relabelled = [run for run in runs if run.intervention.relabel]
+        self.rngs = [member_rng(run.seed, "relabel") for run in relabelled]
+        bounds = [
+            [float(np.log10(b)) for b in run.intervention.penalty_range] for run in relabelled
+        ]
+        self.low, self.high = np.array(bounds)[:, :1], np.array(bounds)[:, 1:]
 
     def __call__(self, sample: Batch) -> Batch:
         size = sample.obs.shape[1]
         draws = np.stack([rng.random(size) for rng in self.rngs])
         feature = torch.from_numpy((self.low + draws * (self.high - self.low)).astype(np.float32))
         obs, next_obs = sample.obs.clone(), sample.next_obs.clone()
-        obs[:, :, -1] = feature
-        next_obs[:, :, -1] = feature
+        rows = slice(None) if self.members.all() else torch.from_numpy(self.members)
+        obs[rows, :, -1] = feature
+        next_obs[rows, :, -1] = feature
         return sample._replace(obs=obs, next_obs=next_obs)
 
 
@@ -204,12 +218,17 @@ class TrainingLoop:
         self.members = len(runs)
         seeds = [run.seed for run in runs]
         self.batch = make_batch(runs)
-        self.conditioned = self.batch.rule.conditioned
+        self.conditioned = self.batch.rule.is_conditioned  # per member
         self.relabel = None
-        if self.conditioned:
-            self.batch.rule.sample_penalties([member_rng(seed, "penalty") for seed in seeds])
-            if first.intervention.relabel:
-                self.relabel = _Relabel(seeds, first.intervention.penalty_range)
+        if self.conditioned.any():
+            self.batch.rule.sample_penalties(
+                [
+                    member_rng(seed, "penalty") if conditioned else None
+                    for seed, conditioned in zip(seeds, self.conditioned, strict=True)
+                ]
+            )
+            if any(run.intervention.relabel for run in runs):
+                self.relabel = _Relabel(runs)
         obs_size = self.batch.observation_space.shape[0]
         self.learner = PopulationLearner(
             [obs_size, *self.config.hidden, NUM_ACTIONS], seeds, self.config
@@ -221,7 +240,7 @@ class TrainingLoop:
         self.alpha = tolerance_alphas(runs)
         self.explores = np.ones(self.members, dtype=bool)
         if self.alpha is not None and not self.config.tolerance_exploration:
-            self.explores = self.alpha == 0.0
+            self.explores = np.isnan(self.alpha) | (self.alpha == 0.0)  # NaN: not tolerance
         self.obs = self.batch.reset([env_seed(seed) for seed in seeds])
         self.penalised_returns = np.zeros(self.members)
         self.returns = np.zeros(self.members)  # the task's
@@ -248,9 +267,7 @@ class TrainingLoop:
         batch, obs = self.batch, self.obs
         q = self.learner.q_values(torch.from_numpy(obs).unsqueeze(1)).squeeze(1).numpy()
         greedy = greedy_actions(q, batch.pilot_actions, self.alpha)
-        greedy_intervened = decide(
-            greedy, batch.pilot_actions, batch.rule.budget_left, batch.rule.method
-        ).intervened
+        greedy_intervened = batch.rule.decide(greedy, batch.pilot_actions).intervened
         self.greedy_counts += greedy_intervened
         explore_u, random_actions = self.exploration.draws()
         explore = self.explores & (explore_u < self.epsilon)
@@ -360,11 +377,16 @@ def checkpoint_rules(
     rules to compare, by name (see :mod:`iasa.learning.checkpoint`)."""
     first, members = runs[0], len(runs)
     config = first.ddqn
-    targets = None
-    if first.method == "adaptive":
-        targets = np.array([run.intervention.target_rate for run in runs])
+    targets = None  # the adaptive members' target rates (NaN for the others), if any
+    if any(run.method == "adaptive" for run in runs):
+        targets = np.array(
+            [run.intervention.target_rate if run.method == "adaptive" else np.nan for run in runs]
+        )
+        if alternative_checkpoints and np.isnan(targets).any():
+            raise ConfigError("alternative_checkpoints: only for a population of adaptive runs")
     eval_every, eval_episodes = first.eval_every, first.eval_episodes
-    rule = config.adaptive_checkpoint if targets is not None else config.checkpoint
+    # one rule for every member: the population's key makes it the same for all
+    rule = config.adaptive_checkpoint if first.method == "adaptive" else config.checkpoint
     if rule == "evaluation" and not eval_every:
         eval_every, eval_episodes = CHECKPOINT_EVAL_EVERY, CHECKPOINT_EVAL_EPISODES
     rules: list[CheckpointRule] = []

@@ -2,7 +2,8 @@
 
 This is the one way runs are trained, by ``iasa train``, ``iasa train-pilot``
 and every sweep. Each work unit is part of one population (compatible runs,
-see :meth:`RunConfig.population_key`) trained by :func:`train_population` in
+see :meth:`RunConfig.population_key`) trained by :func:`train_population`
+(continuous runs: :func:`~iasa.learning.sac_training.train_continuous_population`) in
 its own process, so two workers use both cores. Because a member's streams
 derive from its own seed alone, splitting a population over workers changes
 no result.
@@ -84,15 +85,33 @@ def check_unique(runs: list[RunConfig]) -> None:
 def never_updated(runs: list[RunConfig]) -> str | None:
     """A warning when some runs end before their first update (``learning_starts >= steps``):
     allowed (an untrained copilot is a baseline), but rarely what was meant."""
-    idle = [run for run in runs if run.ddqn.learning_starts >= run.steps]
+    idle = [run for run in runs if learning_starts(run) >= run.steps]
     if not idle:
         return None
     first = idle[0]
     return (
-        f"warning: learning_starts ({first.ddqn.learning_starts}) is not below steps "
+        f"warning: learning_starts ({learning_starts(first)}) is not below steps "
         f"({first.steps}) for {len(idle)} of {len(runs)} runs: they are never updated and keep "
         "their initial weights (give more steps or a smaller learning_starts)"
     )
+
+
+def learning_starts(run: RunConfig) -> int:
+    """Steps before a run's first update (its SAC or its Double DQN setting)."""
+    return run.sac.learning_starts if run.actions == "continuous" else run.ddqn.learning_starts
+
+
+def train_members(
+    runs: list[RunConfig],
+    progress: Callable[[dict[str, Any]], None] | None = None,
+    on_episode: Callable[[int, dict[str, Any]], None] | None = None,
+) -> list[TrainResult]:
+    """Train one population with the trainer of its kind of action (Double DQN or SAC)."""
+    if runs[0].actions == "continuous":
+        from iasa.learning.sac_training import train_continuous_population
+
+        return train_continuous_population(runs, progress=progress, on_episode=on_episode)
+    return train_population(runs, progress=progress, on_episode=on_episode)
 
 
 # -- one run folder -----------------------------------------------------------------------
@@ -271,7 +290,7 @@ def train_unit(
                 shutil.rmtree(logger.folder(member), ignore_errors=True)
         on_episode = None if logger is None else logger.on_episode
         try:
-            results = train_population(runs, progress=report, on_episode=on_episode)
+            results = train_members(runs, progress=report, on_episode=on_episode)
         finally:
             if logger is not None:
                 logger.close()
