@@ -276,7 +276,26 @@ def test_short_training_on_the_lander_gives_finite_weights_and_a_curve() -> None
 def test_methods_without_a_sac_trainer_are_refused() -> None:
     config = SACConfig(learning_starts=0)
     with pytest.raises(ConfigError, match="not trained by SAC"):
-        train_sac_population(config, [InterventionConfig("adaptive", target_rate=0.2)], [0], 10)
+        train_sac_population(config, [InterventionConfig("tolerance", alpha=0.3)], [0], 10)
+
+
+def test_adaptive_sac_moves_lambda_on_greedy_gates_and_trains_beside_a_penalty_copilot() -> None:
+    config = SACConfig(hidden=(16, 16), batch_size=16, learning_starts=150, buffer_size=1000)
+    adaptive = InterventionConfig("adaptive", target_rate=0.1, dual="paper", dual_lr=0.01)
+    penalty = InterventionConfig("penalty", penalty=0.5)
+    together = train_sac_population(config, [penalty, adaptive], [0, 1], steps=400, pilot="noop")
+    for index, (intervention, seed) in enumerate([(penalty, 0), (adaptive, 1)]):
+        alone = train_sac_population(config, [intervention], [seed], steps=400, pilot="noop")[0]
+        for name, value in alone.state.items():  # each trains as it would alone
+            np.testing.assert_array_equal(together[index].state[name], value, err_msg=name)
+        assert alone.curve.equals(together[index].curve)
+    assert together[0].penalty == 0.5
+    curve = together[1].curve
+    assert curve["greedy_rate"].between(0, 1).all()
+    # the paper's rule: lambda += lr * (executed - target) every step, from 0, floored at 0
+    executed = (curve["interventions"]).sum()
+    assert together[1].penalty != adaptive.initial_penalty
+    assert together[1].penalty >= 0.0 and executed > 0
 
 
 def test_sb3_sac_learns_briefly_on_the_registered_continuous_copilot_env() -> None:

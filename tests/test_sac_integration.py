@@ -85,7 +85,7 @@ def test_a_continuous_run_round_trips_and_has_its_own_name_and_population() -> N
         ({"pilot": "optimal"}, "no continuous optimal pilot"),
         ({"pilot": "noisy:base=optimal"}, "no continuous optimal pilot"),
         ({"intervention": InterventionConfig("tolerance", alpha=0.5)}, "not trained with conti"),
-        ({"intervention": InterventionConfig("adaptive", target_rate=0.2)}, "allowed methods"),
+        ({"intervention": InterventionConfig("tolerance", alpha=0.2)}, "allowed methods"),
         (
             {"intervention": InterventionConfig("penalty", penalty_range=(0.1, 1.0))},
             "(not conditioned)",

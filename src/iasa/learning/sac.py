@@ -218,15 +218,27 @@ class PopulationSAC:
         normals are ``noise`` ``[P, B, A]`` if given, else the next of each
         member's exploration stream.
         """
+        return self.act_and_gate(obs, deterministic, noise)[0]
+
+    def act_and_gate(
+        self,
+        obs: torch.Tensor,
+        deterministic: bool = False,
+        noise: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`act`'s actions, and whether each deterministic action's gate (the last
+        component, ``tanh`` of its mean: open where the mean is > 0) would be open, ``[P, B]``:
+        what the deployed copilot would do (the adaptive method's greedy interventions)."""
         members, size = obs.shape[:2]
         with torch.no_grad():
             head = self.actor.forward(obs)
+            gate_open = head[..., self.action_size - 1] > 0.0
             if deterministic:
-                return squashed_gaussian(head, None)[0]
+                return squashed_gaussian(head, None)[0], gate_open
             if noise is None:
                 noise = self.exploration.draw(size * self.action_size)
                 noise = noise.view(members, size, self.action_size)
-            return squashed_gaussian(head, noise)[0]
+            return squashed_gaussian(head, noise)[0], gate_open
 
     def twin_values(
         self, critic: StackedMLP, obs: torch.Tensor, actions: torch.Tensor

@@ -9,7 +9,7 @@ from functools import partial
 from iasa.errors import check_list, check_number, check_whole
 
 #: The intervention methods the SAC trainer supports (not conditioned on lambda).
-SAC_METHODS = ("penalty", "budget")
+SAC_METHODS = ("penalty", "budget", "adaptive")
 
 
 @dataclass(frozen=True)

@@ -9,9 +9,14 @@ takes uniformly random actions (its ``"sac-warmup"`` stream) for
 ``learning_starts`` makes one SAC update per ``train_freq`` steps. Every
 member's streams derive from its own seed, so it trains as it would alone.
 
-Methods: ``penalty`` (a fixed lambda per member) and ``budget`` (the budget
-is the environment's; attempts after it is spent cost ``exhausted_penalty``).
-The adaptive method's dual step and the tolerance gate are not wired in yet.
+Methods: ``penalty`` (a fixed lambda per member), ``budget`` (the budget
+is the environment's; attempts after it is spent cost ``exhausted_penalty``)
+and ``adaptive``: lambda moves by the run's dual rule after each step's update
+and at the end of each episode, exactly as for Double DQN copilots, on the
+*greedy* interventions (whether the deterministic action's gate would have been
+open: what the deployed copilot does); exploration has *settled* once the
+uniformly random warm-up steps are over. Members of several methods whose
+inputs have one size share a population. The tolerance gate is not wired in yet.
 
 :func:`train_continuous_population` is the same for ``RunConfig(actions="continuous")``
 runs, returning the Double DQN trainer's :class:`TrainResult` (how ``iasa train``
@@ -42,7 +47,7 @@ from iasa.rollout import episode_metrics
 from iasa.schema import EPISODE_METRICS
 
 #: One row per training episode.
-SAC_CURVE_COLUMNS = ("step", "episode", *EPISODE_METRICS, "penalty", "alpha")
+SAC_CURVE_COLUMNS = ("step", "episode", *EPISODE_METRICS, "greedy_rate", "penalty", "alpha")
 WEIGHTS_CHECK_EVERY = 1000  # steps between checks that every weight is finite
 PROGRESS_EVERY = 1000  # steps between progress summaries
 
@@ -78,8 +83,6 @@ def check_sac_population(interventions: list[InterventionConfig], seeds: list[in
                 f"intervention: {intervention.label!r} is not trained by SAC yet; "
                 f"allowed methods: {', '.join(SAC_METHODS)} (not conditioned)"
             )
-    if len({i.method for i in interventions}) != 1:
-        raise ConfigError("interventions: one method per population")
 
 
 def train_sac_population(
@@ -117,11 +120,19 @@ def train_sac_population(
     episodes = np.zeros(members, dtype=np.int64)
     curves: list[list[dict]] = [[] for _ in seeds]
     recent: deque[dict[str, Any]] = deque(maxlen=max(20, members))
+    greedy_counts = np.zeros(members, dtype=np.int64)  # deterministic gate open, per episode
+    adaptive = batch.rule.dual is not None
     for step in range(steps):
-        if step < config.learning_starts:
+        settled = step >= config.learning_starts
+        if not settled:
             actions = warmup.draw(action_size).numpy()
-        else:
-            actions = learner.act(torch.from_numpy(obs).unsqueeze(1))[:, 0].numpy()
+        # the greedy gate every step; during the warm-up only that (no noise is drawn)
+        acted, gate = learner.act_and_gate(
+            torch.from_numpy(obs).unsqueeze(1), deterministic=not settled
+        )
+        greedy = gate[:, 0].numpy()
+        if settled:
+            actions = acted[:, 0].numpy()
         reward, terminated, truncated, info = batch.step(actions)
         next_obs = batch.observations()
         replay.add(
@@ -129,12 +140,15 @@ def train_sac_population(
         )
         returns += info["raw_reward"]
         penalised_returns += reward
+        greedy_counts += greedy
         done = np.flatnonzero(terminated | truncated)
         for index in done:
+            episode_steps = int(batch.episode_steps[index])
             row = {
                 "step": step + 1,
                 "episode": int(episodes[index]),
                 **episode_metrics(batch, info, int(index), penalised_returns, returns),
+                "greedy_rate": float(greedy_counts[index] / episode_steps),
                 "penalty": float(batch.rule.penalty[index]),
                 "alpha": float(learner.alpha[index]),
             }
@@ -144,6 +158,9 @@ def train_sac_population(
                 on_episode(int(index), row)
             episodes[index] += 1
             returns[index] = penalised_returns[index] = 0.0
+            # the episode-level dual rules step on the episode just finished
+            batch.rule.end_episode(int(index), int(greedy_counts[index]), episode_steps, settled)
+            greedy_counts[index] = 0
             batch.reset_one(int(index))
         if len(done):
             batch.observe_pilot(done)
@@ -153,6 +170,11 @@ def train_sac_population(
             penalty = torch.from_numpy(batch.rule.penalty.astype(np.float32))
             losses = learner.update(replay.sample(), penalty)
             _stop_if(learner.non_finite(losses), step, steps, seeds)
+        if adaptive:  # after the policy update, as for Double DQN copilots
+            batch.rule.adapt(info["intervened"], greedy, settled)
+            if not np.isfinite(batch.rule.penalty).all():
+                member = int(np.flatnonzero(~np.isfinite(batch.rule.penalty))[0])
+                _stop_if(("lambda", member), step, steps, seeds)
         if (step + 1) % WEIGHTS_CHECK_EVERY == 0 or step + 1 == steps:
             _stop_if(learner.non_finite_weights(), step, steps, seeds)
         if progress is not None and ((step + 1) % PROGRESS_EVERY == 0 or step + 1 == steps):
