@@ -14,13 +14,10 @@ import numpy as np
 import torch
 
 from iasa.errors import check_whole
-from iasa.learning.replay import Batch, zeroed_table
-from iasa.seeding import member_rng
-
-_CHUNK = 256  # sampling draws are made this many updates at a time
+from iasa.learning.replay import Batch, MemberRows
 
 
-class ContinuousReplay:
+class ContinuousReplay(MemberRows):
     """``capacity`` transitions with ``action_size``-vector actions for each of ``len(seeds)``.
 
     A transition is one float32 row: ``s``, ``s'``, action, raw reward,
@@ -31,19 +28,10 @@ class ContinuousReplay:
     def __init__(
         self, capacity: int, obs_size: int, action_size: int, seeds: list[int], batch_size: int
     ) -> None:
-        self.capacity = check_whole("buffer_size", capacity, 1)
-        self.batch_size = check_whole("batch_size", batch_size, 1)
-        self.members = len(seeds)
+        capacity = check_whole("buffer_size", capacity, 1)
+        batch_size = check_whole("batch_size", batch_size, 1)
+        super().__init__(capacity, 2 * obs_size + action_size + 3, seeds, batch_size)
         self.obs_size, self.action_size = obs_size, action_size
-        self.width = 2 * obs_size + action_size + 3
-        self._table = zeroed_table((self.members, capacity, self.width))
-        self._row = np.zeros((self.members, self.width), dtype=np.float32)
-        self.table = torch.from_numpy(self._table)
-        self.position = 0
-        self.size = 0
-        self._rngs = [member_rng(seed, "replay") for seed in seeds]
-        self._uniforms = np.empty((self.members, 0, batch_size))
-        self._offsets = np.arange(self.members)[:, None] * capacity  # row starts, flat view
 
     def _columns(self) -> dict[str, slice]:
         n, a = self.obs_size, self.action_size
@@ -73,21 +61,11 @@ class ContinuousReplay:
         row[:, columns["raw_rewards"]] = np.asarray(raw_rewards).reshape(-1, 1)
         row[:, columns["charged"]] = np.asarray(charged).reshape(-1, 1)
         row[:, columns["terminated"]] = np.asarray(terminated).reshape(-1, 1)
-        self._table[:, self.position] = row
-        self.position = (self.position + 1) % self.capacity
-        self.size = min(self.size + 1, self.capacity)
-
-    def _next_uniforms(self) -> np.ndarray:
-        if self._uniforms.shape[1] == 0:
-            self._uniforms = np.stack([rng.random((_CHUNK, self.batch_size)) for rng in self._rngs])
-        u, self._uniforms = self._uniforms[:, 0], self._uniforms[:, 1:]
-        return u
+        self._store()
 
     def sample(self) -> Batch:
         """``batch_size`` transitions per member, uniformly from what it has stored."""
-        local = (self._next_uniforms() * self.size).astype(np.int64)
-        rows = self._table.reshape(-1, self.width)[(local + self._offsets).reshape(-1)]
-        rows = rows.reshape(self.members, self.batch_size, self.width)
+        rows = self._sampled_rows()
         fields = {
             name: torch.from_numpy(np.ascontiguousarray(rows[:, :, columns]))
             for name, columns in self._columns().items()

@@ -46,7 +46,52 @@ def zeroed_table(shape: tuple[int, ...]) -> np.ndarray:
     return np.frombuffer(memory, dtype=np.float32).reshape(shape)
 
 
-class PopulationReplay:
+class MemberRows:
+    """Rows of one float32 table per member, written in lockstep, sampled per member.
+
+    Members share the write position and size; each samples its own rows, uniformly
+    from what it has stored, with its own ``"replay"`` generator. Subclasses say
+    what a row holds (:class:`PopulationReplay`, and the continuous copilots'
+    :class:`~iasa.learning.continuous_replay.ContinuousReplay`).
+    """
+
+    def __init__(self, capacity: int, width: int, seeds: list[int], batch_size: int) -> None:
+        members = len(seeds)
+        self.capacity, self.batch_size, self.members, self.width = (
+            capacity,
+            batch_size,
+            members,
+            width,
+        )
+        self._table = zeroed_table((members, capacity, width))
+        self._row = np.zeros((members, width), dtype=np.float32)
+        self.table = torch.from_numpy(self._table)
+        self.position = 0
+        self.size = 0
+        self._rngs = [member_rng(seed, "replay") for seed in seeds]
+        self._uniforms = np.empty((members, 0, batch_size))
+        self._offsets = np.arange(members)[:, None] * capacity  # row starts in the flat view
+
+    def _store(self) -> None:
+        """Write the assembled row (``_row``, one per member) and advance."""
+        self._table[:, self.position] = self._row
+        self.position = (self.position + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def _next_uniforms(self) -> np.ndarray:
+        if self._uniforms.shape[1] == 0:
+            self._uniforms = np.stack([rng.random((_CHUNK, self.batch_size)) for rng in self._rngs])
+        u, self._uniforms = self._uniforms[:, 0], self._uniforms[:, 1:]
+        return u
+
+    def _sampled_rows(self) -> np.ndarray:
+        """``[P, batch_size, width]`` rows: each member's own, drawn uniformly."""
+        local = (self._next_uniforms() * self.size).astype(np.int64)
+        rows = self._table.reshape(-1, self.width)[(local + self._offsets).reshape(-1)]
+        return rows.reshape(self.members, self.batch_size, self.width)
+
+
+class PopulationReplay(MemberRows):
     """``capacity`` transitions for each of ``len(seeds)`` members.
 
     A transition is one row of one float32 table (``s``, ``s'``, action, raw
@@ -56,25 +101,14 @@ class PopulationReplay:
     """
 
     def __init__(self, capacity: int, obs_size: int, seeds: list[int], batch_size: int) -> None:
-        members = len(seeds)
-        self.capacity, self.batch_size, self.members = capacity, batch_size, members
-        self.obs_size = obs_size
-        width = 2 * obs_size + 4
-        self._table = zeroed_table((members, capacity, width))
-        self._row = np.zeros((members, width), dtype=np.float32)
-        self.table = torch.from_numpy(self._table)
-        n = obs_size
+        super().__init__(capacity, 2 * obs_size + 4, seeds, batch_size)
+        self.obs_size = n = obs_size
         self.obs = self.table[:, :, :n]
         self.next_obs = self.table[:, :, n : 2 * n]
         self.actions = self.table[:, :, 2 * n]
         self.raw_rewards = self.table[:, :, 2 * n + 1]
         self.charged = self.table[:, :, 2 * n + 2]
         self.terminated = self.table[:, :, 2 * n + 3]
-        self.position = 0
-        self.size = 0
-        self._rngs = [member_rng(seed, "replay") for seed in seeds]
-        self._uniforms = np.empty((members, 0, batch_size))
-        self._offsets = np.arange(members)[:, None] * capacity  # row starts in the flat view
 
     def add(
         self,
@@ -86,7 +120,7 @@ class PopulationReplay:
         terminated: np.ndarray,
     ) -> None:
         """Store one transition per member (each argument has ``P`` rows)."""
-        i, n = self.position, self.obs_size
+        n = self.obs_size
         row = self._row  # assembled where it is contiguous, then stored in one copy
         row[:, :n] = obs
         row[:, n : 2 * n] = next_obs
@@ -94,21 +128,11 @@ class PopulationReplay:
         row[:, 2 * n + 1] = raw_rewards
         row[:, 2 * n + 2] = charged
         row[:, 2 * n + 3] = terminated
-        self._table[:, i] = row
-        self.position = (i + 1) % self.capacity
-        self.size = min(self.size + 1, self.capacity)
-
-    def _next_uniforms(self) -> np.ndarray:
-        if self._uniforms.shape[1] == 0:
-            self._uniforms = np.stack([rng.random((_CHUNK, self.batch_size)) for rng in self._rngs])
-        u, self._uniforms = self._uniforms[:, 0], self._uniforms[:, 1:]
-        return u
+        self._store()
 
     def sample(self) -> Batch:
         """``batch_size`` transitions per member, uniformly from what it has stored."""
-        local = (self._next_uniforms() * self.size).astype(np.int64)
-        rows = self._table.reshape(-1, self._table.shape[2])[(local + self._offsets).reshape(-1)]
-        rows = torch.from_numpy(rows.reshape(self.members, self.batch_size, -1))
+        rows = torch.from_numpy(self._sampled_rows())
         n = self.obs_size
         return Batch(
             rows[:, :, :n],
