@@ -371,6 +371,9 @@ def test_a_rule_over_several_methods_treats_each_environment_by_its_own(
             mixed.end_episode(i, 3, 10)
             alone[i].end_episode(0, 3, 10)
             assert mixed.penalty[i] == alone[i].penalty[0]
+    for i, config in enumerate(configs):  # lambda moved only where the method is adaptive
+        moved = mixed.penalty[i] != InterventionRule.initial_penalty(config)
+        assert moved == (config.method == "adaptive")
 
 
 def test_a_rule_refuses_copilots_that_observe_different_inputs() -> None:

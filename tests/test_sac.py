@@ -292,10 +292,9 @@ def test_adaptive_sac_moves_lambda_on_greedy_gates_and_trains_beside_a_penalty_c
     assert together[0].penalty == 0.5
     curve = together[1].curve
     assert curve["greedy_rate"].between(0, 1).all()
-    # the paper's rule: lambda += lr * (executed - target) every step, from 0, floored at 0
-    executed = (curve["interventions"]).sum()
+    # the paper's rule: lambda += lr * (executed - target) every step, floored at 0
     assert together[1].penalty != adaptive.initial_penalty
-    assert together[1].penalty >= 0.0 and executed > 0
+    assert together[1].penalty >= 0.0 and curve["interventions"].sum() > 0
 
 
 def test_sb3_sac_learns_briefly_on_the_registered_continuous_copilot_env() -> None:

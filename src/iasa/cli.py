@@ -20,7 +20,7 @@ from iasa.console import (
 )
 from iasa.errors import ConfigError, check_choice
 from iasa.interventions import InterventionConfig, parse_penalty_range
-from iasa.options import check_executor, check_seed, parse_numbers, parse_seeds
+from iasa.options import check_executor, check_seed, parse_numbers, parse_seeds, parse_widths
 from iasa.progress import TrainingProgress
 from iasa.schema import METHODS, OUTCOMES
 
@@ -182,19 +182,6 @@ SAC_FIELDS = ("hidden", "batch_size", "buffer_size", "learning_starts", "learnin
 DDQN_ONLY = ("target_update", "checkpoint", "checkpoint_window", "adaptive_checkpoint")
 
 
-def parse_widths(option: str, text: str) -> tuple[int, ...]:
-    """``"64,64"`` -> (64, 64): hidden layer widths, whole numbers >= 1 (repeats allowed)."""
-    from iasa.errors import refuse
-
-    try:
-        widths = tuple(int(part) for part in text.split(","))
-    except ValueError:
-        refuse(option, text, "whole numbers >= 1 like 64,64")
-    if not all(width >= 1 for width in widths):
-        refuse(option, text, "whole numbers >= 1 like 64,64")
-    return widths
-
-
 @app.command()
 def train(
     ctx: typer.Context,
@@ -275,8 +262,8 @@ def train(
     """Train copilots: every seed x every value of the method's parameter, at once.
 
     Runs already trained in OUT are kept (run the same command again to resume).
-    With --actions continuous they are SAC copilots on the continuous lander (penalty
-    or budget method); --batch-size, --buffer-size, --learning-starts, --learning-rate
+    With --actions continuous they are SAC copilots on the continuous lander (penalty,
+    budget or adaptive method); --batch-size, --buffer-size, --learning-starts, --learning-rate
     and --hidden then set SAC's settings, whose defaults are SAC's own.
     """
     from iasa.learning.config import ACTION_KINDS, DDQNConfig, RunConfig

@@ -22,13 +22,7 @@ from gymnasium.vector import AutoresetMode
 
 from iasa.actions import NUM_ACTIONS, one_hot
 from iasa.errors import ConfigError
-from iasa.interventions import (
-    MIXED,
-    Decision,
-    InterventionConfig,
-    InterventionRule,
-    penalised_reward,
-)
+from iasa.interventions import Decision, InterventionConfig, InterventionRule, penalised_reward
 from iasa.lander import MAX_EPISODE_STEPS, make_lander, observation_size
 from iasa.pilot_factory import make_pilot, make_pilots
 from iasa.pilots import Pilot, pilot_rng
@@ -75,9 +69,9 @@ def copilot_observation_space(
 
 
 def extra_input(rule: InterventionRule) -> np.ndarray:
-    """The last input of each copilot of a mixed batch: the budget left as a fraction for a
-    budget copilot, ``log10 lambda`` for a conditioned one (the population's key makes
-    every member take one, or none)."""
+    """Each copilot's input after the pilot's action: the budget left as a fraction for a
+    budget copilot, ``log10 lambda`` for a conditioned one (the rule makes every copilot
+    of a batch take one, or none)."""
     extra = rule.budget_fraction()
     conditioned = rule.is_conditioned
     extra[conditioned] = penalty_feature(rule.penalty[conditioned])
@@ -203,15 +197,8 @@ class CopilotBatch:
         if self.pilot is None:
             return self.states.copy()
         parts = [self.states, self._pilot_features()]
-        rule = self.rule
-        if rule.method == MIXED:  # copilots of several methods: see extra_input
-            if rule.uses_budget or rule.is_conditioned.any():
-                parts.append(extra_input(rule)[:, None])
-        else:
-            if rule.uses_budget:
-                parts.append(rule.budget_fraction()[:, None])
-            if rule.conditioned:
-                parts.append(penalty_feature(rule.penalty)[:, None])
+        if self.rule.uses_budget or self.rule.is_conditioned.any():
+            parts.append(extra_input(self.rule)[:, None])
         obs = np.concatenate(parts, axis=1)
         if self.pad == "random":
             obs[:, self.state_size - 1] = 0.0  # the copilot must infer the goal

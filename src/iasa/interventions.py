@@ -344,14 +344,10 @@ def settle_attempts(
     environment (a population of copilots of several methods).
     """
     attempted = np.asarray(attempted, dtype=bool)
-    if isinstance(method, str):
-        if method == "budget":
-            exhausted = np.asarray(budget_left) <= 0
-            return attempted & ~exhausted, attempted & exhausted
-        charged = attempted if method in CHARGING_METHODS else np.zeros_like(attempted)
-        return attempted, charged
-    exhausted = (method == "budget") & (np.asarray(budget_left) <= 0)
-    charges = np.isin(method, CHARGING_METHODS)
+    method = np.asarray(method)
+    is_budget = method == "budget"
+    exhausted = is_budget & (np.asarray(budget_left) <= 0) if is_budget.any() else np.False_
+    charges = np.logical_or.reduce([method == name for name in CHARGING_METHODS])
     return attempted & ~exhausted, attempted & (exhausted | charges)
 
 
@@ -390,6 +386,7 @@ class InterventionRule:
         self.method = names[0] if uniform else MIXED
         self.num_envs = num_envs
         self.is_budget = np.array([n == "budget" for n in names])
+        self.uses_budget = bool(self.is_budget.any())  # whether any environment has a budget
         self.is_conditioned = np.array([c.conditioned for c in configs])
         if len(set(self.is_budget | self.is_conditioned)) > 1:
             raise ConfigError(
@@ -420,11 +417,7 @@ class InterventionRule:
             if len(adaptive)
             else None
         )
-        self.penalty_ranges = [c.penalty_range for c in configs]
-        #: the range lambda is drawn from when every environment shares one (else ``None``)
-        self.penalty_range = (
-            self.config.penalty_range if len(set(self.penalty_ranges)) == 1 else None
-        )
+        self.penalty_ranges = [c.penalty_range for c in configs]  # conditioned: lambda's range
         self._penalty_rngs: list[np.random.Generator | None] | None = None
 
     @staticmethod
@@ -454,11 +447,6 @@ class InterventionRule:
         ):
             raise ConfigError("intervention: only a conditioned copilot draws its penalty")
         self._penalty_rngs = rngs
-
-    @property
-    def uses_budget(self) -> bool:
-        """Whether any environment has a budget."""
-        return bool(self.is_budget.any())
 
     def set_penalty(self, values: float | np.ndarray) -> None:
         """Set lambda (all environments, or one value each) and restart seeded resets from it."""
@@ -516,9 +504,7 @@ class InterventionRule:
             decision = decision._replace(
                 intervened=decision.intervened & active, charged=decision.charged & active
             )
-        if self.method == "budget":
-            self.budget_left -= decision.intervened
-        elif self.uses_budget:
+        if self.uses_budget:
             self.budget_left -= decision.intervened & self.is_budget
         return decision
 

@@ -31,7 +31,8 @@ from iasa import __version__
 from iasa.actions import ACTION_NAMES, NUM_ACTIONS
 from iasa.errors import ConfigError
 from iasa.io import write_files
-from iasa.learning.config import RunConfig
+from iasa.learning.config import ACTION_KINDS, RunConfig
+from iasa.learning.network import layer_sizes
 from iasa.pilots import CLONE_KIND
 
 FORMAT = "iasa-model"
@@ -140,9 +141,9 @@ def model_meta(
         kind = {
             "actions": "continuous",
             "action_names": list(GATED_ACTION_NAMES),
-            "critic": {"sizes": network_sizes(state, "q1."), "twins": 2},
+            "critic": {"sizes": layer_sizes(state, "q1."), "twins": 2},
         }
-    network = {"sizes": network_sizes(state, "actor." if continuous else ""), "activation": "relu"}
+    network = {"sizes": layer_sizes(state, "actor." if continuous else ""), "activation": "relu"}
     if continuous:
         network["output"] = "mean and log-std per action; deterministic action tanh(mean)"
     return {
@@ -165,14 +166,6 @@ def model_meta(
         **kind,
         **(extra or {}),
     }
-
-
-def network_sizes(state: dict[str, np.ndarray], prefix: str = "") -> list[int]:
-    """Layer sizes (inputs, hidden..., outputs) of the MLP ``{prefix}layers.{k}.*`` in ``state``."""
-    layers = sum(1 for k in state if k.startswith(f"{prefix}layers.") and k.endswith(".weight"))
-    return [int(state[f"{prefix}layers.0.weight"].shape[0])] + [
-        int(state[f"{prefix}layers.{k}.weight"].shape[1]) for k in range(layers)
-    ]
 
 
 def model_files(meta: dict[str, Any], state: dict[str, np.ndarray]) -> dict[str, bytes]:
@@ -237,7 +230,7 @@ def _check_consistent(model: Model) -> None:
     except (KeyError, TypeError, ValueError) as error:
         raise ConfigError(f"{where}: sidecar lacks or garbles {error}") from None
     actions = model.meta.get("actions", "discrete")
-    if actions not in ("discrete", "continuous") or actions != model.run.actions:
+    if actions not in ACTION_KINDS or actions != model.run.actions:
         raise ConfigError(f"{where}: actions {actions!r} do not match its run")
     if actions == "continuous":
         _check_continuous(model, sizes, layout)
@@ -258,7 +251,7 @@ def _check_consistent(model: Model) -> None:
 
 
 def _mlp_shapes(sizes: list[int], prefix: str = "") -> dict[str, tuple[int, ...]]:
-    """The weight shapes of an MLP of these layer sizes (as :func:`network_sizes` reads them)."""
+    """The weight shapes of an MLP of these layer sizes (as :func:`layer_sizes` reads them)."""
     expected: dict[str, tuple[int, ...]] = {}
     for k in range(len(sizes) - 1):
         expected[f"{prefix}layers.{k}.weight"] = (sizes[k], sizes[k + 1])

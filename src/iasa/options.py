@@ -53,6 +53,17 @@ def parse_numbers(
     return [int(value) for value in values] if whole else values
 
 
+def parse_widths(option: str, text: str) -> tuple[int, ...]:
+    """``"64,64"`` -> (64, 64): hidden layer widths, whole numbers >= 1 (repeats allowed)."""
+    try:
+        widths = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        refuse(option, text, "whole numbers >= 1 like 64,64")
+    if not all(width >= 1 for width in widths):
+        refuse(option, text, "whole numbers >= 1 like 64,64")
+    return widths
+
+
 def check_seed(option: str, value: int) -> int:
     """An episode or run seed: a whole number >= 0 (Gymnasium refuses negative seeds)."""
     return check_whole(option, value, 0)

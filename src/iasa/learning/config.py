@@ -24,7 +24,7 @@ from iasa.errors import (
 from iasa.interventions import DEFAULT_DUAL, InterventionConfig
 from iasa.lander import PAD_MODES
 from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS, CHECKPOINTS
-from iasa.learning.sac_config import SAC_METHODS, SACConfig
+from iasa.learning.sac_config import SACConfig, check_sac_method
 from iasa.pilots import canonical_pilot, pilot_label
 
 
@@ -157,11 +157,7 @@ class RunConfig:
             raise ConfigError(
                 "actions: 'continuous' trains copilots only; give a pilot and an intervention"
             )
-        if self.intervention.method not in SAC_METHODS or self.intervention.conditioned:
-            raise ConfigError(
-                f"intervention: {self.intervention.label!r} is not trained with continuous "
-                f"actions yet; allowed methods: {', '.join(SAC_METHODS)} (not conditioned)"
-            )
+        check_sac_method(self.intervention)
         if self.ddqn != DDQNConfig():
             raise ConfigError(
                 "ddqn: not used with actions 'continuous' (a SAC copilot); set sac instead"

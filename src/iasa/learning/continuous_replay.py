@@ -31,11 +31,8 @@ class ContinuousReplay(MemberRows):
         capacity = check_whole("buffer_size", capacity, 1)
         batch_size = check_whole("batch_size", batch_size, 1)
         super().__init__(capacity, 2 * obs_size + action_size + 3, seeds, batch_size)
-        self.obs_size, self.action_size = obs_size, action_size
-
-    def _columns(self) -> dict[str, slice]:
-        n, a = self.obs_size, self.action_size
-        return {
+        self.obs_size, self.action_size = n, a = obs_size, action_size
+        self.columns = {
             "obs": slice(0, n),
             "next_obs": slice(n, 2 * n),
             "actions": slice(2 * n, 2 * n + a),
@@ -44,31 +41,12 @@ class ContinuousReplay(MemberRows):
             "terminated": slice(2 * n + a + 2, 2 * n + a + 3),
         }
 
-    def add(
-        self,
-        obs: np.ndarray,
-        actions: np.ndarray,
-        raw_rewards: np.ndarray,
-        charged: np.ndarray,
-        next_obs: np.ndarray,
-        terminated: np.ndarray,
-    ) -> None:
-        """Store one transition per member (each argument has ``P`` rows; actions ``[P, A]``)."""
-        row, columns = self._row, self._columns()
-        row[:, columns["obs"]] = obs
-        row[:, columns["next_obs"]] = next_obs
-        row[:, columns["actions"]] = np.asarray(actions).reshape(self.members, self.action_size)
-        row[:, columns["raw_rewards"]] = np.asarray(raw_rewards).reshape(-1, 1)
-        row[:, columns["charged"]] = np.asarray(charged).reshape(-1, 1)
-        row[:, columns["terminated"]] = np.asarray(terminated).reshape(-1, 1)
-        self._store()
-
     def sample(self) -> Batch:
         """``batch_size`` transitions per member, uniformly from what it has stored."""
         rows = self._sampled_rows()
         fields = {
             name: torch.from_numpy(np.ascontiguousarray(rows[:, :, columns]))
-            for name, columns in self._columns().items()
+            for name, columns in self.columns.items()
         }
         for name in ("raw_rewards", "charged", "terminated"):
             fields[name] = fields[name].squeeze(2)

@@ -10,6 +10,15 @@ import torch
 from iasa.seeding import member_seed
 
 
+def layer_sizes(state: dict[str, np.ndarray], prefix: str = "") -> list[int]:
+    """Layer sizes (inputs, hidden..., outputs) of the MLP ``{prefix}layers.{k}.*`` in ``state``
+    (:meth:`StackedMLP.member_state`'s names)."""
+    layers = sum(1 for k in state if k.startswith(f"{prefix}layers.") and k.endswith(".weight"))
+    return [int(state[f"{prefix}layers.0.weight"].shape[0])] + [
+        int(state[f"{prefix}layers.{k}.weight"].shape[1]) for k in range(layers)
+    ]
+
+
 class StackedMLP(torch.nn.Module):
     """``P`` independent ReLU MLPs whose layer ``k`` weights are one ``[P, in, out]`` tensor.
 
@@ -69,11 +78,7 @@ class StackedMLP(torch.nn.Module):
     @classmethod
     def from_states(cls, states: list[dict[str, np.ndarray]]) -> StackedMLP:
         """A population holding the given members' weights."""
-        layers = len(states[0]) // 2
-        sizes = [states[0]["layers.0.weight"].shape[0]] + [
-            states[0][f"layers.{k}.weight"].shape[1] for k in range(layers)
-        ]
-        net = cls(sizes, [0] * len(states))
+        net = cls(layer_sizes(states[0]), [0] * len(states))
         for index, state in enumerate(states):
             net.load_member_state(index, state)
         return net

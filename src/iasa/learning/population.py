@@ -182,10 +182,10 @@ class _Relabel:
         self.members = np.array([bool(run.intervention.relabel) for run in runs])
         relabelled = [run for run in runs if run.intervention.relabel]
         self.rngs = [member_rng(run.seed, "relabel") for run in relabelled]
-        bounds = [
-            [float(np.log10(b)) for b in run.intervention.penalty_range] for run in relabelled
-        ]
-        self.low, self.high = np.array(bounds)[:, :1], np.array(bounds)[:, 1:]
+        bounds = np.array(
+            [[float(np.log10(b)) for b in run.intervention.penalty_range] for run in relabelled]
+        )
+        self.low, self.high = bounds[:, :1], bounds[:, 1:]
 
     def __call__(self, sample: Batch) -> Batch:
         size = sample.obs.shape[1]

@@ -56,13 +56,8 @@ class MemberRows:
     """
 
     def __init__(self, capacity: int, width: int, seeds: list[int], batch_size: int) -> None:
-        members = len(seeds)
-        self.capacity, self.batch_size, self.members, self.width = (
-            capacity,
-            batch_size,
-            members,
-            width,
-        )
+        self.capacity, self.batch_size, self.width = capacity, batch_size, width
+        self.members = members = len(seeds)
         self._table = zeroed_table((members, capacity, width))
         self._row = np.zeros((members, width), dtype=np.float32)
         self.table = torch.from_numpy(self._table)
@@ -72,9 +67,31 @@ class MemberRows:
         self._uniforms = np.empty((members, 0, batch_size))
         self._offsets = np.arange(members)[:, None] * capacity  # row starts in the flat view
 
-    def _store(self) -> None:
-        """Write the assembled row (``_row``, one per member) and advance."""
-        self._table[:, self.position] = self._row
+    #: where each field of a transition sits in a row (set by the subclass)
+    columns: dict[str, slice]
+
+    def add(
+        self,
+        obs: np.ndarray,
+        actions: np.ndarray,
+        raw_rewards: np.ndarray,
+        charged: np.ndarray,
+        next_obs: np.ndarray,
+        terminated: np.ndarray,
+    ) -> None:
+        """Store one transition per member (each argument has ``P`` rows)."""
+        fields = {
+            "obs": obs,
+            "next_obs": next_obs,
+            "actions": actions,
+            "raw_rewards": raw_rewards,
+            "charged": charged,
+            "terminated": terminated,
+        }
+        row = self._row  # assembled where it is contiguous, then stored in one copy
+        for name, values in fields.items():
+            row[:, self.columns[name]] = np.asarray(values).reshape(self.members, -1)
+        self._table[:, self.position] = row
         self.position = (self.position + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
@@ -109,26 +126,14 @@ class PopulationReplay(MemberRows):
         self.raw_rewards = self.table[:, :, 2 * n + 1]
         self.charged = self.table[:, :, 2 * n + 2]
         self.terminated = self.table[:, :, 2 * n + 3]
-
-    def add(
-        self,
-        obs: np.ndarray,
-        actions: np.ndarray,
-        raw_rewards: np.ndarray,
-        charged: np.ndarray,
-        next_obs: np.ndarray,
-        terminated: np.ndarray,
-    ) -> None:
-        """Store one transition per member (each argument has ``P`` rows)."""
-        n = self.obs_size
-        row = self._row  # assembled where it is contiguous, then stored in one copy
-        row[:, :n] = obs
-        row[:, n : 2 * n] = next_obs
-        row[:, 2 * n] = actions
-        row[:, 2 * n + 1] = raw_rewards
-        row[:, 2 * n + 2] = charged
-        row[:, 2 * n + 3] = terminated
-        self._store()
+        self.columns = {
+            "obs": slice(0, n),
+            "next_obs": slice(n, 2 * n),
+            "actions": slice(2 * n, 2 * n + 1),
+            "raw_rewards": slice(2 * n + 1, 2 * n + 2),
+            "charged": slice(2 * n + 2, 2 * n + 3),
+            "terminated": slice(2 * n + 3, 2 * n + 4),
+        }
 
     def sample(self) -> Batch:
         """``batch_size`` transitions per member, uniformly from what it has stored."""

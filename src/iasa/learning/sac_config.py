@@ -6,10 +6,20 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import partial
 
-from iasa.errors import check_list, check_number, check_whole
+from iasa.errors import ConfigError, check_list, check_number, check_whole
+from iasa.interventions import InterventionConfig
 
 #: The intervention methods the SAC trainer supports (not conditioned on lambda).
 SAC_METHODS = ("penalty", "budget", "adaptive")
+
+
+def check_sac_method(intervention: InterventionConfig) -> None:
+    """Raise unless the SAC trainer supports this copilot's method."""
+    if intervention.method not in SAC_METHODS or intervention.conditioned:
+        raise ConfigError(
+            f"intervention: {intervention.label!r} is not trained by SAC, so not trained with "
+            f"continuous actions yet; allowed methods: {', '.join(SAC_METHODS)} (not conditioned)"
+        )
 
 
 @dataclass(frozen=True)

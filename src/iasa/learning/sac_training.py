@@ -40,9 +40,9 @@ from iasa.errors import ConfigError, TrainingDivergedError, check_whole
 from iasa.interventions import InterventionConfig
 from iasa.learning.config import RunConfig
 from iasa.learning.continuous_replay import ContinuousReplay
-from iasa.learning.population import TrainResult, check_population, env_seed
+from iasa.learning.population import TrainResult, check_population, env_seed, non_finite_lambda
 from iasa.learning.sac import MemberDraws, PopulationSAC
-from iasa.learning.sac_config import SAC_METHODS, SACConfig
+from iasa.learning.sac_config import SACConfig, check_sac_method
 from iasa.rollout import episode_metrics
 from iasa.schema import EPISODE_METRICS
 
@@ -78,11 +78,7 @@ def check_sac_population(interventions: list[InterventionConfig], seeds: list[in
     for seed in seeds:
         check_whole("seed", seed, 0)
     for intervention in interventions:
-        if intervention.method not in SAC_METHODS or intervention.conditioned:
-            raise ConfigError(
-                f"intervention: {intervention.label!r} is not trained by SAC yet; "
-                f"allowed methods: {', '.join(SAC_METHODS)} (not conditioned)"
-            )
+        check_sac_method(intervention)
 
 
 def train_sac_population(
@@ -172,9 +168,7 @@ def train_sac_population(
             _stop_if(learner.non_finite(losses), step, steps, seeds)
         if adaptive:  # after the policy update, as for Double DQN copilots
             batch.rule.adapt(info["intervened"], greedy, settled)
-            if not np.isfinite(batch.rule.penalty).all():
-                member = int(np.flatnonzero(~np.isfinite(batch.rule.penalty))[0])
-                _stop_if(("lambda", member), step, steps, seeds)
+            _stop_if(non_finite_lambda(batch.rule.penalty), step, steps, seeds)
         if (step + 1) % WEIGHTS_CHECK_EVERY == 0 or step + 1 == steps:
             _stop_if(learner.non_finite_weights(), step, steps, seeds)
         if progress is not None and ((step + 1) % PROGRESS_EVERY == 0 or step + 1 == steps):
