@@ -13,6 +13,7 @@ from gymnasium.envs.box2d.lunar_lander import SCALE, VIEWPORT_W
 
 import iasa
 from iasa.copilot_env import CopilotBatch, CopilotLunarLander, CopilotVectorEnv
+from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig
 from iasa.lander import OUTCOMES
 from iasa.pilot_factory import make_pilot
@@ -125,6 +126,48 @@ def test_random_pad_is_hidden_from_the_copilot_but_seen_by_the_pilot() -> None:
         assert obs[8] == 0.0
     assert len(pads) >= 5
     assert {0, 2} <= {2 if p > 0.1 else 0 if p < -0.1 else 1 for p in pads}
+
+
+def test_a_batch_of_both_pads_steps_each_lander_as_a_batch_of_its_own_pad() -> None:
+    pads = ["random", "center", "random"]
+    pilots = ["laggy", "laggy", "sensor"]  # a network pilot on each pad, and a scripted one
+    configs = [
+        InterventionConfig("penalty", penalty=0.5),
+        InterventionConfig("budget", budget=3),
+        InterventionConfig("tolerance", alpha=0.3),
+    ]
+    mixed = CopilotBatch(3, pilots, configs, pad=pads, adapt_penalty=False)
+    alone = [
+        CopilotBatch(1, [p], [c], pad=m, adapt_penalty=False)
+        for p, c, m in zip(pilots, configs, pads, strict=True)
+    ]
+    assert mixed.pad == "mixed" and mixed.observation_space.shape == (15,)
+    seeds = [11, 12, 13]
+    obs = mixed.reset(seeds)
+    singles = [batch.reset([seed]) for batch, seed in zip(alone, seeds, strict=True)]
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        np.testing.assert_array_equal(obs, np.concatenate(singles))
+        actions = rng.integers(0, 6, 3)
+        reward, terminated, truncated, info = mixed.step(actions)
+        for i, batch in enumerate(alone):
+            r, te, tr, inf = batch.step(actions[i : i + 1])
+            assert (reward[i], terminated[i], truncated[i]) == (r[0], te[0], tr[0])
+            for key in ("pilot_action", "executed_action", "intervened", "charged"):
+                assert inf[key][0] == info[key][i], key
+        obs = mixed.observations()
+        singles = [batch.observations() for batch in alone]
+    assert obs[0, 8] == 0.0 and obs[2, 8] == 0.0  # the random pads stay hidden
+
+
+def test_a_batch_refuses_copilots_whose_inputs_differ_in_length() -> None:
+    configs = [InterventionConfig("penalty", penalty=0.5), InterventionConfig("penalty", penalty=1)]
+    with pytest.raises(ConfigError, match="inputs of one size"):
+        CopilotBatch(2, "noop", configs, pad=["random", "center"])
+    with pytest.raises(ConfigError, match="2 pads for 3 environments"):
+        CopilotBatch(3, "noop", InterventionConfig("penalty", penalty=1), pad=["random"] * 2)
+    with pytest.raises(ConfigError, match="pad"):
+        CopilotBatch(2, "noop", InterventionConfig("penalty", penalty=1), pad=["random", "moon"])
 
 
 # -- seeding ---------------------------------------------------------------------

@@ -376,7 +376,10 @@ def test_a_rule_over_several_methods_treats_each_environment_by_its_own(
         assert moved == (config.method == "adaptive")
 
 
-def test_a_rule_refuses_copilots_that_observe_different_inputs() -> None:
-    configs = [InterventionConfig("budget", budget=2), InterventionConfig("penalty", penalty=1)]
-    with pytest.raises(ConfigError, match="inputs of one size"):
-        InterventionRule(configs, 2)
+def test_a_rule_says_whose_copilot_observes_one_number_more() -> None:
+    configs = [
+        InterventionConfig("budget", budget=2),
+        InterventionConfig("penalty", penalty=1),
+        InterventionConfig("penalty", penalty_range=(0.1, 10.0)),
+    ]
+    assert InterventionRule(configs, 3).has_extra.tolist() == [True, False, True]

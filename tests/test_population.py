@@ -138,7 +138,7 @@ def test_runs_that_cannot_share_a_population_are_refused() -> None:
         train_population([])
     with pytest.raises(ConfigError, match="input size"):
         train_population([copilot("penalty", penalty=0.1), copilot("budget", budget=3)])
-    with pytest.raises(ConfigError, match="same pad, steps"):
+    with pytest.raises(ConfigError, match="same steps"):
         train_population([copilot("penalty", penalty=0.1), copilot("penalty", 1, 900, penalty=0.1)])
 
 
@@ -309,8 +309,14 @@ def test_budget_copilot_never_exceeds_its_budget_in_training() -> None:
             copilot("penalty", 4, penalty_range=(0.01, 10.0), relabel=True),
             copilot("penalty", 5, pilot="noisy", penalty_range=(0.1, 1.0)),
         ],
+        [  # the random pad's state is one number longer: it fits beside them
+            replace(copilot("penalty", 6, pilot="laggy", penalty=0.5), pad="random"),
+            copilot("budget", 7, pilot="laggy", budget=20),
+            replace(copilot("tolerance", 8, pilot="noisy", alpha=0.3), pad="random"),
+            copilot("penalty", 9, pilot="noisy", penalty_range=(0.1, 1.0)),
+        ],
     ],
-    ids=["state-inputs", "one-more-input"],
+    ids=["state-inputs", "one-more-input", "both-pads"],
 )
 def test_copilots_of_several_methods_share_a_population_and_train_like_solo(
     runs: list[RunConfig],

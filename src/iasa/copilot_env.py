@@ -21,9 +21,9 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
 from iasa.actions import NUM_ACTIONS, one_hot
-from iasa.errors import ConfigError
+from iasa.errors import ConfigError, check_choice
 from iasa.interventions import Decision, InterventionConfig, InterventionRule, penalised_reward
-from iasa.lander import MAX_EPISODE_STEPS, make_lander, observation_size
+from iasa.lander import MAX_EPISODE_STEPS, PAD_MODES, make_lander, observation_size
 from iasa.pilot_factory import make_pilot, make_pilots
 from iasa.pilots import Pilot, pilot_rng
 
@@ -39,6 +39,8 @@ _INTERVENTION_KEYS = (
     "penalty_range",
 )
 
+
+MIXED_PADS = "mixed"  # CopilotBatch.pad of a batch with landers of both pads
 
 #: Bounds of the one-hot pilot action in the copilot's observation.
 ONE_HOT_SPACE = spaces.Box(0.0, 1.0, shape=(NUM_ACTIONS,), dtype=np.float32)
@@ -70,8 +72,8 @@ def copilot_observation_space(
 
 def extra_input(rule: InterventionRule) -> np.ndarray:
     """Each copilot's input after the pilot's action: the budget left as a fraction for a
-    budget copilot, ``log10 lambda`` for a conditioned one (the rule makes every copilot
-    of a batch take one, or none)."""
+    budget copilot, ``log10 lambda`` for a conditioned one (the others' entries are not
+    observed)."""
     extra = rule.budget_fraction()
     conditioned = rule.is_conditioned
     extra[conditioned] = penalty_feature(rule.penalty[conditioned])
@@ -87,7 +89,10 @@ class CopilotBatch:
     """``num_envs`` assisted landers stepped together (no autoreset).
 
     ``pilot`` is a name, one name per environment, a built pilot, or ``None``;
-    ``intervention`` is one config, or one per environment (same method).
+    ``intervention`` is one config, or one per environment (methods may differ);
+    ``pad`` one mode, or one per environment. The copilots of one batch take
+    inputs of one size: a random-pad copilot (9 numbers of state, the pad's x
+    zeroed) fits beside centre-pad budget or conditioned ones (8 and one more).
     ``adapt_penalty``: whether :meth:`step` itself takes the adaptive method's
     dual step (standalone use); a trainer that steps lambda after its update
     turns it off and calls ``rule.adapt``; evaluation and play freeze lambda.
@@ -107,13 +112,23 @@ class CopilotBatch:
         num_envs: int,
         pilot: str | list[str] | Pilot | None,
         intervention: InterventionConfig | list[InterventionConfig],
-        pad: str = "center",
+        pad: str | list[str] = "center",
         pilot_params: dict[str, Any] | None = None,
         adapt_penalty: bool = True,
         max_episode_steps: int = MAX_EPISODE_STEPS,
         render_mode: str | None = None,
         landers: list[gym.Env] | None = None,
     ) -> None:
+        pads = [pad] * num_envs if isinstance(pad, str) else list(pad)
+        if len(pads) != num_envs:
+            raise ConfigError(f"pad: {len(pads)} pads for {num_envs} environments")
+        for mode in dict.fromkeys(pads):
+            check_choice("pad", mode, PAD_MODES)
+        mixed = len(set(pads)) > 1
+        if mixed and pilot is None:
+            raise ConfigError("pad: a pilot flying alone trains on one pad, not on both")
+        if mixed and isinstance(pilot, str):
+            pilot = [pilot] * num_envs  # built per pad
         if pilot is None:
             self.pilot: Pilot | None = None
         elif isinstance(pilot, Pilot):
@@ -127,37 +142,63 @@ class CopilotBatch:
         else:
             if isinstance(pilot, list) and len(pilot) != num_envs:
                 raise ConfigError(f"pilot: {len(pilot)} names for {num_envs} environments")
-            self.pilot = self._named_pilot(pilot, num_envs, pad, pilot_params or {})
+            self.pilot = self._named_pilot(
+                pilot, num_envs, pads if mixed else pads[0], pilot_params or {}
+            )
         self.num_envs = num_envs
-        self.pad = pad
+        self.pads = pads
+        #: the pad mode, or "mixed" when the environments differ (see :meth:`observations`)
+        self.pad = MIXED_PADS if mixed else pads[0]
         self.adapt_penalty = adapt_penalty
         self.landers = landers or [
-            self._make_lander(pad, max_episode_steps, render_mode) for _ in range(num_envs)
+            self._make_lander(mode, max_episode_steps, render_mode) for mode in pads
         ]
         self.rule = InterventionRule(intervention, num_envs)
-        self.state_size = observation_size(pad)
+        self.state_size = max(observation_size(mode) for mode in pads)
+        self._layouts = self._observation_layouts() if self.pilot is not None else []
         state_space = self.landers[0].observation_space
-        self.observation_space = (
-            state_space
-            if self.pilot is None
-            else copilot_observation_space(  # a mixed batch's methods share its shape
+        if self.pilot is None:
+            self.observation_space = state_space
+        elif mixed:  # the layouts differ (see _observation_layouts); only the length is shared
+            width = self._layouts[0][3]
+            self.observation_space = spaces.Box(-np.inf, np.inf, (width,), dtype=np.float32)
+        else:  # a mixed batch's methods share its shape
+            self.observation_space = copilot_observation_space(
                 self.rule.config.method,
                 state_space,
                 self.rule.config.penalty_range,
                 self.pilot_space,
             )
-        )
         self.action_space = self._copilot_action_space()
         self.states = np.zeros((num_envs, self.state_size), dtype=np.float32)
         self.pilot_actions = self._initial_pilot_actions(num_envs)
         self.episode_steps = np.zeros(num_envs, dtype=np.int64)
         self.episode_interventions = np.zeros(num_envs, dtype=np.int64)
 
+    def _observation_layouts(self) -> list[tuple[np.ndarray, int, bool, int]]:
+        """Environments observed alike: (rows, state length, extra input, width), one
+        entry per kind; the copilots of one batch must all take inputs of one width."""
+        pilot_width = self.pilot_space.shape[0]
+        kinds: dict[tuple[int, bool], list[int]] = {}
+        for i, mode in enumerate(self.pads):
+            kinds.setdefault((observation_size(mode), bool(self.rule.has_extra[i])), []).append(i)
+        layouts = [
+            (np.array(rows), size, extra, size + pilot_width + int(extra))
+            for (size, extra), rows in kinds.items()
+        ]
+        if len({width for *_, width in layouts}) > 1:
+            raise ConfigError(
+                "intervention: the copilots of one batch must take inputs of one size; budget "
+                "and conditioned copilots observe one number more than the others, and so "
+                "do random-pad copilots (the pad's x, zeroed)"
+            )
+        return layouts
+
     # -- action kind -----------------------------------------------------------
     def _named_pilot(
-        self, pilot: str | list[str], num_envs: int, pad: str, params: dict[str, Any]
+        self, pilot: str | list[str], num_envs: int, pad: str | list[str], params: dict[str, Any]
     ) -> Pilot:
-        """Pilots by name (one name, or one per environment)."""
+        """Pilots by name (one name, or one per environment; one pad, or one per env)."""
         if isinstance(pilot, list):
             return make_pilots(pilot, pad=pad, **params)
         return make_pilot(pilot, num_envs, pad=pad, **params)
@@ -196,12 +237,29 @@ class CopilotBatch:
         """The copilot's observations for the current states and pilot actions."""
         if self.pilot is None:
             return self.states.copy()
+        if self.pad == MIXED_PADS:
+            return self._mixed_observations()
         parts = [self.states, self._pilot_features()]
-        if self.rule.uses_budget or self.rule.is_conditioned.any():
+        if self.rule.has_extra.any():
             parts.append(extra_input(self.rule)[:, None])
         obs = np.concatenate(parts, axis=1)
         if self.pad == "random":
             obs[:, self.state_size - 1] = 0.0  # the copilot must infer the goal
+        return obs
+
+    def _mixed_observations(self) -> np.ndarray:
+        """Each environment observed as it would be in a batch of its own pad."""
+        features = self._pilot_features()
+        extra = extra_input(self.rule)[:, None] if self.rule.has_extra.any() else None
+        obs = np.empty((self.num_envs, self._layouts[0][3]), dtype=np.float32)
+        for rows, size, has_extra, _ in self._layouts:
+            parts = [self.states[rows, :size], features[rows]]
+            if has_extra:
+                parts.append(extra[rows])
+            block = np.concatenate(parts, axis=1)
+            if size == observation_size("random"):
+                block[:, size - 1] = 0.0  # the copilot must infer the goal
+            obs[rows] = block
         return obs
 
     def observe_pilot(self, indices: np.ndarray | None = None) -> None:
@@ -217,7 +275,7 @@ class CopilotBatch:
     def reset_one(self, index: int, seed: int | None = None) -> None:
         """Reset environment ``index``; a seed fixes its terrain, start, pilot noise and lambda."""
         state, _ = self.landers[index].reset(seed=seed)
-        self.states[index] = state
+        self.states[index, : len(state)] = state  # a centre pad's state is one shorter
         if self.pilot is not None:
             self.pilot.reset(index, None if seed is None else pilot_rng(seed))
         self.rule.reset(index, restart_penalty=seed is not None)
@@ -258,7 +316,7 @@ class CopilotBatch:
             state, raw[i], terminated[i], truncated[i], info = self.landers[i].step(
                 decision.executed[i]
             )
-            self.states[i] = state
+            self.states[i, : len(state)] = state
             outcomes[i] = info.get("outcome", "")
         self.observe_pilot()
         reward = penalised_reward(raw, decision.charged, penalty_in_force)

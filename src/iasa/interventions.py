@@ -388,11 +388,8 @@ class InterventionRule:
         self.is_budget = np.array([n == "budget" for n in names])
         self.uses_budget = bool(self.is_budget.any())  # whether any environment has a budget
         self.is_conditioned = np.array([c.conditioned for c in configs])
-        if len(set(self.is_budget | self.is_conditioned)) > 1:
-            raise ConfigError(
-                "intervention: the copilots of one batch must take inputs of one size; budget "
-                "and conditioned copilots observe one number more than the others"
-            )
+        #: whose copilot observes one number more (the budget left, or log10 lambda)
+        self.has_extra = self.is_budget | self.is_conditioned
         self.budget = np.array([c.budget or 0 for c in configs], dtype=np.int64)
         self.alpha = np.array([c.alpha or 0.0 for c in configs])
         self.target_rate = np.array([c.target_rate or 0.0 for c in configs])

@@ -11,6 +11,7 @@ from typing import Any
 
 from iasa.clone_pilot import make_clone_pilot
 from iasa.errors import ConfigError, check_choice
+from iasa.lander import observation_size
 from iasa.learning.policy import NetworkPolicy
 from iasa.models import load_model
 from iasa.pilots import (
@@ -73,6 +74,15 @@ def make_pilot(spec: str, num_envs: int = 1, pad: str = "center", **params: Any)
     return NoisyPilot(policy, num_envs, **params)
 
 
-def make_pilots(names: list[str], pad: str = "center", **params: Any) -> Pilot:
-    """One pilot per environment, by name: a single batched pilot, or a group of them."""
-    return group_pilots(names, lambda name, count: make_pilot(name, count, pad=pad, **params))
+def make_pilots(names: list[str], pad: str | list[str] = "center", **params: Any) -> Pilot:
+    """One pilot per environment, by name (and pad, one or one per environment): a
+    single batched pilot, or a group of them, each seeing its own pad's state."""
+    if isinstance(pad, str):
+        return group_pilots(names, lambda name, count: make_pilot(name, count, pad=pad, **params))
+    if len(pad) != len(names):
+        raise ConfigError(f"pad: {len(pad)} pads for {len(names)} pilots")
+    return group_pilots(
+        list(zip(names, pad, strict=True)),
+        lambda key, count: make_pilot(key[0], count, pad=key[1], **params),
+        width=lambda key: observation_size(key[1]),
+    )

@@ -14,7 +14,7 @@ by name, with the shipped optimal policy, are built by :mod:`iasa.pilot_factory`
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -258,12 +258,16 @@ class PilotGroup(Pilot):
     """Several batched pilots side by side: their environments are concatenated in order.
 
     Each member pilot keeps its own generators and state, so a group acts
-    exactly like its members acting on their own.
+    exactly like its members acting on their own. ``widths`` (one per member,
+    or ``None``) cuts each member's observations to its own length: in a batch
+    of both pads, a centre-pad pilot sees the 8 numbers of its state, not the
+    random pad's 9.
     """
 
-    def __init__(self, pilots: list[Pilot]) -> None:
+    def __init__(self, pilots: list[Pilot], widths: list[int | None] | None = None) -> None:
         super().__init__(sum(p.num_envs for p in pilots))
         self.members = pilots
+        self.widths = widths or [None] * len(pilots)
         self.action_dtype, self.action_shape = pilots[0].action_dtype, pilots[0].action_shape
         self.name = "+".join(dict.fromkeys(p.name for p in pilots))
         self.owner = np.repeat(np.arange(len(pilots)), [p.num_envs for p in pilots])
@@ -281,21 +285,29 @@ class PilotGroup(Pilot):
                 continue
             whole = indices is None  # the member's environments, all of them, in order
             local = None if whole else self.local[rows[selected]]
-            actions[selected] = pilot.act(observations[selected], local)
+            seen = observations[selected, : self.widths[k]]
+            actions[selected] = pilot.act(seen, local)
         return actions
 
 
-def group_pilots(names: list[str], build: Callable[[str, int], Pilot]) -> Pilot:
-    """One pilot per environment, by name: ``build(name, count)`` for each run of equal
-    names; a single batched pilot, or a :class:`PilotGroup` of them."""
-    blocks: list[tuple[str, int]] = []
-    for name in names:
-        if blocks and blocks[-1][0] == name:
-            blocks[-1] = (name, blocks[-1][1] + 1)
+def group_pilots(
+    keys: list[Hashable],
+    build: Callable[[Any, int], Pilot],
+    width: Callable[[Any], int | None] | None = None,
+) -> Pilot:
+    """One pilot per environment, by key (a name, or a name and a pad): ``build(key,
+    count)`` for each run of equal keys; a single batched pilot, or a
+    :class:`PilotGroup` of them (``width(key)``: how much of the state that pilot sees)."""
+    blocks: list[tuple[Any, int]] = []
+    for key in keys:
+        if blocks and blocks[-1][0] == key:
+            blocks[-1] = (key, blocks[-1][1] + 1)
         else:
-            blocks.append((name, 1))
-    pilots = [build(name, count) for name, count in blocks]
-    return pilots[0] if len(pilots) == 1 else PilotGroup(pilots)
+            blocks.append((key, 1))
+    pilots = [build(key, count) for key, count in blocks]
+    if len(pilots) == 1:
+        return pilots[0]
+    return PilotGroup(pilots, None if width is None else [width(key) for key, _ in blocks])
 
 
 # -- pilots with parameters, named by a spec: "noisy:p=0.25,mode=burst" ---------------------

@@ -22,7 +22,7 @@ from iasa.errors import (
     refuse,
 )
 from iasa.interventions import DEFAULT_DUAL, InterventionConfig
-from iasa.lander import PAD_MODES
+from iasa.lander import PAD_MODES, observation_size
 from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS, CHECKPOINTS
 from iasa.learning.sac_config import SACConfig, check_sac_method
 from iasa.pilots import canonical_pilot, pilot_label
@@ -218,8 +218,10 @@ class RunConfig:
         They may have different methods too, as long as their networks take
         inputs of one size (tolerance, penalty and adaptive copilots observe the
         state and the pilot's action; budget and conditioned copilots one number
-        more), their weights are kept by the same rule, and the adaptive ones
-        share a dual rule (the others go with the default's).
+        more; on the random pad the state is one number longer, the pad's x,
+        zeroed), their weights are kept by the same rule, and the adaptive ones
+        share a dual rule (the others go with the default's). So copilots of both
+        pads share a population when their inputs are as long.
         """
         intervention = self.intervention
         extra_inputs, dual = 0, DEFAULT_DUAL
@@ -232,8 +234,7 @@ class RunConfig:
         return (
             self.pilot if self.pilot_params else self.pilot is None,
             tuple(sorted(self.pilot_params.items())),
-            self.pad,
-            extra_inputs,
+            observation_size(self.pad) + extra_inputs,  # the input, but the pilot's action
             dual,
             kept_by,
             self.steps,

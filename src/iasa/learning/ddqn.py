@@ -183,11 +183,12 @@ class PopulationLearner:
 
     :meth:`update` does by hand, into buffers allocated once, exactly the
     operations autograd would (the same products on the same operands, so the
-    same bits: tested against an autograd reference in ``tests/test_ddqn.py``): one forward of the
-    online network over ``s`` and ``s'`` together, the target network's over
-    ``s'``, and the backward pass of the loss through the online network's ``s``
-    rows. Autograd's graph, its temporaries and its per-op overhead were most
-    of an update's cost for a small population.
+    same bits: tested against an autograd reference in ``tests/test_ddqn.py``): the
+    online network's forward over ``s`` and over ``s'`` (separately: one product over
+    both gave other bits on an AMD EPYC, and cost no less), the target network's
+    over ``s'``, and the backward pass of the loss through the online network's
+    ``s`` rows. Autograd's graph, its temporaries and its per-op overhead were
+    most of an update's cost for a small population.
     """
 
     def __init__(self, sizes: list[int], seeds: list[int], config: DDQNConfig) -> None:
@@ -212,13 +213,13 @@ class PopulationLearner:
             self._buffers = _UpdateBuffers(self, members, size)
         buffers = self._buffers
         with denormals_flushed(), torch.no_grad():
-            both = buffers.inputs
-            both[:, :size].copy_(batch.obs)
-            both[:, size:].copy_(batch.next_obs)
-            hidden = buffers.forward(self.online, both)
-            q_all = hidden[-1]
-            next_actions = q_all[:, size:].argmax(dim=2, keepdim=True)
-            next_values = buffers.forward_target(self.target, both[:, size:])
+            # s and s' in separate products: a matrix product's bits may depend on its
+            # row count (MKL's kernels for 6 outputs do on some CPUs), so each is computed
+            # with autograd's shapes
+            hidden = buffers.forward(self.online, batch.obs)
+            next_q = buffers.forward_next(self.online, batch.next_obs)
+            next_actions = next_q.argmax(dim=2, keepdim=True)
+            next_values = buffers.forward_target(self.target, batch.next_obs)
             next_values = next_values.gather(2, next_actions).squeeze(2)
             penalty = penalty[:, None] if penalty.dim() == 1 else penalty
             rewards = learning_rewards(batch.raw_rewards, batch.charged, penalty)
@@ -226,12 +227,12 @@ class PopulationLearner:
             targets = torch.rsub(batch.terminated, 1.0).mul_(self.config.gamma)
             targets.mul_(next_values).add_(rewards)
             actions = batch.actions.unsqueeze(2)
-            q = q_all[:, :size].gather(2, actions).squeeze(2)
+            q = hidden[-1].gather(2, actions).squeeze(2)
             losses = _huber(q, targets, 0, 1.0).mean(dim=1)  # F.huber_loss's kernel, no wrapper
             # d loss / d q: huber's gradient (delta 1) times the mean's 1/B
             d_q = torch.sub(q, targets).clamp_(-1.0, 1.0).mul_(buffers.inverse_size)
             d_out = buffers.d_output.zero_().scatter_add_(2, actions, d_q.unsqueeze(2))
-            self._backward(hidden, d_out, size)
+            self._backward(batch.obs, hidden, d_out)
             grads = self.optimizer.grads
             torch.mul(grads, grads, out=buffers.squares)  # pow(2) is x * x
             max_norm = self.config.max_grad_norm
@@ -239,14 +240,13 @@ class PopulationLearner:
             self.optimizer.step()
         return losses
 
-    def _backward(self, hidden: list[torch.Tensor], d_out: torch.Tensor, size: int) -> None:
+    def _backward(self, obs: torch.Tensor, hidden: list[torch.Tensor], d_out: torch.Tensor) -> None:
         """Gradients of the ``s`` rows into the parameters' (flat) grad buffers, as autograd
         computes them for ``baddbmm`` and ``relu``: ``x^T d``, ``d.sum(1)``, ``d W^T``."""
         layers, buffers = self.online.layers, self._buffers
         for k in range(len(layers) - 1, -1, -1):
             weight, bias = layers[k]
-            layer_input = buffers.inputs if k == 0 else hidden[k - 1]
-            layer_input = layer_input[:, :size]
+            layer_input = obs if k == 0 else hidden[k - 1]
             torch.bmm(layer_input.transpose(1, 2), d_out, out=weight.grad)
             torch.sum(d_out, dim=1, keepdim=True, out=bias.grad)
             if k == 0:
@@ -296,8 +296,8 @@ class _UpdateBuffers:
             self.blocks.append(self.squares[offset : offset + p.numel()].view(len(p), -1))
             offset += p.numel()
         sizes = network.sizes
-        self.inputs = torch.empty(members, 2 * size, sizes[0])
-        self.hidden = [torch.empty(members, 2 * size, width) for width in sizes[1:]]
+        self.hidden = [torch.empty(members, size, width) for width in sizes[1:]]
+        self.next_hidden = [torch.empty(members, size, width) for width in sizes[1:]]
         self.target_hidden = [torch.empty(members, size, width) for width in sizes[1:]]
         self.d_hidden = [torch.empty(members, size, width) for width in sizes[1:-1]]
         self.d_output = torch.empty(members, size, sizes[-1])
@@ -306,6 +306,9 @@ class _UpdateBuffers:
     def forward(self, network: StackedMLP, x: torch.Tensor) -> list[torch.Tensor]:
         """Every layer's output of ``network`` on ``x`` (the hidden ones after relu)."""
         return _forward_into(network, x, self.hidden)
+
+    def forward_next(self, network: StackedMLP, x: torch.Tensor) -> torch.Tensor:
+        return _forward_into(network, x, self.next_hidden)[-1]
 
     def forward_target(self, network: StackedMLP, x: torch.Tensor) -> torch.Tensor:
         return _forward_into(network, x, self.target_hidden)[-1]

@@ -94,8 +94,9 @@ def check_population(runs: list[RunConfig]) -> None:
     keys = {run.population_key() for run in runs}
     if len(keys) > 1:
         raise ConfigError(
-            "runs: a population needs the same pad, steps, DDQN settings, checkpoint rule and "
-            "input size (budget and conditioned copilots observe one number more)"
+            "runs: a population needs the same steps, DDQN settings, checkpoint rule and "
+            "input size (budget and conditioned copilots observe one number more, and so do "
+            "random-pad copilots)"
         )
 
 
@@ -113,7 +114,7 @@ def make_batch(
         len(runs) * envs_per_member,
         pilots if first.pilot is not None else None,
         configs,
-        pad=first.pad,
+        pad=[run.pad for run in runs for _ in range(envs_per_member)],
         pilot_params=dict(first.pilot_params) or None,
         adapt_penalty=adapt,
     )
