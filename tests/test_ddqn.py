@@ -359,11 +359,16 @@ def filled_replay(members: int, batch_size: int, obs_size: int = 5) -> Populatio
     return replay
 
 
-@pytest.mark.parametrize(("members", "batch_size"), [(1, 32), (3, 5)])
-def test_the_hand_written_update_is_autograds_bit_for_bit(members: int, batch_size: int) -> None:
+@pytest.mark.parametrize(
+    ("members", "batch_size", "hidden"),
+    [(1, 32, [16, 16]), (3, 5, [16, 16]), (2, 7, [8, 12])],  # the last: narrow hidden layers
+)
+def test_the_hand_written_update_is_autograds_bit_for_bit(
+    members: int, batch_size: int, hidden: list[int]
+) -> None:
     # a big learning rate so that clipping, dead units and large TD errors all occur
     config = DDQNConfig(learning_rate=0.05, max_grad_norm=1.0)
-    sizes, seeds = [5, 16, 16, 6], list(range(members))
+    sizes, seeds = [5, *hidden, 6], list(range(members))
     ours, autograd = (
         PopulationLearner(sizes, seeds, config),
         PopulationLearner(sizes, seeds, config),

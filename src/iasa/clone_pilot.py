@@ -46,12 +46,7 @@ class ClonePilot(Pilot):
 
     def probabilities(self, observations: np.ndarray) -> np.ndarray:
         """``[N, 6]`` action probabilities (float64)."""
-        obs = np.ascontiguousarray(observations, dtype=np.float32)
-        rows, short = len(obs), self.policy.min_rows - len(obs)
-        if short > 0:
-            obs = np.concatenate([obs, np.zeros((short, obs.shape[1]), obs.dtype)])
-        with torch.no_grad():
-            log_p = log_probabilities(self.policy.network, obs)[:rows]
+        log_p = torch.log_softmax(self.policy.q_values(observations), dim=1)  # rows as alone
         return np.exp(log_p.numpy().astype(np.float64))
 
     def act(self, observations: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:

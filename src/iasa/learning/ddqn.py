@@ -14,7 +14,7 @@ import torch
 
 from iasa.interventions import penalised_reward
 from iasa.learning.config import DDQNConfig
-from iasa.learning.network import StackedMLP
+from iasa.learning.network import StackedMLP, affine
 from iasa.learning.replay import Batch
 
 
@@ -218,7 +218,7 @@ class PopulationLearner:
             # with autograd's shapes
             hidden = buffers.forward(self.online, batch.obs)
             next_q = buffers.forward_next(self.online, batch.next_obs)
-            next_actions = next_q.argmax(dim=2, keepdim=True)
+            next_actions = _argmax_actions(next_q)
             next_values = buffers.forward_target(self.target, batch.next_obs)
             next_values = next_values.gather(2, next_actions).squeeze(2)
             penalty = penalty[:, None] if penalty.dim() == 1 else penalty
@@ -242,16 +242,31 @@ class PopulationLearner:
 
     def _backward(self, obs: torch.Tensor, hidden: list[torch.Tensor], d_out: torch.Tensor) -> None:
         """Gradients of the ``s`` rows into the parameters' (flat) grad buffers, as autograd
-        computes them for ``baddbmm`` and ``relu``: ``x^T d``, ``d.sum(1)``, ``d W^T``."""
+        computes them for ``baddbmm`` and ``relu``: ``x^T d``, ``d.sum(1)``, ``d W^T``; for
+        a narrow output layer, computed transposed (:func:`~iasa.learning.network.affine`),
+        the same products of the transposed operands: ``(d^T x)^T``, ``d^T.sum(2)``,
+        ``(W d^T)^T``."""
         layers, buffers = self.online.layers, self._buffers
         for k in range(len(layers) - 1, -1, -1):
             weight, bias = layers[k]
             layer_input = obs if k == 0 else hidden[k - 1]
-            torch.bmm(layer_input.transpose(1, 2), d_out, out=weight.grad)
-            torch.sum(d_out, dim=1, keepdim=True, out=bias.grad)
+            narrow = buffers.narrow[k]
+            if narrow is not None:
+                d_t = d_out.transpose(1, 2)
+                weight.grad.copy_(torch.bmm(d_t, layer_input, out=narrow).transpose(1, 2))
+                torch.sum(d_t, dim=2, keepdim=True, out=bias.grad.transpose(1, 2))
+            else:
+                torch.bmm(layer_input.transpose(1, 2), d_out, out=weight.grad)
+                torch.sum(d_out, dim=1, keepdim=True, out=bias.grad)
             if k == 0:
                 break
-            d_in = torch.bmm(d_out, weight.transpose(1, 2), out=buffers.d_hidden[k - 1])
+            d_in = buffers.d_hidden[k - 1]
+            if narrow is not None:  # into rows-first order: relu's gradient is slow strided
+                d_in.copy_(
+                    torch.bmm(weight, d_t, out=buffers.d_narrow_input[k - 1]).transpose(1, 2)
+                )
+            else:
+                torch.bmm(d_out, weight.transpose(1, 2), out=d_in)
             d_out = _relu_backward(d_in, layer_input, 0.0, grad_input=d_in)
 
     def non_finite(self, losses: torch.Tensor) -> tuple[str, int] | None:
@@ -279,6 +294,15 @@ class PopulationLearner:
         self.target.load_state_dict(self.online.state_dict())
 
 
+def _argmax_actions(q: torch.Tensor) -> torch.Tensor:
+    """``q.argmax(dim=2, keepdim=True)`` for ``[P, B, actions]`` Q-values, over the
+    memory's own order when ``q`` is a transposed view: there ATen's ``max`` (the same
+    first index of the largest value) took 29 us where ``argmax`` took 275 (32 members)."""
+    if q.stride(2) == 1:
+        return q.argmax(dim=2, keepdim=True)
+    return q.transpose(1, 2).max(dim=1).indices.unsqueeze(2)
+
+
 _relu_backward = torch.ops.aten.threshold_backward.grad_input  # what autograd calls for relu
 _huber = torch._C._nn.huber_loss  # (input, target, reduction 0 = none, delta)
 
@@ -296,10 +320,26 @@ class _UpdateBuffers:
             self.blocks.append(self.squares[offset : offset + p.numel()].view(len(p), -1))
             offset += p.numel()
         sizes = network.sizes
-        self.hidden = [torch.empty(members, size, width) for width in sizes[1:]]
-        self.next_hidden = [torch.empty(members, size, width) for width in sizes[1:]]
-        self.target_hidden = [torch.empty(members, size, width) for width in sizes[1:]]
-        self.d_hidden = [torch.empty(members, size, width) for width in sizes[1:-1]]
+        last = len(network.layers) - 1
+        narrow = [k == last and network.transposed_output for k in range(last + 1)]
+        #: per layer: its transposed weight gradient's buffer if computed transposed, else None
+        self.narrow = [
+            torch.empty(members, w.shape[2], w.shape[1]) if n else None
+            for (w, _), n in zip(network.layers, narrow, strict=True)
+        ]
+
+        def outputs(width: int, transposed: bool) -> torch.Tensor:
+            return torch.empty(members, *((width, size) if transposed else (size, width)))
+
+        layer_outputs = list(zip(sizes[1:], narrow, strict=True))
+        self.hidden = [outputs(width, n) for width, n in layer_outputs]
+        self.next_hidden = [outputs(width, n) for width, n in layer_outputs]
+        self.target_hidden = [outputs(width, n) for width, n in layer_outputs]
+        self.d_hidden = [outputs(width, False) for width in sizes[1:-1]]
+        # the gradient of layer k's input, computed transposed when layer k is narrow
+        self.d_narrow_input = [
+            outputs(w, True) if n else None for w, n in zip(sizes[1:-1], narrow[1:], strict=True)
+        ]
         self.d_output = torch.empty(members, size, sizes[-1])
         self.inverse_size = float(np.float32(1.0) / np.float32(size))
 
@@ -315,9 +355,10 @@ class _UpdateBuffers:
 
 
 def _forward_into(network: StackedMLP, x: torch.Tensor, outs: list[torch.Tensor]) -> list:
-    last = len(network.layers) - 1
+    last, results = len(network.layers) - 1, []
     for k, (w, b) in enumerate(network.layers):
-        x = torch.baddbmm(b, x, w, out=outs[k])
+        x = affine(x, w, b, out=outs[k], transposed=k == last and network.transposed_output)
         if k < last:
             x.relu_()
-    return outs
+        results.append(x)
+    return results

@@ -19,6 +19,33 @@ def layer_sizes(state: dict[str, np.ndarray], prefix: str = "") -> list[int]:
     ]
 
 
+#: an output layer with fewer outputs than this is computed transposed (see :func:`affine`)
+NARROW_OUTPUTS = 16
+
+
+def affine(
+    x: torch.Tensor,
+    weight: torch.Tensor,
+    bias: torch.Tensor,
+    out: torch.Tensor | None = None,
+    transposed: bool = False,
+) -> torch.Tensor:
+    """``x @ weight + bias`` for ``[P, R, in]`` inputs and a stacked layer (``[P, in, out]``,
+    ``[P, 1, out]``); ``out``, if given, is written into (``[P, out, R]`` when ``transposed``).
+
+    ``transposed`` computes ``(weight^T x^T + bias^T)^T`` and returns that
+    transposed view: for a narrow output layer (such as the six Q-values) MKL's
+    batched kernels for a few output columns ran 4x slower here than for a few
+    output rows (six outputs, 64 members of batch 32: 1.37 against 0.34 ms).
+    """
+    if transposed:
+        product = torch.baddbmm(
+            bias.transpose(1, 2), weight.transpose(1, 2), x.transpose(1, 2), out=out
+        )
+        return product.transpose(1, 2)
+    return torch.baddbmm(bias, x, weight, out=out)
+
+
 class StackedMLP(torch.nn.Module):
     """``P`` independent ReLU MLPs whose layer ``k`` weights are one ``[P, in, out]`` tensor.
 
@@ -37,6 +64,8 @@ class StackedMLP(torch.nn.Module):
         for layer in range(len(sizes) - 1):
             self.weights.append(torch.nn.Parameter(torch.stack([m[layer][0] for m in per_member])))
             self.biases.append(torch.nn.Parameter(torch.stack([m[layer][1] for m in per_member])))
+        #: whether the output layer is computed transposed (see :func:`affine`)
+        self.transposed_output = sizes[-1] < NARROW_OUTPUTS
         # (weight, bias) per layer, as a plain list: indexing a ParameterList costs
         # microseconds, which a population of one pays dozens of times per step
         self.layers = list(zip(self.weights, self.biases, strict=True))
@@ -53,12 +82,17 @@ class StackedMLP(torch.nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``x``: ``[P, B, in]`` -> Q-values ``[P, B, out]``."""
-        last = len(self.layers) - 1
-        for k, (w, b) in enumerate(self.layers):
-            x = torch.baddbmm(b, x, w)
-            if k < last:
-                x = torch.relu(x)
-        return x
+        return self.forward_layers(x, self.layers)
+
+    def forward_layers(
+        self, x: torch.Tensor, layers: list[tuple[torch.Tensor, torch.Tensor]]
+    ) -> torch.Tensor:
+        """:meth:`forward` through other ``(weight, bias)`` of this network's shapes (copies of
+        its layers stacked otherwise, as :class:`~iasa.learning.policy.NetworkPolicy` does)."""
+        *hidden, (weight, bias) = layers
+        for w, b in hidden:
+            x = torch.relu(affine(x, w, b))
+        return affine(x, weight, bias, transposed=self.transposed_output)
 
     def member_state(self, index: int) -> dict[str, np.ndarray]:
         """Member ``index``'s weights as named arrays (``layers.{k}.weight/bias``)."""

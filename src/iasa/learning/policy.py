@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
-import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -87,28 +85,40 @@ class PopulationPolicy:
 class NetworkPolicy:
     """A single Q-network as a batched policy (observations -> greedy actions).
 
-    This is how a trained optimal pilot acts: one forward pass for the whole batch.
-    A row's actions do not depend on how many rows share the batch: ATen
-    computes a matrix product smaller than :data:`SMALL_PRODUCT` multiply-adds
-    with its own loop instead of BLAS, which rounds differently, so a batch
-    with too few rows (one environment, or one finished episode) is padded up
-    to :attr:`min_rows` and always takes the BLAS path.
+    This is how a trained optimal pilot acts: one batched product per layer for
+    the whole batch. A row's actions do not depend on how many rows share the
+    batch, nor on its place in it (see :meth:`q_values`).
     """
 
     def __init__(self, state: dict[str, np.ndarray]) -> None:
         self.network = StackedMLP.from_states([state])
-        sizes = self.network.sizes
-        smallest = min(a * b for a, b in itertools.pairwise(sizes))
-        self.min_rows = math.ceil(SMALL_PRODUCT / smallest)
+        self._capacity = 0
+        self._repeated: list[tuple[torch.Tensor, torch.Tensor]] = []
 
     def q_values(self, observations: np.ndarray) -> torch.Tensor:
-        """``[N, actions]`` Q-values of ``[N, obs]`` observations, each row as in any batch."""
-        obs = np.ascontiguousarray(observations, dtype=np.float32)
+        """``[N, actions]`` Q-values of ``[N, obs]`` observations, each row as if alone.
+
+        Each row is its own one-row product (a batch of ``N`` products over copies
+        of the weights): MKL rounds a row of a many-row product by its place in it
+        (seen on an AMD EPYC), and ATen computes small products with its own loop,
+        so a row computed among others would not be the row computed alone.
+        """
+        obs = torch.from_numpy(np.ascontiguousarray(observations, dtype=np.float32))
         rows = len(obs)
-        if rows < self.min_rows:
-            obs = np.concatenate([obs, np.zeros((self.min_rows - rows, obs.shape[1]), obs.dtype)])
         with torch.no_grad():
-            return self.network.forward(torch.from_numpy(obs).unsqueeze(0))[0, :rows]
+            if rows == 1:
+                return self.network.forward(obs[None])[0]
+            if rows > self._capacity:
+                self._capacity = max(rows, 2 * self._capacity)
+                self._repeated = [
+                    (
+                        w.expand(self._capacity, -1, -1).contiguous(),
+                        b.expand(self._capacity, -1, -1).contiguous(),
+                    )
+                    for w, b in self.network.layers
+                ]
+            layers = [(w[:rows], b[:rows]) for w, b in self._repeated]
+            return self.network.forward_layers(obs[:, None], layers)[:, 0]
 
     def __call__(self, observations: np.ndarray) -> np.ndarray:
         return self.q_values(observations).argmax(dim=1).numpy()
