@@ -12,22 +12,32 @@ greedily, learning frozen, on ``--eval-episodes`` held-out episodes
 fine-tuning on the same episodes, and the person alone. Means over copilots
 (seeds) with 95% bootstrap intervals over seeds (:func:`iasa.stats.bootstrap_ci`).
 
+Each ``--setting`` is one :class:`~iasa.learning.online.OnlineConfig`, given as
+``field=value,...`` (``default``: the defaults); every setting fine-tunes the
+same copilots on the same episodes, so settings compare paired. ``--out``
+writes the tidy table (one row per setting, copilot and phase).
+
     iasa train --pilot noop --method penalty --penalty 0.5 --seeds 0-2 --steps 100000 \
         --out runs/noop
     python benchmarks/finetune_scripted.py --copilots runs/noop/*
+    python benchmarks/finetune_scripted.py --copilots runs/noop/* \
+        --setting default --setting learning_rate=0.0001,epsilon=0.05
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import fields
 
 import numpy as np
 import pandas as pd
 
 from iasa.actions import compose, main_engine
 from iasa.copilot_env import CopilotBatch
+from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig
+from iasa.io import write_atomic
 from iasa.learning.online import OnlineConfig, OnlineLearner, fly_episode
 from iasa.learning.policy import PopulationPolicy
 from iasa.models import Model, load_model
@@ -72,13 +82,31 @@ def summary(table: pd.DataFrame) -> dict[str, float]:
     return {
         "return": float(table["return"].mean()),
         "success": float((table["outcome"] == "success").mean()),
+        "penalised_return": float(table["penalised_return"].mean()),
         "intervention_rate": float(table["intervention_rate"].mean()),
+        "steps": float(table["steps"].mean()),
     }
 
 
-def fine_tune(model: Model, bias: float, episodes: int, ratio: float | None) -> OnlineLearner:
+def parse_setting(text: str) -> OnlineConfig:
+    """``field=value,...`` (or ``default``) as an :class:`OnlineConfig`."""
+    if text == "default":
+        return OnlineConfig()
+    known = {f.name for f in fields(OnlineConfig)}
+    values: dict[str, float | int] = {}
+    for item in text.split(","):
+        name, _, value = item.partition("=")
+        if name not in known or not value:
+            raise ConfigError(
+                f"setting: {item!r} is not field=value with a field of {sorted(known)}"
+            )
+        number = float(value)
+        values[name] = int(number) if number.is_integer() and "." not in value else number
+    return OnlineConfig(**values)
+
+
+def fine_tune(model: Model, bias: float, episodes: int, config: OnlineConfig) -> OnlineLearner:
     batch = person_batch(model, bias)
-    config = OnlineConfig(updates_per_step=ratio)
     learner = OnlineLearner(model, batch.rule, config, seed=model.run.seed)
     for k in range(episodes):
         fly_episode(batch, learner, LEARN_SEED + k, k)
@@ -95,50 +123,71 @@ def share_interval(values: list[float]) -> str:
     return f"{np.mean(values):5.0%} [{low:4.0%}, {high:4.0%}]"
 
 
+def show(label: str, rows: list[dict]) -> None:
+    returns = [r["return"] for r in rows]
+    success = [r["success"] for r in rows]
+    penalised = np.mean([r["penalised_return"] for r in rows])
+    rate = np.mean([r["intervention_rate"] for r in rows])
+    print(
+        f"  {label:28s} return {interval(returns)}  success {share_interval(success)}  "
+        f"penalised {penalised:7.1f}  interventions {rate:4.0%}"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--copilots", nargs="+", required=True, help="saved copilots (seeds)")
     parser.add_argument("--bias", type=float, default=0.5)
     parser.add_argument("--learn-episodes", type=int, default=30)
     parser.add_argument("--eval-episodes", type=int, default=30)
-    parser.add_argument("--updates-per-step", type=float, default=None)
+    parser.add_argument("--setting", action="append", help="OnlineConfig fields: a=1,b=2")
+    parser.add_argument("--out", help="CSV of every setting, copilot and phase")
     args = parser.parse_args()
+    settings = {text: parse_setting(text) for text in args.setting or ["default"]}
 
     alone = summary(evaluate(person_batch(None, args.bias), pilot_alone, args.eval_episodes))
     print(
         f"person alone (heuristic, left bias {args.bias}): return {alone['return']:.1f}, "
         f"success {alone['success']:.0%}, {args.eval_episodes} episodes"
     )
-    rows = []
-    for path in args.copilots:
-        model = load_model(path)
-        started = time.perf_counter()
-        before = summary(
-            evaluate(person_batch(model, args.bias), PopulationPolicy.from_models([model]),
-                     args.eval_episodes)
-        )  # fmt: skip
-        learner = fine_tune(model, args.bias, args.learn_episodes, args.updates_per_step)
-        after = summary(
-            evaluate(person_batch(model, args.bias), learner.policy, args.eval_episodes)
-        )
-        seconds = time.perf_counter() - started
-        rows.append({"copilot": model.name, "before": before, "after": after})
-        print(
-            f"{model.name}: return {before['return']:.1f} -> {after['return']:.1f}, success "
-            f"{before['success']:.0%} -> {after['success']:.0%}, interventions "
-            f"{before['intervention_rate']:.0%} -> {after['intervention_rate']:.0%} "
-            f"({learner.updates} updates on {learner.transitions} transitions, {seconds:.0f} s)"
-        )
-    print(f"\nmean over {len(rows)} copilots [95% bootstrap CI over seeds]:")
-    for name in ("before", "after"):
-        returns = [r[name]["return"] for r in rows]
-        success = [r[name]["success"] for r in rows]
-        label = "without fine-tuning" if name == "before" else "fine-tuned, frozen"
-        print(f"  {label:20s} return {interval(returns)}  success {share_interval(success)}")
-    gains = [r["after"]["return"] - r["before"]["return"] for r in rows]
-    success_gains = [r["after"]["success"] - r["before"]["success"] for r in rows]
-    print(f"  {'paired difference':20s} return {interval(gains)}  success "
-          f"{np.mean(success_gains):+.0%}")  # fmt: skip
+    models = [load_model(path) for path in args.copilots]
+    rows = [{"setting": "", "copilot": "", "phase": "person alone", **alone}]
+    for model in models:
+        policy = PopulationPolicy.from_models([model])
+        before = summary(evaluate(person_batch(model, args.bias), policy, args.eval_episodes))
+        rows.append({"setting": "", "copilot": model.name, "phase": "without fine-tuning",
+                     **before})  # fmt: skip
+    for text, config in settings.items():
+        print(f"\nsetting {text}:")
+        for model in models:
+            started = time.perf_counter()
+            learner = fine_tune(model, args.bias, args.learn_episodes, config)
+            after = summary(
+                evaluate(person_batch(model, args.bias), learner.policy, args.eval_episodes)
+            )
+            rows.append({"setting": text, "copilot": model.name, "phase": "fine-tuned", **after})
+            before = next(r for r in rows if r["copilot"] == model.name)
+            print(
+                f"  {model.name}: return {before['return']:.1f} -> {after['return']:.1f}, "
+                f"success {before['success']:.0%} -> {after['success']:.0%}, interventions "
+                f"{before['intervention_rate']:.0%} -> {after['intervention_rate']:.0%} "
+                f"({learner.updates} updates on {learner.transitions} transitions, "
+                f"{time.perf_counter() - started:.0f} s)"
+            )
+        if args.out:
+            write_atomic(args.out, lambda path: pd.DataFrame(rows).to_csv(path, index=False))
+
+    print(f"\nmean over {len(models)} copilots [95% bootstrap CI over seeds]:")
+    show("person alone", [alone])
+    unchanged = [r for r in rows if r["phase"] == "without fine-tuning"]
+    show("without fine-tuning", unchanged)
+    for text in settings:
+        tuned = [r for r in rows if r["setting"] == text]
+        show(f"fine-tuned: {text}", tuned)
+        gains = [a["return"] - b["return"] for a, b in zip(tuned, unchanged, strict=True)]
+        success = [a["success"] - b["success"] for a, b in zip(tuned, unchanged, strict=True)]
+        print(f"  {'  paired difference':28s} return {interval(gains)}  "
+              f"success {share_interval(success)}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -10,6 +10,8 @@ PyTorch thread each, measured in this one run on this machine.
     nice -n 10 python benchmarks/sac_throughput.py --hidden 256 256 --batch 256  # SB3's sizes
 
 Steps/s counts copilot steps: a population of 16 makes 16 per environment step.
+``benchmarks/throughput.py`` runs the same comparison (:func:`compare`) after its
+Double DQN rows.
 """
 
 from __future__ import annotations
@@ -70,20 +72,19 @@ def sb3_steps_per_second(steps: int, hidden: list[int], batch: int, starts: int)
     return steps / (time.perf_counter() - start)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer steps, noisier")
-    parser.add_argument("--hidden", type=int, nargs="+", default=None, help="hidden widths")
-    parser.add_argument("--batch", type=int, default=None, help="batch size")
-    args = parser.parse_args()
+def compare(
+    quick: bool = False, hidden: list[int] | None = None, batch: int | None = None
+) -> dict[str, float]:
+    """Measure SB3's SAC and ours (1 and 16 copilots) with the same settings, printing a row
+    as each finishes, then the ratios; returns the three rates (copilot steps/s)."""
     from iasa.learning.sac import SACConfig
 
     defaults = SACConfig()
-    hidden = args.hidden or list(defaults.hidden)
-    batch = args.batch or defaults.batch_size
-    steps, population_steps, starts = (1500, 400, 200) if args.quick else (4000, 1200, 500)
+    hidden = hidden or list(defaults.hidden)
+    batch = batch or defaults.batch_size
+    steps, population_steps, starts = (1500, 400, 200) if quick else (4000, 1200, 500)
     torch.set_num_threads(1)
-    print(f"networks {hidden}, batch {batch}, learning_starts {starts}, one thread")
+    print(f"# SAC: networks {hidden}, batch {batch}, learning_starts {starts}, one thread")
     sb3 = sb3_steps_per_second(steps, hidden, batch, starts)
     print(f"SB3 SAC, 1 copilot       : {sb3:8.1f} steps/s  ({steps} steps)", flush=True)
     solo = ours_steps_per_second(steps, 1, hidden, batch, starts)
@@ -93,6 +94,16 @@ def main() -> None:
     print(f"ratio ours(1)  / SB3     : {solo / sb3:8.2f}")
     print(f"ratio ours(16) / SB3     : {crowd / sb3:8.2f}")
     print(f"ratio ours(16) / ours(1) : {crowd / solo:8.2f}")
+    return {"sb3": sb3, "ours_1": solo, "ours_16": crowd}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer steps, noisier")
+    parser.add_argument("--hidden", type=int, nargs="+", default=None, help="hidden widths")
+    parser.add_argument("--batch", type=int, default=None, help="batch size")
+    args = parser.parse_args()
+    compare(args.quick, args.hidden, args.batch)
 
 
 if __name__ == "__main__":

@@ -1,10 +1,16 @@
-"""Throughput benchmark: the bare environment, our copilot env, our trainer and SB3's DQN.
+"""Throughput benchmark: the bare environment, our copilot env, our trainer and SB3's DQN,
+then our SAC (1 copilot, and a population of 16) against SB3's SAC.
 
 Everything is measured in this one run on this machine, and the figures that
 matter are printed as ratios against references measured in the same run.
 
-    python benchmarks/throughput.py            # about 5 minutes on 2 cores
+    python benchmarks/throughput.py            # about 8 minutes on 2 cores
     python benchmarks/throughput.py --quick    # a smaller, noisier version
+    python benchmarks/throughput.py --only sac # the SAC rows alone (sac_throughput.py)
+
+The SAC rows (:func:`sac_throughput.compare`) train both on the continuous copilot
+env (laggy pilot, penalty 0.1) with the same networks, batch, replay size, learning
+starts and one update per step, on one PyTorch thread.
 
 Goals (issue 11): our trainer in one process at least 0.35 of the bare
 environment's steps/s, at least 30x SB3's DQN on two processes, and one
@@ -163,15 +169,28 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true", help="smaller budgets")
     parser.add_argument("--members", type=int, default=64, help="copilots per process")
+    parser.add_argument(
+        "--only", choices=("dqn", "sac"), default=None, help="measure only these rows"
+    )
     args = parser.parse_args()
-    env_steps = 20_000 if args.quick else 60_000
-    train_steps = 3_000 if args.quick else 6_000
-    sb3_steps = 3_000 if args.quick else 6_000
+    if args.only != "sac":
+        dqn_rows(args.quick, args.members)
+    if args.only != "dqn":
+        from sac_throughput import compare  # benchmarks/ is on the path of its scripts
+
+        print()
+        compare(args.quick)
+
+
+def dqn_rows(quick: bool, members: int) -> None:
+    """The environment, our Double DQN trainer and SB3's DQN, with their ratios."""
+    env_steps = 20_000 if quick else 60_000
+    train_steps = 3_000 if quick else 6_000
+    sb3_steps = 3_000 if quick else 6_000
 
     import torch
 
     torch.set_num_threads(1)
-    members = args.members
     print(f"# throughput on this machine ({mp.cpu_count()} cores), steps per second")
     bare = bare_env_steps_per_second(env_steps)
     bare2 = in_processes(bare_env_steps_per_second, 2, env_steps, 0)

@@ -20,11 +20,11 @@ from iasa.continuous_env import (
     CopilotLunarLanderContinuous,
     CopilotVectorEnvContinuous,
 )
-from iasa.continuous_pilots import make_continuous_pilot
 from iasa.copilot_env import CopilotLunarLander
 from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig
 from iasa.lander import OUTCOMES
+from iasa.pilot_factory import make_continuous_pilot
 from iasa.pilots import pilot_rng
 
 METHODS = {
@@ -60,8 +60,6 @@ def test_registered_env_builds_with_only_the_methods_parameter() -> None:
     assert info["pilot_action"].shape == (2,)
     with pytest.raises(ConfigError, match="budget"):
         CopilotLunarLanderContinuous(pilot="noop", method="budget")
-    with pytest.raises(ConfigError, match="pilot"):
-        ContinuousCopilotBatch(1, None, InterventionConfig("penalty", penalty=0.1))
 
 
 @pytest.mark.parametrize(

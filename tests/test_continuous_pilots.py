@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -9,13 +10,10 @@ import pytest
 from gymnasium.envs.box2d.lunar_lander import heuristic as gym_heuristic
 from pilot_states import noisy_samples, seeded, states
 
-from iasa.continuous_pilots import (
-    ContinuousLaggyPilot,
-    ContinuousNoisyPilot,
-    make_continuous_pilot,
-    make_continuous_pilots,
-)
+from iasa import continuous_pilots
+from iasa.continuous_pilots import ContinuousLaggyPilot, ContinuousNoisyPilot
 from iasa.errors import ConfigError
+from iasa.pilot_factory import make_continuous_pilot, make_continuous_pilots
 from iasa.pilots import Pilot, PilotGroup, heuristic_commands, heuristic_policy
 
 
@@ -97,9 +95,25 @@ def test_the_discrete_heuristic_is_the_continuous_one_discretised() -> None:
 
 
 @pytest.mark.parametrize("spec", ["optimal", "laggy:base=optimal", "noisy:base=optimal"])
-def test_no_optimal_pilot_is_claimed(spec: str) -> None:
-    with pytest.raises(ConfigError, match="no continuous optimal pilot"):
+def test_without_a_shipped_sac_pilot_optimal_is_refused_in_one_line(
+    spec: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(continuous_pilots, "PILOT_MODELS", tmp_path)  # nothing shipped
+    with pytest.raises(ConfigError) as error:
         make_continuous_pilot(spec)
+    message = str(error.value)
+    assert message.startswith("pilot 'optimal': no continuous optimal pilot is shipped for the")
+    assert "iasa train-pilot --actions continuous" in message and "\n" not in message
+
+
+def test_laggy_and_noisy_still_fly_the_heuristic_unless_base_is_optimal(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(continuous_pilots, "PILOT_MODELS", tmp_path)  # optimal would fail to load
+    obs = states(50, seed=9)
+    heuristic = heuristic_commands(obs).astype(np.float32)
+    for spec in ("laggy:p=0", "noisy:p=0"):
+        np.testing.assert_array_equal(make_continuous_pilot(spec, 50).act(obs), heuristic)
 
 
 def test_unknown_pilots_and_parameters_are_refused() -> None:

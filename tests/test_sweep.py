@@ -165,7 +165,8 @@ def test_presets_hold_the_grids_they_promise() -> None:
     figure3 = {**main.settings, CONDITIONED: main.conditioned.penalties}
     assert all(value in figure3[m] for m, value in FIGURE3_SETTINGS.items() if m != "penalty")
     assert main.cross_eval is not None and main.cross_eval.seeds == main.seeds
-    assert set(PRESETS) == {"paper", "quick", "tiny"}
+    assert set(PRESETS) == {"paper", "quick", "tiny", "continuous-quick", "continuous-tiny"}
+    assert {preset(name).actions for name in PRESETS} == {"discrete", "continuous"}
     with pytest.raises(ConfigError, match="preset: 'huge'"):
         preset("huge")
 
@@ -225,6 +226,33 @@ def test_cross_evaluation_tests_every_copilot_with_every_other_pilot(tmp_path: P
     pairs = random.groupby(["trained_pilot", "pilot"]).size()
     assert set(pairs.index) == {(a, b) for a in ("noop", "sensor") for b in ("noop", "sensor")}
     assert (pairs == config.eval_episodes).all()  # each pair once, no duplicates
+
+
+def test_random_pad_copilots_sharing_a_unit_with_centre_ones_are_cross_evaluated(
+    tmp_path: Path,
+) -> None:
+    from iasa.experiments.sweep_config import CrossEvalConfig
+    from iasa.learning.runner import plan_units
+
+    config = replace(
+        tiny(),
+        pilots=("sensor",),
+        seeds=(0,),
+        settings={"budget": (50,)},  # budget copilots observe as many numbers as random-pad ones
+        cross_eval=CrossEvalConfig(
+            pilots=("noop", "sensor"), method="penalty", value=1.0, seeds=(0,)
+        ),
+    )
+    assert len(plan_units(config.runs(), workers=1)) == 1  # one population, both pads
+    tables = run_sweep(config, tmp_path, workers=1, log=quiet)
+    episodes = tables["episodes"]
+    random = episodes[(episodes["pad"] == "random") & (episodes["method"] != "none")]
+    pairs = random.groupby(["trained_pilot", "pilot"]).size()
+    assert set(pairs.index) == {(a, b) for a in ("noop", "sensor") for b in ("noop", "sensor")}
+    assert (pairs == config.eval_episodes).all()
+    positions = tables["positions"]  # Figure 3's: the centre pad's budget-50 copilot only
+    assert len(positions) > 0 and set(positions["pad"]) == {"center"}
+    assert set(positions["method"]) == {"budget"}
 
 
 DIAL = """

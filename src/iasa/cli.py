@@ -55,7 +55,7 @@ ExhaustedOpt = Annotated[
 ActionsOpt = Annotated[
     str,
     typer.Option(
-        help="discrete (six actions, Double DQN copilots) or continuous ([main, lateral, "
+        help="discrete (six actions, Double DQN copilots) or continuous (\\[main, lateral, "
         "gate], SAC copilots; pilots heuristic, noop, sensor, laggy or noisy)."
     ),
 ]
@@ -262,8 +262,8 @@ def train(
     """Train copilots: every seed x every value of the method's parameter, at once.
 
     Runs already trained in OUT are kept (run the same command again to resume).
-    With --actions continuous they are SAC copilots on the continuous lander (penalty,
-    budget or adaptive method); --batch-size, --buffer-size, --learning-starts, --learning-rate
+    With --actions continuous they are SAC copilots on the continuous lander (any method
+    but the conditioned copilot); --batch-size, --buffer-size, --learning-starts, --learning-rate
     and --hidden then set SAC's settings, whose defaults are SAC's own.
     """
     from iasa.learning.config import ACTION_KINDS, DDQNConfig, RunConfig
@@ -302,7 +302,7 @@ def train(
             names = ", ".join(f"--{n.replace('_', '-')}" for n in not_used)
             raise ConfigError(
                 f"{names}: Double DQN settings, not used with --actions continuous "
-                "(SAC copilots, which keep their final weights); leave them out"
+                "(SAC copilots); leave them out"
             )
         chosen = {name: ctx.params[name] for name in SAC_FIELDS if name in given}
         learner["sac"] = SACConfig(**{**chosen, **widths})
@@ -607,12 +607,27 @@ def train_pilot(
     max_epochs: Annotated[
         int, typer.Option(help="Clone: most epochs (early stopping ends sooner).", min=1)
     ] = 300,
+    actions: Annotated[
+        str,
+        typer.Option(
+            help="discrete (Double DQN, six actions) or continuous (SAC, [main, lateral] "
+            "commands: the continuous optimal pilot; seeds train at once, final weights kept)."
+        ),
+    ] = "discrete",
 ) -> None:
     """Train the optimal pilot (Double DQN on the full state) and keep the best checkpoint,
-    or with --from-sessions a pilot cloned from a person's recorded solo episodes."""
+    or with --actions continuous a SAC pilot for the continuous lander, or with
+    --from-sessions a pilot cloned from a person's recorded solo episodes."""
     seed_list = parse_seeds("--seeds", seeds)
     command = "iasa " + " ".join(sys.argv[1:])
     given = {name for name in ctx.params if ctx.get_parameter_source(name).name == "COMMANDLINE"}
+    from iasa.learning.config import ACTION_KINDS
+
+    check_choice("--actions", actions, ACTION_KINDS)
+    if actions == "continuous":
+        out = out or "runs/pilot"
+        train_continuous_pilot(pad, seed_list, steps, out, eval_episodes, given, command)
+        return
     dqn_only = {"pad", "steps", "eval_every", "eval_episodes", "workers"} & given
     if from_sessions and dqn_only:
         names = ", ".join(f"--{n.replace('_', '-')}" for n in sorted(dqn_only))
@@ -639,6 +654,45 @@ def train_pilot(
         f"best pilot: seed {best.run.seed}, step {score['checkpoint_step']}: mean return "
         f"{score['mean_return']:.1f}, success {score['success_rate']:.0%}, off pad "
         f"{score['off_pad_rate']:.0%}, crash {score['crash_rate']:.0%} over "
+        f"{score['episodes']} fresh episodes -> {out}/best"
+    )
+
+
+def train_continuous_pilot(
+    pad: str,
+    seeds: list[int],
+    steps: int,
+    out: str,
+    select_episodes: int,
+    given: set[str],
+    command: str,
+) -> None:
+    """``train-pilot --actions continuous``: SAC pilots flying alone, the best saved."""
+    unused = {"eval_every", "workers", "from_sessions", "max_epochs"} & given
+    if unused:
+        names = ", ".join(f"--{n.replace('_', '-')}" for n in sorted(unused))
+        raise ConfigError(
+            f"{names}: not used with --actions continuous (the SAC seeds train at once in "
+            "one process and keep their final weights); leave them out"
+        )
+    from iasa.lander import PAD_MODES
+    from iasa.learning.pilot_training import train_continuous_pilots
+
+    check_choice("pad", pad, PAD_MODES)
+    console.print(f"training {len(seeds)} SAC pilot(s), pad={pad}, {steps} steps -> {out}")
+    with TrainingProgress(len(seeds) * steps, f"pilot/{pad}/continuous") as bar:
+        seed, score = train_continuous_pilots(
+            pad,
+            seeds,
+            steps,
+            out,
+            select_episodes,
+            progress=lambda info: bar.update(0, info),
+            command=command,
+        )
+    console.print(
+        f"best pilot: seed {seed} (final weights): mean return {score['mean_return']:.1f}, "
+        f"success {score['success_rate']:.0%}, crash {score['crash_rate']:.0%} over "
         f"{score['episodes']} fresh episodes -> {out}/best"
     )
 
@@ -717,7 +771,10 @@ def _run_sweep(sweep_config, out: str, workers: int, executor: str, address: str
         return run_sweep(sweep_config, out, workers, executor, address, console.print, bar.update)
 
 
-SweepPresetOpt = Annotated[str | None, typer.Option(help="paper, quick or tiny.")]
+SweepPresetOpt = Annotated[
+    str | None,
+    typer.Option(help="paper, quick, tiny, continuous-quick or continuous-tiny."),
+]
 SweepFileOpt = Annotated[str | None, typer.Option(help="A sweep TOML file instead of a preset.")]
 
 

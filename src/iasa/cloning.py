@@ -70,13 +70,14 @@ def solo_demonstrations(folders: Sequence[str | Path]) -> Demonstrations:
     The sessions must share a pad and an episode step limit (the clone flies that
     environment).
     """
-    from iasa.play.session import state_fields
+    from iasa.play.session import require_discrete, state_fields
 
     if not folders:
         raise ConfigError("from-sessions: give at least one session folder")
     episode_tables, step_tables, provenance, settings = [], [], [], set()
     for folder in folders:
         meta, episodes, steps = _session_tables(folder)
+        require_discrete(meta, folder, "from-sessions")  # a clone acts with six actions
         solo = episodes["condition"] == "solo"
         used = episodes[solo & ~episodes["partial"]]
         settings.add((meta["pad"], int(meta["max_episode_steps"])))

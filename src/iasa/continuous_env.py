@@ -15,6 +15,10 @@ overridden here), on Gymnasium's continuous dynamics
   ``[main, lateral]`` command, and for the budget method the budget left as a
   fraction (for a conditioned copilot, ``log10 lambda`` last).
 
+With ``pilot=None`` there is no pilot (as for the discrete batch): the agent flies
+alone on the full state with a ``Box(-1, 1, (2,))`` action ``[main, lateral]``,
+always executed and never an intervention (how the continuous optimal pilot is trained).
+
 :class:`CopilotLunarLanderContinuous` is registered as
 ``iasa/CopilotLunarLanderContinuous-v0``.
 """
@@ -28,11 +32,11 @@ import numpy as np
 from gymnasium import spaces
 
 from iasa.continuous_interventions import COMMAND_SIZE, decide_gate
-from iasa.continuous_pilots import make_continuous_pilot, make_continuous_pilots
 from iasa.copilot_env import CopilotBatch, CopilotLunarLander, CopilotVectorEnv
 from iasa.errors import ConfigError
-from iasa.interventions import Decision, InterventionConfig
+from iasa.interventions import Decision
 from iasa.lander import PadLunarLander
+from iasa.pilot_factory import make_continuous_pilot, make_continuous_pilots
 from iasa.pilots import Pilot
 
 #: The pilot's command as the copilot observes it.
@@ -45,36 +49,26 @@ class ContinuousCopilotBatch(CopilotBatch):
     """``num_envs`` assisted continuous landers stepped together (see :class:`CopilotBatch`).
 
     Copilot actions are ``[N, 3]`` (clipped to ``[-1, 1]``); ``pilot_actions``
-    holds the pilots' ``[N, 2]`` commands. There is always a pilot.
+    holds the pilots' ``[N, 2]`` commands. With ``pilot=None`` the agent flies alone:
+    its actions are ``[N, 2]`` commands, each executed as given (clipped), none an
+    intervention (``info["pilot_action"]`` echoes them, as in the discrete batch).
     """
 
     pilot_space = COMMAND_SPACE
 
-    def __init__(
-        self,
-        num_envs: int,
-        pilot: str | list[str] | Pilot,
-        intervention: InterventionConfig | list[InterventionConfig],
-        *args: Any,
-        **kwargs: Any,
-    ) -> None:
-        if pilot is None:
-            raise ConfigError("pilot: the continuous copilot needs a pilot; None is not allowed")
-        super().__init__(num_envs, pilot, intervention, *args, **kwargs)
-
     def _named_pilot(
-        self, pilot: str | list[str], num_envs: int, pad: str, params: dict[str, Any]
+        self, pilot: str | list[str], num_envs: int, pad: str | list[str], params: dict[str, Any]
     ) -> Pilot:
-        # continuous pilots read the pad from the observation; none is built per pad
+        # the scripted pilots read the pad from the observation; the optimal one is per pad
         if isinstance(pilot, list):
-            return make_continuous_pilots(pilot, **params)
-        return make_continuous_pilot(pilot, num_envs, **params)
+            return make_continuous_pilots(pilot, pad, **params)
+        return make_continuous_pilot(pilot, num_envs, pad, **params)
 
     def _make_lander(self, pad: str, max_episode_steps: int, render_mode: str | None) -> gym.Env:
         return PadLunarLander(pad, max_episode_steps, render_mode)
 
     def _copilot_action_space(self) -> spaces.Space:
-        return GATED_ACTION_SPACE
+        return COMMAND_SPACE if self.pilot is None else GATED_ACTION_SPACE
 
     def _initial_pilot_actions(self, num_envs: int) -> np.ndarray:
         return np.zeros((num_envs, COMMAND_SIZE), dtype=np.float32)
@@ -89,9 +83,13 @@ class ContinuousCopilotBatch(CopilotBatch):
         self, copilot_actions: Any, active: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray, Decision]:
         actions = np.asarray(copilot_actions, dtype=np.float32).reshape(self.num_envs, -1)
-        if actions.shape[1] != COMMAND_SIZE + 1:
-            raise ConfigError(f"action: {actions.shape[1]} values per environment; give 3")
+        size = self.action_space.shape[0]
+        if actions.shape[1] != size:
+            raise ConfigError(f"action: {actions.shape[1]} values per environment; give {size}")
         actions = np.clip(actions, -1.0, 1.0)
+        if self.pilot is None:  # flying alone: its command is executed, nothing intervenes
+            alone = np.zeros(self.num_envs, dtype=bool)
+            return actions, actions, Decision(actions, alone, alone.copy())
         rule = self.rule
         decision = decide_gate(actions, self.pilot_actions, rule.budget_left, rule.methods)
         return actions, self.pilot_actions, rule.spend(decision, active)

@@ -11,7 +11,9 @@ charges those made after it is spent, tolerance charges nothing. Budgets and
 lambda live in the same :class:`~iasa.interventions.InterventionRule`.
 
 The tolerance method has no discrete cascade to try here; its continuous rule
-(:func:`tolerance_gate`) sets the gate from a critic.
+(:func:`tolerance_gate`, :func:`tolerance_gate_among`) sets the gate from a critic:
+a SAC tolerance copilot judges the pilot's command with its own critic (see
+:mod:`iasa.learning.sac_training` and :mod:`iasa.learning.continuous_policy`).
 """
 
 from __future__ import annotations
@@ -79,12 +81,32 @@ def tolerance_gate(
     pilot's command is the best of the set.
     """
     check_whole("num_samples", num_samples, 0)
+    sampled = rng.uniform(-1.0, 1.0, size=(len(observations), num_samples, COMMAND_SIZE))
+    return tolerance_gate_among(
+        critic, observations, pilot_commands, copilot_commands, sampled.astype(np.float32), alpha
+    )
+
+
+def tolerance_gate_among(
+    critic: Critic,
+    observations: np.ndarray,
+    pilot_commands: np.ndarray,
+    copilot_commands: np.ndarray,
+    others: np.ndarray,
+    alpha: float | np.ndarray,
+) -> np.ndarray:
+    """:func:`tolerance_gate` with the other candidate commands given: ``others`` is
+    ``[N, M, 2]`` (a state's own sample) or ``[M, 2]`` (one set for every state, e.g.
+    :func:`command_grid`). The critic is called once, on the ``N * (M + 2)`` pairs
+    in state-major order (each state's pilot's, copilot's, then other commands)."""
     observations = np.asarray(observations, dtype=np.float32)
     pilot = np.asarray(pilot_commands, dtype=np.float32)
     copilot = np.asarray(copilot_commands, dtype=np.float32)
     n = len(observations)
-    sampled = rng.uniform(-1.0, 1.0, size=(n, num_samples, COMMAND_SIZE)).astype(np.float32)
-    candidates = np.concatenate([pilot[:, None], copilot[:, None], sampled], axis=1)
+    others = np.asarray(others, dtype=np.float32)
+    if others.ndim == 2:
+        others = np.broadcast_to(others, (n, *others.shape))
+    candidates = np.concatenate([pilot[:, None], copilot[:, None], others], axis=1)
     per_candidate = candidates.shape[1]
     values = np.asarray(
         critic(
@@ -95,3 +117,12 @@ def tolerance_gate(
     ).reshape(n, per_candidate)
     gate = np.where(tolerance_accepts_pilot(values, alpha), -1.0, 1.0).astype(np.float32)
     return np.concatenate([copilot, gate[:, None]], axis=1)
+
+
+def command_grid(per_axis: int = 4) -> np.ndarray:
+    """``per_axis ** 2`` commands ``[M, 2]`` evenly spaced over ``[-1, 1]^2`` (corners
+    included): a fixed candidate set, so a greedy tolerance copilot acts deterministically."""
+    check_whole("per_axis", per_axis, 2)
+    axis = np.linspace(-1.0, 1.0, per_axis, dtype=np.float32)
+    main, lateral = np.meshgrid(axis, axis, indexing="ij")
+    return np.stack([main.ravel(), lateral.ravel()], axis=1)

@@ -7,19 +7,31 @@ over at ``reset`` by :func:`~iasa.pilots.pilot_rng`) and its parameters:
 - ``noop``: zeros (both engines off).
 - ``sensor``: the discrete sensor pilot's command: lateral thrust toward the pad
   (``±0.75``, the discrete throttle) beyond ``deadband``, main engine off (``-0.75``).
-- ``heuristic``: Gymnasium's heuristic for the continuous lander, relative to
-  the pad. It stands in for ``optimal``: no continuous optimal (SAC) pilot has
-  been trained yet, so ``optimal`` is refused and laggy/noisy fly on the heuristic.
+- ``heuristic``: Gymnasium's heuristic for the continuous lander, relative to the pad.
+- ``optimal``: a SAC agent trained alone on the full state (``iasa train-pilot
+  --actions continuous``), flown deterministically from
+  ``iasa/pilot_models/{pad}-continuous/`` (:func:`iasa.pilot_factory.continuous_optimal_policy`);
+  none is shipped yet, so it is refused in one line (:func:`check_continuous_pilot`).
 - ``laggy``: repeats its previous command with probability ``p`` (0.8), else
-  takes the heuristic's; nothing is repeated on an episode's first step.
+  takes its base policy's; nothing is repeated on an episode's first step.
+
+laggy and noisy fly on ``base``: ``heuristic`` by default (as before the SAC pilot
+existed, so results measured with them stay valid; unlike the discrete pilots,
+whose default base is ``optimal``), or ``base=optimal``, the SAC pilot.
 - ``noisy``: ``mode="independent"``: each engine's command is replaced by a
   uniformly random one in ``[-1, 1]`` with probability ``p`` (0.15);
   ``mode="burst"``: bursts switch on with ``burst_on`` and off with
   ``burst_off`` per step, and during a burst the whole command is uniformly random.
+
+Pilots by name are built by :func:`iasa.pilot_factory.make_continuous_pilot`, which
+sits above the learning code (the optimal pilot is a model); this module holds
+the pilots and the checks of their names.
 """
 
 from __future__ import annotations
 
+from importlib.resources import files
+from importlib.resources.abc import Traversable
 from typing import Any
 
 import numpy as np
@@ -34,16 +46,14 @@ from iasa.pilots import (
     PolicyPilot,
     SensorPilot,
     check_pilot_params,
-    group_pilots,
-    heuristic_commands,
     parse_pilot,
 )
 
-CONTINUOUS_PILOT_NAMES = ("heuristic", "noop", "sensor", "laggy", "noisy")
-_NO_OPTIMAL = (
-    "no continuous optimal pilot exists yet (a SAC pilot is still to be trained); "
-    "'heuristic' (Gymnasium's heuristic) stands in for it, and laggy/noisy fly on it"
-)
+CONTINUOUS_PILOT_NAMES = ("optimal", "heuristic", "noop", "sensor", "laggy", "noisy")
+#: laggy and noisy fly on this policy unless ``base`` says otherwise
+DEFAULT_CONTINUOUS_BASE = "heuristic"
+#: Where the shipped pilots live (``{pad}/`` Double DQN, ``{pad}-continuous/`` SAC).
+PILOT_MODELS = files("iasa") / "pilot_models"
 
 
 class _Commands:
@@ -88,27 +98,31 @@ class ContinuousNoisyPilot(_Commands, NoisyPilot):
         return rng.uniform(-1.0, 1.0, size=2)
 
 
-def make_continuous_pilot(spec: str, num_envs: int = 1, **params: Any) -> Pilot:
-    """A continuous pilot from its name or spec (``"noisy:mode=burst"``) and ``params``,
-    which are the discrete pilot's (``base`` may only be ``heuristic``)."""
+def continuous_pilot_spec(spec: str, params: dict[str, Any]) -> tuple[str, dict[str, Any], str]:
+    """``(name, parameters, base)`` of a continuous pilot's name or spec and ``params``,
+    checked (the discrete pilot's parameters; ``base`` of laggy and noisy is
+    :data:`DEFAULT_CONTINUOUS_BASE` unless given); a cloned pilot is refused."""
     name, parsed = parse_pilot(spec)
     if name == CLONE_PILOT:
         raise ConfigError(f"pilot: {spec!r}: cloned pilots give discrete actions only")
     params = {**parsed, **check_pilot_params(name, params)}
-    base = params.pop("base", "heuristic")
-    if name == "optimal" or base == "optimal":
-        raise ConfigError(f"pilot: {spec!r}: {_NO_OPTIMAL}")
-    if name == "noop":
-        return ContinuousNoopPilot(num_envs)
-    if name == "sensor":
-        return ContinuousSensorPilot(num_envs, **params)
-    if name == "heuristic":
-        return ContinuousPolicyPilot(heuristic_commands, num_envs, name="heuristic")
-    if name == "laggy":
-        return ContinuousLaggyPilot(heuristic_commands, num_envs, **params)
-    return ContinuousNoisyPilot(heuristic_commands, num_envs, **params)
+    return name, params, params.pop("base", DEFAULT_CONTINUOUS_BASE)
 
 
-def make_continuous_pilots(names: list[str], **params: Any) -> Pilot:
-    """One continuous pilot per environment, by name (see :func:`~iasa.pilots.group_pilots`)."""
-    return group_pilots(names, lambda name, count: make_continuous_pilot(name, count, **params))
+def shipped_continuous_pilot(pad: str) -> Traversable:
+    """The folder of the SAC pilot shipped for ``pad`` (``optimal``), or a one-line error."""
+    folder = PILOT_MODELS / f"{pad}-continuous"
+    if not folder.is_dir():
+        raise ConfigError(
+            f"pilot 'optimal': no continuous optimal pilot is shipped for the {pad} pad "
+            f"({folder} is missing); train one with iasa train-pilot --actions continuous"
+        )
+    return folder
+
+
+def check_continuous_pilot(spec: str, pad: str, params: dict[str, Any]) -> None:
+    """Refuse a pilot with no continuous version (bc:PATH; optimal or base=optimal where
+    no SAC pilot is shipped), without building it."""
+    name, _, base = continuous_pilot_spec(spec, params)
+    if "optimal" in (name, base if name in ("laggy", "noisy") else None):
+        shipped_continuous_pilot(pad)

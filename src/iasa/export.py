@@ -32,7 +32,13 @@ import pandas as pd
 from iasa.actions import NUM_ACTIONS
 from iasa.errors import ConfigError
 from iasa.lander import OUTCOMES, make_lander
-from iasa.play.session import CONDITIONS, load_session, read_meta, state_fields
+from iasa.play.session import (
+    CONDITIONS,
+    load_session,
+    read_meta,
+    require_discrete,
+    state_fields,
+)
 
 FORMATS = ("minari",)
 INFO_COLUMNS = (
@@ -78,6 +84,7 @@ def episode_buffers(folder: str | Path) -> tuple[list[Any], dict[str, Any]]:
     from minari.data_collector import EpisodeBuffer
 
     meta = read_meta(folder)
+    require_discrete(meta, folder, "export")
     episodes, steps = load_session(folder)
     if episodes.empty:
         raise ConfigError(f"session {folder}: no recorded episode to export")

@@ -159,7 +159,8 @@ def run_episodes(
         proposed = copilot(obs, batch.pilot_actions)
         if np.ndim(proposed) > 1:  # continuous [N, 3]: an idle environment's gate stays closed
             actions = np.array(proposed, dtype=np.float32)
-            actions[~active, GATE] = -1.0
+            if actions.shape[1] > GATE:  # (a pilot flying alone has no gate)
+                actions[~active, GATE] = -1.0
         else:
             actions = np.where(active, proposed, batch.pilot_actions)
         reward, terminated, truncated, info = batch.step(actions, active)

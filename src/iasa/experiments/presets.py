@@ -1,11 +1,18 @@
 """Named sweeps: ``paper`` (the seed's Table 1 grid), ``quick`` (the main job; its goal
-is 45 min on 2 cores, measured 45 min 7 s) and ``tiny`` (for tests)."""
+is 45 min on 2 cores, measured 45 min 7 s) and ``tiny`` (for tests); with continuous
+actions (SAC copilots), ``continuous-quick`` and ``continuous-tiny``."""
 
 from __future__ import annotations
 
-from iasa.errors import check_choice
-from iasa.experiments.sweep_config import ConditionedConfig, CrossEvalConfig, SweepConfig
+from iasa.errors import ConfigError, check_choice
+from iasa.experiments.sweep_config import (
+    ConditionedConfig,
+    CrossEvalConfig,
+    SweepConfig,
+    setting_intervention,
+)
 from iasa.learning.config import DDQNConfig
+from iasa.learning.sac_config import SACConfig, check_sac_method
 
 SIMULATED_PILOTS = ("noop", "laggy", "noisy", "sensor")
 
@@ -85,7 +92,87 @@ def tiny() -> SweepConfig:
     )
 
 
-PRESETS = {"paper": paper, "quick": quick, "tiny": tiny}
+#: continuous-quick's settings per method, spread over the intervention-rate range; they
+#: hold Figure 3's reference settings (tolerance 0.7, budget 50, penalty 5, target 0.7),
+#: the only ones whose positions a sweep records.
+CONTINUOUS_QUICK_SETTINGS = {
+    "tolerance": (0.3, 0.7),
+    "penalty": (0.05, 0.5, 5.0),
+    "budget": (50, 300),
+    "adaptive": (0.1, 0.3, 0.7),
+}
+
+
+def sac_trains(method: str, value: float) -> bool:
+    """Whether the SAC trainer supports ``method`` (as it says itself, at call time)."""
+    try:
+        check_sac_method(setting_intervention(method, value))
+    except ConfigError:
+        return False
+    return True
+
+
+def continuous_quick() -> SweepConfig:
+    """Continuous actions: SAC copilots for the four simulated pilots, 350k steps (as the
+    authors trained SAC), 2 seeds, 50 evaluation episodes, on the centre pad.
+
+    Each method SAC trains (asked when the preset is built, so a method joins when
+    the SAC trainer supports it) at the settings of :data:`CONTINUOUS_QUICK_SETTINGS`:
+    with penalty, budget, adaptive and tolerance, 4 pilots x 10 settings x 2 seeds =
+    80 copilots, 28M copilot-steps.
+
+    Expected cost on 2 cores, an estimate: about 4 h 45 min. It comes from the SAC
+    speed measured on this machine, about 820 copilot-steps/s for 16 copilots in one
+    process, taken as a constant cost per copilot-step; evaluation (4,000 episodes) is
+    not counted. The penalty, adaptive and tolerance copilots make one population of
+    64, the budget copilots (one input more) one of 16; the sweep cuts them into units
+    of 40, 24 and 16 (:func:`~iasa.learning.runner.balance_units`), so each process
+    trains 40 copilots: 40 x 350k / 820 = 17,100 s. Kept whole, the population of 64
+    would take 7 h 35 min with the other core idle after 1 h 54 min. Without
+    tolerance: 64 copilots, about 3 h 48 min.
+    """
+    settings = {
+        method: values
+        for method, values in CONTINUOUS_QUICK_SETTINGS.items()
+        if sac_trains(method, values[0])
+    }
+    return SweepConfig(
+        name="continuous-quick",
+        pilots=SIMULATED_PILOTS,
+        settings=settings,
+        seeds=(0, 1),
+        steps=350_000,
+        eval_episodes=50,
+        actions="continuous",
+        sac=SACConfig(),
+    )
+
+
+def continuous_tiny() -> SweepConfig:
+    """Seconds, continuous actions: for tests and for trying the pipeline (learns nothing).
+
+    The sensor pilot at Figure 3's penalty and budget settings (so positions are
+    recorded) and one more penalty, two seeds, 300 steps of SAC's tiny networks.
+    """
+    return SweepConfig(
+        name="continuous-tiny",
+        pilots=("sensor",),
+        settings={"penalty": (0.5, 5.0), "budget": (50,)},
+        seeds=(0, 1),
+        steps=300,
+        eval_episodes=2,
+        actions="continuous",
+        sac=SACConfig(hidden=(16, 16), batch_size=32, buffer_size=1000, learning_starts=100),
+    )
+
+
+PRESETS = {
+    "paper": paper,
+    "quick": quick,
+    "tiny": tiny,
+    "continuous-quick": continuous_quick,
+    "continuous-tiny": continuous_tiny,
+}
 
 
 def preset(name: str) -> SweepConfig:

@@ -4,8 +4,12 @@ Layout of a sweep folder::
 
     sweep.json               the config (a different config is refused) and timings
     runs/{run}/              each copilot: model, training.csv, evaluation.parquet[, positions]
-    baselines/{pilot}-{pad}.parquet   each pilot alone
+    baselines/{pilot}-{pad}[-continuous].parquet   each pilot alone
     episodes.parquet, copilots.parquet, positions.parquet, training.parquet   tidy tables
+
+Every tidy table has an ``actions`` column, the sweep's kind of action
+(``discrete``: Double DQN copilots; ``continuous``: SAC copilots on the
+continuous lander, whose pilots fly alone on that lander too).
 
 A run counts as finished when its ``evaluation.parquet`` exists; every file
 is written atomically, so a killed sweep leaves finished runs complete and
@@ -131,16 +135,19 @@ def train_and_evaluate_unit(
         meta = json.loads(files[folder][SIDECAR_FILE])
         models.append(Model(Path(folder), meta, result.state))
     models, calibrations = deployments(models, conditioned)
-    record = runs[0].pad == "center" and any(run.pilot in positions_for for run in runs)
+    # a unit may hold copilots of both pads (random-pad ones beside budget or conditioned)
+    record = any(run.pad == "center" and run.pilot in positions_for for run in runs)
     evaluation = evaluate_models(models, eval_episodes, EVAL_SEED, record_steps=record)
     if evaluation.steps is not None:  # positions only at Figure 3's reference settings
         steps = evaluation.steps
         reference = steps["value"] == steps["method"].map(FIGURE3_SETTINGS)
-        evaluation.steps = steps[reference & steps["pilot"].isin(positions_for)]
+        centre = steps["pad"] == "center"
+        evaluation.steps = steps[reference & centre & steps["pilot"].isin(positions_for)]
     tables = [evaluation.episodes]
-    if runs[0].pad == "random":  # cross-evaluation: the same copilots with every other pilot
+    crossed_models = [m for m in models if m.run.pad == "random"]
+    if crossed_models:  # cross-evaluation: the random-pad copilots with every other pilot
         for pilot in cross_pilots:
-            crossed = evaluate_models(models, eval_episodes, EVAL_SEED, pilot).episodes
+            crossed = evaluate_models(crossed_models, eval_episodes, EVAL_SEED, pilot).episodes
             tables.append(crossed[crossed["trained_pilot"] != pilot])  # own pilot: done above
     episodes = pd.concat(tables, ignore_index=True)
     for folder, table in calibrations.items():
@@ -265,15 +272,19 @@ def run_sweep(
 
 
 def pilot_baselines(config: SweepConfig, out: Path) -> pd.DataFrame:
-    """Each pilot alone on each pad of the sweep (cached per pilot and pad)."""
+    """Each pilot alone on each pad of the sweep, on the lander of the sweep's actions
+    (cached per pilot and pad)."""
     pairs = {(pilot, config.pad) for pilot in config.pilots}
     if config.cross_eval is not None:
         pairs |= {(pilot, "random") for pilot in config.cross_eval.pilots}
+    kind = "-continuous" if config.continuous else ""
     tables = []
     for pilot, pad in sorted(pairs):
-        path = out / "baselines" / f"{pilot}-{pad}.parquet"
+        path = out / "baselines" / f"{pilot}-{pad}{kind}.parquet"
         if not path.is_file():
-            table = evaluate_pilot_alone(pilot, pad, config.eval_episodes, EVAL_SEED).episodes
+            table = evaluate_pilot_alone(
+                pilot, pad, config.eval_episodes, EVAL_SEED, actions=config.actions
+            ).episodes
             _write_parquet(path, table)
         tables.append(read_table(path, refuse_old=True))
     return pd.concat(tables, ignore_index=True)
@@ -309,9 +320,11 @@ def collect(config: SweepConfig, out: Path, baselines: pd.DataFrame) -> dict[str
                 )
             )
     training = pd.concat(curves, ignore_index=True) if curves else pd.DataFrame()
-    return {
+    tables = {
         "episodes": episodes,
         "copilots": copilots,
         "positions": positions_table,
         "training": training,
     }
+    # an empty table stays column-less: what the reports read as "not recorded"
+    return {k: t.assign(actions=config.actions) if len(t) else t for k, t in tables.items()}

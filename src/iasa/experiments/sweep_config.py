@@ -1,4 +1,10 @@
-"""What a sweep runs: pilots x methods x settings x seeds (+ cross-evaluation), from TOML."""
+"""What a sweep runs: pilots x methods x settings x seeds (+ cross-evaluation), from TOML.
+
+A sweep trains Double DQN copilots on the six discrete actions (``actions =
+"discrete"``, settings ``ddqn``) or SAC copilots on the continuous lander
+(``actions = "continuous"``, settings ``sac``), never both: every run of a sweep
+has the sweep's kind of action, and so do its pilot-alone baselines.
+"""
 
 from __future__ import annotations
 
@@ -26,7 +32,8 @@ from iasa.errors import (
 )
 from iasa.interventions import MAIN_PARAMETER, METHODS, InterventionConfig, check_penalty_range
 from iasa.lander import PAD_MODES
-from iasa.learning.config import DDQNConfig, RunConfig
+from iasa.learning.config import ACTION_KINDS, DDQNConfig, RunConfig
+from iasa.learning.sac_config import SACConfig, check_sac_method
 from iasa.pilots import canonical_pilot
 
 
@@ -90,13 +97,15 @@ def _setting(method: str, dual: str | None, name: str, value: Any) -> float:
     """A value of the method's parameter (in ``settings.{method}``), kept as a float."""
     number = check_number(name, value)
     with renamed(name):
-        _intervention(method, value, dual)  # as given, for the message
+        setting_intervention(method, value, dual)  # as given, for the message
     return number
 
 
 @dataclass(frozen=True)
 class SweepConfig:
-    """A sweep; ``settings`` maps each method to the values of its main parameter."""
+    """A sweep; ``settings`` maps each method to the values of its main parameter, and
+    ``actions`` says which copilots every run is: Double DQN ones (settings ``ddqn``) or
+    SAC ones on the continuous lander (settings ``sac``; methods SAC trains only)."""
 
     name: str
     pilots: tuple[str, ...]
@@ -110,6 +119,8 @@ class SweepConfig:
     cross_eval: CrossEvalConfig | None = None
     dual: str | None = None  # the adaptive method's dual rule (default: iasa's default)
     conditioned: ConditionedConfig | None = None
+    actions: str = "discrete"  # discrete (Double DQN copilots) or continuous (SAC copilots)
+    sac: SACConfig = field(default_factory=SACConfig)  # SAC settings (continuous only)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -124,8 +135,39 @@ class SweepConfig:
         check_instance("ddqn", self.ddqn, DDQNConfig)
         check_instance("cross_eval", self.cross_eval, CrossEvalConfig, optional=True)
         check_instance("conditioned", self.conditioned, ConditionedConfig, optional=True)
+        check_choice("actions", self.actions, ACTION_KINDS)
+        check_instance("sac", self.sac, SACConfig)
         object.__setattr__(self, "settings", self._checked_settings())
+        if self.continuous:
+            self._check_continuous()
+        elif self.sac != SACConfig():
+            raise ConfigError("sac: only used with actions 'continuous'; leave it out")
         self._check_runs_differ()
+
+    @property
+    def continuous(self) -> bool:
+        """Whether the sweep trains SAC copilots on the continuous lander."""
+        return self.actions == "continuous"
+
+    def _check_continuous(self) -> None:
+        """Everything a continuous sweep trains is a method SAC trains (as SAC says,
+        :func:`~iasa.learning.sac_config.check_sac_method`); no Double DQN settings.
+        (Each pilot is checked for a continuous version by its runs' ``RunConfig``.)"""
+        if self.ddqn != DDQNConfig():
+            raise ConfigError(
+                "ddqn: not used with actions 'continuous' (SAC copilots); set sac instead"
+            )
+        for method, values in self.settings.items():
+            with renamed(f"settings.{method}"):
+                check_sac_method(setting_intervention(method, values[0], self.dual))
+        if self.conditioned is not None:
+            with renamed("conditioned"):
+                check_sac_method(self.conditioned.intervention())
+        if self.cross_eval is not None:
+            with renamed("cross_eval.method"):
+                check_sac_method(
+                    setting_intervention(self.cross_eval.method, self.cross_eval.value)
+                )
 
     def _checked_settings(self) -> dict[str, tuple[float, ...]]:
         if not isinstance(self.settings, Mapping):
@@ -161,14 +203,7 @@ class SweepConfig:
     def runs(self) -> list[RunConfig]:
         """Every copilot to train (main grid first, then cross-evaluation copilots)."""
         runs = [
-            RunConfig(
-                pilot=pilot,
-                intervention=_intervention(method, value, self.dual),
-                seed=seed,
-                steps=self.steps,
-                pad=self.pad,
-                ddqn=self.ddqn,
-            )
+            self._run(pilot, setting_intervention(method, value, self.dual), seed)
             for pilot in self.pilots
             for method, values in self.settings.items()
             for value in values
@@ -176,32 +211,33 @@ class SweepConfig:
         ]
         if self.conditioned is not None:
             runs += [
-                RunConfig(
-                    pilot=pilot,
-                    intervention=self.conditioned.intervention(),
-                    seed=seed,
-                    steps=self.steps,
-                    pad=self.pad,
-                    ddqn=self.ddqn,
-                )
+                self._run(pilot, self.conditioned.intervention(), seed)
                 for pilot in self.pilots
                 for seed in self.seeds
             ]
         if self.cross_eval is not None:
             ce = self.cross_eval
             runs += [
-                RunConfig(
-                    pilot=pilot,
-                    intervention=_intervention(ce.method, ce.value),
-                    seed=seed,
-                    steps=self.steps,
-                    pad="random",
-                    ddqn=self.ddqn,
-                )
+                self._run(pilot, setting_intervention(ce.method, ce.value), seed, pad="random")
                 for pilot in ce.pilots
                 for seed in ce.seeds
             ]
         return runs
+
+    def _run(
+        self, pilot: str, intervention: InterventionConfig, seed: int, pad: str | None = None
+    ) -> RunConfig:
+        """One copilot of the sweep, with the sweep's steps, pad and learner."""
+        learner = {"actions": "continuous", "sac": self.sac} if self.continuous else {}
+        return RunConfig(
+            pilot=pilot,
+            intervention=intervention,
+            seed=seed,
+            steps=self.steps,
+            pad=pad or self.pad,
+            ddqn=self.ddqn,
+            **learner,
+        )
 
     # -- (de)serialisation -------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -221,6 +257,11 @@ class SweepConfig:
                 del data[key]
         if "conditioned" in data and not data["conditioned"]["relabel"]:
             del data["conditioned"]["relabel"]  # likewise
+        if self.continuous:  # SAC copilots have no Double DQN settings (they are the defaults)
+            del data["ddqn"]
+            data["sac"] = {**asdict(self.sac), "hidden": list(self.sac.hidden)}
+        else:  # as before continuous sweeps existed: discrete sweeps still resume
+            del data["actions"], data["sac"]
         return data
 
     @classmethod
@@ -253,9 +294,15 @@ class SweepConfig:
             return cls.from_dict(data)
 
 
-_TABLES = {"ddqn": DDQNConfig, "cross_eval": CrossEvalConfig, "conditioned": ConditionedConfig}
+_TABLES = {
+    "ddqn": DDQNConfig,
+    "cross_eval": CrossEvalConfig,
+    "conditioned": ConditionedConfig,
+    "sac": SACConfig,
+}
 
 
-def _intervention(method: str, value: float, dual: str | None = None) -> InterventionConfig:
+def setting_intervention(method: str, value: float, dual: str | None = None) -> InterventionConfig:
+    """The intervention of a sweep setting: ``method`` with its main parameter at ``value``."""
     extra = {"dual": dual} if method == "adaptive" and dual is not None else {}
     return InterventionConfig(method=method, **{MAIN_PARAMETER[method]: value}, **extra)

@@ -146,13 +146,15 @@ class RunConfig:
 
     def _check_continuous_pilot(self) -> None:
         """Refuse a pilot with no continuous version (optimal, bc:PATH, base=optimal)."""
-        from iasa.continuous_pilots import make_continuous_pilot
+        from iasa.continuous_pilots import check_continuous_pilot
 
         if isinstance(self.pilot, str) and isinstance(self.pilot_params, Mapping):
-            make_continuous_pilot(self.pilot, **self.pilot_params)
+            check_continuous_pilot(self.pilot, self.pad, dict(self.pilot_params))
 
     def _check_continuous(self) -> None:
-        """A SAC copilot: a method SAC trains, no Double DQN settings."""
+        """A SAC copilot: a method SAC trains, no Double DQN settings. It keeps the weights
+        of its best periodic evaluation with ``eval_every``, else its final weights (the
+        Double DQN ``checkpoint`` rules are not used)."""
         if self.intervention is None:
             raise ConfigError(
                 "actions: 'continuous' trains copilots only; give a pilot and an intervention"
@@ -161,11 +163,6 @@ class RunConfig:
         if self.ddqn != DDQNConfig():
             raise ConfigError(
                 "ddqn: not used with actions 'continuous' (a SAC copilot); set sac instead"
-            )
-        if self.eval_every:
-            raise ConfigError(
-                f"eval_every: {self.eval_every!r} is not allowed with actions 'continuous'; "
-                "it must be 0 (SAC copilots keep their final weights)"
             )
 
     def _check_pilot(self) -> None:

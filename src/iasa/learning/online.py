@@ -7,8 +7,19 @@ the lambda of the flight's :class:`~iasa.interventions.InterventionRule` as
 :func:`~iasa.learning.population.learning_penalty` gives it (a conditioned
 copilot: the lambda each transition observed). The DDQN settings (learning
 rate, gamma, batch, replay capacity, target copies, gradient clip) are the
-model's own, from its sidecar. Unlike training the copilot acts greedily (no
-exploration: a person is flying) and lambda stays frozen, as in play.
+model's own, from its sidecar, unless :class:`OnlineConfig` overrides them.
+Unlike training the copilot acts greedily (``epsilon`` 0 by default: a person
+is flying) and lambda stays frozen, as in play.
+
+Rehearsal. A model does not ship its training replay, so by default the
+person's first transitions are all the learner has: a few hundred correlated
+steps (a noop-trained copilot fine-tuned so was hovering to timeouts within
+its first learning episode). ``OnlineConfig.rehearsal`` transitions of the
+copilot flown as at the end of its training (its own pilot, this lambda,
+``epsilon_end``) are put in the replay first (rows of no session episode,
+saved and resumed with the rest), so updates sample both what it knew and what
+the person shows it. Off by default: in ``benchmarks/finetune_scripted.py``
+neither it nor the other settings made 30 learning episodes measurably help.
 
 Not dropping frames. A person sees one frame per environment step, so updates
 must not delay a frame. :meth:`OnlineLearner.work` takes a *deadline*: it
@@ -43,22 +54,23 @@ import re
 import shutil
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from iasa.actions import NUM_ACTIONS
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError, check_number, check_whole
 from iasa.interventions import InterventionRule
 from iasa.learning.ddqn import PopulationLearner
 from iasa.learning.policy import PopulationPolicy
-from iasa.learning.population import learning_penalty
+from iasa.learning.population import learning_penalty, make_batch
 from iasa.learning.replay import Batch, PopulationReplay
 from iasa.models import SIDECAR_FILE, Model, load_model, save_model
-from iasa.seeding import member_seed
+from iasa.seeding import member_rng, member_seed
 
 MODELS_FOLDER = "models"  # in a session folder: one model-NNNN per learning episode
 LEARNER_FILE = "learner.npz"  # beside the newest model: what resuming needs besides weights
@@ -72,15 +84,26 @@ class OnlineConfig:
     updates_per_step: float | None = None  # None: 1 / ddqn.train_freq, as in training
     learning_starts: int | None = None  # transitions stored before the first update; None: batch
     frame_share: float = 0.75  # updates may run until this share of a frame's time has passed
+    learning_rate: float | None = None  # Adam's step size; None: the model's
+    target_update: int | None = None  # updates between target copies; None: as in training
+    epsilon: float = 0.0  # share of random actions in learning episodes (0: greedy)
+    # transitions of the copilot flown with its own training pilot, put in the replay before
+    # the person's (0: none); they keep what it learned in view while it adapts
+    rehearsal: int = 0
 
     def __post_init__(self) -> None:
         if self.updates_per_step is not None:
             value = check_number("updates_per_step", self.updates_per_step, 0, 64, low_open=True)
             object.__setattr__(self, "updates_per_step", value)
-        if self.learning_starts is not None:
-            check_whole("learning_starts", self.learning_starts, 0)
+        for name, low in (("learning_starts", 0), ("target_update", 1), ("rehearsal", 0)):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, check_whole(name, getattr(self, name), low))
+        if self.learning_rate is not None:
+            value = check_number("learning_rate", self.learning_rate, 0, 1, low_open=True)
+            object.__setattr__(self, "learning_rate", value)
         value = check_number("frame_share", self.frame_share, 0, 1, low_open=True)
         object.__setattr__(self, "frame_share", value)
+        object.__setattr__(self, "epsilon", check_number("epsilon", self.epsilon, 0, 1))
 
 
 class OnlineLearner:
@@ -98,7 +121,10 @@ class OnlineLearner:
         rule: InterventionRule,
         config: OnlineConfig | None = None,
         seed: int = 0,
+        rehearse: bool = True,
     ) -> None:
+        """``rehearse``: fill the replay with ``config.rehearsal`` transitions (not when
+        resuming: the saved replay holds them)."""
         run = model.run
         if run.intervention is None:
             raise ConfigError(f"copilot: {model.path} is a pilot model, not a copilot")
@@ -109,19 +135,25 @@ class OnlineLearner:
         self.learning_starts = self.config.learning_starts
         if self.learning_starts is None:
             self.learning_starts = self.ddqn.batch_size
-        # target copies every target_update steps' worth of updates, as in training
-        self.target_every = max(1, round(self.ddqn.target_update * self.ratio))
+        # by default the target copies every target_update steps' worth of updates, as in training
+        self.target_every = self.config.target_update or max(
+            1, round(self.ddqn.target_update * self.ratio)
+        )
         self.seed = seed
         # a tiny network: extra threads cost more than they give (as in training); with two
         # threads on a busy two-core machine an update took 24 ms instead of 0.9
         torch.set_num_threads(1)  # play sets it too; benchmarks and tests may not
         sizes = [int(size) for size in model.meta["network"]["sizes"]]
-        self.learner = PopulationLearner(sizes, [seed], self.ddqn)
+        learning_rate = self.config.learning_rate or self.ddqn.learning_rate
+        self.learner = PopulationLearner(
+            sizes, [seed], replace(self.ddqn, learning_rate=learning_rate)
+        )
         self.learner.online.load_member_state(0, model.state)
         self.learner.sync_target()
         self.replay = self._new_replay(sizes[0], transitions=0)
         self.row_episodes = np.full(self.ddqn.buffer_size, -1, dtype=np.int64)
-        self.policy = PopulationPolicy.of_runs(self.learner.online, [run])
+        self.greedy = PopulationPolicy.of_runs(self.learner.online, [run])
+        self._explore_rng: np.random.Generator | None = None
         self.transitions = self.updates = 0  # stored / made, over the whole session
         self.owed = 0.0  # updates due but not yet made (no time left in their frame)
         self.learned_from: list[int] = []  # session episodes that gave transitions
@@ -131,6 +163,8 @@ class OnlineLearner:
         self._episode_transitions = 0
         self._update_seconds = self._warm_up(sizes)  # the slowest recent update (decays slowly)
         self.worst_frame_seconds = 0.0  # the most time one work() call spent updating
+        if rehearse and self.config.rehearsal:
+            self._rehearse(self.config.rehearsal)
 
     def _warm_up(self, sizes: list[int]) -> float:
         """Time an update of a scratch learner (PyTorch's first calls are slow, so they are
@@ -145,6 +179,42 @@ class OnlineLearner:
         scratch.update(batch, torch.zeros(1))
         return 2.0 * (time.perf_counter() - started)
 
+    def _rehearse(self, transitions: int, envs: int = 8) -> None:
+        """Store ``transitions`` steps of the copilot flown as at the end of its training
+        (its pilot, this rule's lambda, epsilon ``epsilon_end``), on ``envs`` landers at
+        once; their rows belong to no session episode (-1)."""
+        run, rng = self.model.run, member_rng(self.seed, "online-rehearsal")
+        batch = make_batch([run], envs)
+        batch.rule.set_penalty(np.full(envs, float(self.rule.penalty[0])))
+        policy = PopulationPolicy.of_runs(self.learner.online, [run], envs)
+        first = member_seed(self.seed, "online-rehearsal") % 2**31
+        obs = batch.reset([first + k for k in range(envs)])
+        episodes = envs
+        while self.replay.size < transitions:
+            draws = rng.random((envs, 2))
+            random_actions = (draws[:, 1] * NUM_ACTIONS).astype(np.int64)
+            greedy = policy(obs, batch.pilot_actions)
+            actions = np.where(draws[:, 0] < self.ddqn.epsilon_end, random_actions, greedy)
+            _, terminated, truncated, info = batch.step(actions)
+            next_obs = batch.observations()
+            for k in range(min(envs, transitions - self.replay.size)):
+                self.replay.add(
+                    obs[k : k + 1],
+                    actions[k : k + 1],
+                    info["raw_reward"][k : k + 1],
+                    info["charged"][k : k + 1],
+                    next_obs[k : k + 1],
+                    terminated[k : k + 1].astype(np.float32),
+                )
+            done = np.flatnonzero(terminated | truncated)
+            for index in done:
+                batch.reset_one(int(index), first + episodes)
+                episodes += 1
+            if len(done):
+                batch.observe_pilot(done)
+                next_obs = batch.observations()
+            obs = next_obs
+
     def _new_replay(self, obs_size: int, transitions: int) -> PopulationReplay:
         """A replay whose sampling stream derives from the seed and the transitions so far."""
         seed = member_seed(self.seed, f"online-replay-{transitions}")
@@ -156,6 +226,18 @@ class OnlineLearner:
         self._pending = None
         self.episode, self.learning = episode, learning
         self._episode_transitions = 0
+        # each episode's own stream: a resumed session explores as an unbroken one would
+        self._explore_rng = member_rng(self.seed, f"online-explore-{episode}")
+
+    def policy(self, observations: np.ndarray, pilot_actions: np.ndarray) -> np.ndarray:
+        """The copilot's actions: greedy on the learning weights; in a learning episode,
+        with probability ``epsilon``, a uniformly random action instead."""
+        actions = self.greedy(observations, pilot_actions)
+        if self.learning and self.config.epsilon > 0.0:
+            draws = self._explore_rng.random((len(actions), 2))
+            explore = draws[:, 0] < self.config.epsilon
+            actions = np.where(explore, (draws[:, 1] * NUM_ACTIONS).astype(np.int64), actions)
+        return actions
 
     def record(
         self,
@@ -353,7 +435,7 @@ class OnlineLearner:
                 f"out: {saved[-1]} was learned from another copilot ({model.run.name}, "
                 f"not {base.run.name}); choose another folder"
             )
-        learner = cls(model, rule, config, seed)
+        learner = cls(model, rule, config, seed, rehearse=False)
         online = model.meta.get("online", {})
         learner.learned_from = [int(e) for e in online.get("learned_from", [])]
         state_file = saved[-1] / LEARNER_FILE

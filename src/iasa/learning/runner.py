@@ -71,7 +71,39 @@ def plan_units(
             break
         half = -(-len(unit) // 2)
         units[largest : largest + 1] = [unit[:half], unit[half:]]
-    return sorted(units, key=len, reverse=True)  # the longest start first
+    return balance_units(sorted(units, key=len, reverse=True), workers)  # longest first
+
+
+def _makespan(sizes: list[int], workers: int) -> int:
+    """Members trained by the busiest worker when units run longest first, each on the
+    first free worker (as the process pool runs them)."""
+    loads = [0] * workers
+    for size in sorted(sizes, reverse=True):
+        loads[loads.index(min(loads))] += size
+    return max(loads)
+
+
+def balance_units(
+    units: list[list[RunConfig]], workers: int, least_gain: float = 0.25, least_members: int = 8
+) -> list[list[RunConfig]]:
+    """``units`` (each one population's runs), cut into chunks of an even share of the
+    members when that shortens the busiest worker's load by at least ``least_gain``.
+
+    :func:`plan_units` keeps populations whole where it can, as a bigger population
+    costs less per copilot; but populations of very different sizes leave a core idle for hours
+    (continuous-quick: 64 penalty, adaptive and tolerance copilots in one population,
+    16 budget ones in the other). Cutting changes no number (members' streams depend
+    on their own seed only); a small gain is not worth the smaller populations, nor
+    are shares under ``least_members``.
+    """
+    share = -(-sum(len(unit) for unit in units) // max(workers, 1))
+    if workers < 2 or share < least_members:  # small sweeps are quick whichever way
+        return units
+    cut = [unit[i : i + share] for unit in units for i in range(0, len(unit), share)]
+    before = _makespan([len(unit) for unit in units], workers)
+    if _makespan([len(unit) for unit in cut], workers) > (1 - least_gain) * before:
+        return units
+    return sorted(cut, key=len, reverse=True)
 
 
 def check_unique(runs: list[RunConfig]) -> None:

@@ -19,8 +19,10 @@ Each network has one Adam over its stacked weights (:class:`FlatAdam`: Adam is
 elementwise, so this is one Adam per member). A member's randomness (weights,
 exploration noise, the reparameterisation noise of updates, replay sampling)
 comes from its own seed only, so a member trains bit for bit as it would alone
-(tested). Matrix products and reductions over the batch are per member
-already; what could depend on the population's size is which elements of a
+(tested; on this machine's AMD EPYC, MKL's float32 products also depend on their
+operands' alignment in memory unless ``MKL_CBWR`` is set, which :mod:`iasa` does:
+see ``iasa/__init__.py``). Matrix products and reductions over the batch are per
+member already; what could depend on the population's size is which elements of a
 tensor fall in the tail of a vectorised loop, where PyTorch may use other
 instructions (with other rounding) than in its body. In PyTorch 2.13 on this
 CPU ``exp``, ``tanh`` and ``log`` round the same in both (measured), but that
@@ -121,6 +123,13 @@ def temperature_loss(
     return -(log_alpha[:, None] * (log_probs.detach() + target_entropy)).mean(dim=1)
 
 
+def state_part(state: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
+    """The arrays of ``state`` named ``{prefix}.*``, without the prefix: one network of a
+    member's state (:meth:`PopulationSAC.member_state`), as its StackedMLP names them."""
+    start = f"{prefix}."
+    return {k.removeprefix(start): v for k, v in state.items() if k.startswith(start)}
+
+
 # -- randomness -----------------------------------------------------------------------
 class MemberDraws:
     """Draws from each member's own stream (``member_rng(seed, stream)``), in stream order.
@@ -200,6 +209,13 @@ class PopulationSAC:
         self.target_values.copy_(self.critic_optimizer.values)
         self.exploration = MemberDraws(seeds, "sac-explore")
         self.update_noise = MemberDraws(seeds, "sac-update")
+
+    @property
+    def online(self) -> PopulationSAC:
+        """Itself: the checkpoint rules (:mod:`iasa.learning.callbacks`) keep
+        ``learner.online.member_state(i)``, a Double DQN learner's online network; a SAC
+        member's kept state is all of :meth:`member_state`."""
+        return self
 
     @property
     def alpha(self) -> torch.Tensor:
@@ -353,13 +369,10 @@ class PopulationSAC:
 
     def load_member_state(self, index: int, state: dict[str, np.ndarray]) -> None:
         """Overwrite member ``index`` with arrays from :meth:`member_state`."""
-
-        def part(prefix: str) -> dict[str, np.ndarray]:
-            return {k[len(prefix) + 1 :]: v for k, v in state.items() if k.startswith(f"{prefix}.")}
-
-        self.actor.load_member_state(index, part("actor"))
+        self.actor.load_member_state(index, state_part(state, "actor"))
         for twin, name in enumerate(("q1", "q2")):
-            self.critic.load_member_state(2 * index + twin, part(name))
-            self.critic_target.load_member_state(2 * index + twin, part(f"{name}_target"))
+            self.critic.load_member_state(2 * index + twin, state_part(state, name))
+            target = state_part(state, f"{name}_target")
+            self.critic_target.load_member_state(2 * index + twin, target)
         with torch.no_grad():
             self.log_alpha[index] = float(np.asarray(state["log_alpha"]).reshape(-1)[0])

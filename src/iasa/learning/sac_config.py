@@ -10,7 +10,7 @@ from iasa.errors import ConfigError, check_list, check_number, check_whole
 from iasa.interventions import InterventionConfig
 
 #: The intervention methods the SAC trainer supports (not conditioned on lambda).
-SAC_METHODS = ("penalty", "budget", "adaptive")
+SAC_METHODS = ("penalty", "budget", "adaptive", "tolerance")
 
 
 def check_sac_method(intervention: InterventionConfig) -> None:

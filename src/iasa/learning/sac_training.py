@@ -10,13 +10,44 @@ takes uniformly random actions (its ``"sac-warmup"`` stream) for
 member's streams derive from its own seed, so it trains as it would alone.
 
 Methods: ``penalty`` (a fixed lambda per member), ``budget`` (the budget
-is the environment's; attempts after it is spent cost ``exhausted_penalty``)
-and ``adaptive``: lambda moves by the run's dual rule after each step's update
+is the environment's; attempts after it is spent cost ``exhausted_penalty``),
+``adaptive``: lambda moves by the run's dual rule after each step's update
 and at the end of each episode, exactly as for Double DQN copilots, on the
 *greedy* interventions (whether the deterministic action's gate would have been
 open: what the deployed copilot does); exploration has *settled* once the
-uniformly random warm-up steps are over. Members of several methods whose
-inputs have one size share a population. The tolerance gate is not wired in yet.
+uniformly random warm-up steps are over; and ``tolerance``, designed as the
+discrete tolerance copilot is (the copilot's value judges the pilot's action,
+nothing is charged):
+
+- the actor proposes the command (uniformly random during the warm-up, then
+  sampled from the policy: SAC's exploration); the gate is never the actor's
+  but the continuous tolerance rule's
+  (:func:`~iasa.continuous_interventions.tolerance_gate_among`): the copilot's
+  critic, ``min(Q1, Q2)`` with the gate open (the value of *executing* a
+  command, :class:`~iasa.learning.continuous_policy.OpenGateCritic`), values
+  the pilot's command, the proposed one and
+  :data:`~iasa.continuous_interventions.DEFAULT_TOLERANCE_SAMPLES` commands drawn
+  uniformly from the member's own ``"sac-tolerance"`` stream; the pilot's is
+  executed if ``Q'(pilot) >= (1 - alpha) max Q'``. So exploration only changes
+  which command is proposed, never overrides the rule: ``alpha = 1`` never
+  intervenes, in training either (where the discrete copilot's epsilon-greedy
+  exploration would, Reddy et al. train without it for ``alpha > 0``);
+- the replay stores the executed gate (+-1) with the proposed command, and the
+  actor and critics learn as SAC's of the other methods (the soft targets use
+  the actor's own next action, gate included): the critic values the copilot's
+  own policy, as the discrete copilot's Double DQN targets value its own greedy
+  action, not the cascade's. The actor's gate output is learned but never acted on;
+- the greedy gate (``greedy_rate``; deployed) is the rule on the deterministic
+  command, against the same sampled commands; deployed, the candidates are a
+  fixed grid (:data:`~iasa.learning.continuous_policy.EVALUATION_CANDIDATES`).
+
+Members of several methods whose inputs have one size share a population
+(tolerance, penalty and adaptive copilots observe as much).
+
+With ``eval_every`` each member is evaluated greedily on held-out episodes
+and keeps its best evaluation's weights (the Double DQN trainer's
+``evaluation`` rule); evaluation draws from no training stream, so it does not
+change what is trained.
 
 :func:`train_continuous_population` is the same for ``RunConfig(actions="continuous")``
 runs, returning the Double DQN trainer's :class:`TrainResult` (how ``iasa train``
@@ -28,7 +59,8 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -36,14 +68,22 @@ import pandas as pd
 import torch
 
 from iasa.continuous_env import ContinuousCopilotBatch
+from iasa.continuous_interventions import COMMAND_SIZE, DEFAULT_TOLERANCE_SAMPLES, GATE
 from iasa.errors import ConfigError, TrainingDivergedError, check_whole
 from iasa.interventions import InterventionConfig
+from iasa.learning.callbacks import Callback, EpisodeHook, EvaluationCheckpoint, Kept
 from iasa.learning.config import RunConfig
+from iasa.learning.continuous_policy import (
+    DeterministicActorPolicy,
+    OpenGateCritic,
+    intervention_alphas,
+    with_tolerance_gates,
+)
 from iasa.learning.continuous_replay import ContinuousReplay
 from iasa.learning.population import TrainResult, check_population, env_seed, non_finite_lambda
 from iasa.learning.sac import MemberDraws, PopulationSAC
 from iasa.learning.sac_config import SACConfig, check_sac_method
-from iasa.rollout import episode_metrics
+from iasa.rollout import episode_metrics, run_episodes
 from iasa.schema import EPISODE_METRICS
 
 #: One row per training episode.
@@ -63,10 +103,13 @@ class SACResult:
 
     seed: int
     intervention: InterventionConfig
-    state: dict[str, np.ndarray]  # final weights (:meth:`PopulationSAC.member_state`)
-    penalty: float  # the lambda it learned with (budget: the exhausted penalty)
+    state: dict[str, np.ndarray]  # the kept weights (:meth:`PopulationSAC.member_state`)
+    penalty: float  # lambda when they were kept (budget: the exhausted penalty)
     curve: pd.DataFrame  # one row per training episode (:data:`SAC_CURVE_COLUMNS`)
     seconds: float  # the whole population's training time
+    evaluations: pd.DataFrame = field(default_factory=pd.DataFrame)  # periodic evaluations
+    checkpoint: str = "final"  # the rule that kept the weights: evaluation or final
+    checkpoint_step: int = 0  # the step at which they were taken
 
 
 def check_sac_population(interventions: list[InterventionConfig], seeds: list[int]) -> None:
@@ -81,6 +124,252 @@ def check_sac_population(interventions: list[InterventionConfig], seeds: list[in
         check_sac_method(intervention)
 
 
+def per_env(value: Any, members: int, envs_per_member: int) -> Any:
+    """A per-member setting (a list) repeated for ``envs_per_member`` consecutive envs each;
+    a setting shared by all members (not a list) as it is."""
+    if not isinstance(value, list):
+        return value
+    if len(value) != members:
+        raise ConfigError(f"{value!r}: {len(value)} values for {members} members")
+    return [v for v in value for _ in range(envs_per_member)]
+
+
+def evaluate_sac_members(
+    learner: PopulationSAC,
+    interventions: list[InterventionConfig],
+    penalty: np.ndarray,
+    episodes: int,
+    seed: int,
+    pilot: str | list[str] = "laggy",
+    pad: str | list[str] = "center",
+    pilot_params: dict | None = None,
+    envs_per_member: int = 4,
+) -> pd.DataFrame:
+    """Greedy episodes of every member (deterministic actor; tolerance members' gates by the
+    rule, as deployed: :class:`~iasa.learning.continuous_policy.DeterministicActorPolicy`),
+    lambda frozen at ``penalty`` ``[P]``; rows carry ``member`` (as
+    :func:`~iasa.learning.population.evaluate_members`)."""
+    members = learner.members
+    k = max(1, min(envs_per_member, episodes))
+    batch = ContinuousCopilotBatch(
+        members * k,
+        per_env(pilot, members, k),
+        per_env(list(interventions), members, k),
+        pad=per_env(pad, members, k),
+        pilot_params=pilot_params,
+        adapt_penalty=False,
+    )
+    batch.rule.set_penalty(np.repeat(penalty, k))
+    alpha = intervention_alphas(interventions)
+    critic = None if alpha is None else learner.critic
+    policy = DeterministicActorPolicy(learner.actor, critic, alpha)
+    return run_episodes(batch, policy, episodes, seed, groups=members).episodes
+
+
+def evaluation_checkpoint(
+    interventions: list[InterventionConfig], eval_every: int, eval_episodes: int
+) -> EvaluationCheckpoint | None:
+    """The rule that keeps each member's best periodic evaluation (``None`` without
+    ``eval_every``): as the Double DQN trainer's, adaptive members by their target."""
+    if not check_whole("eval_every", eval_every, 0):
+        return None
+    eval_episodes = check_whole("eval_episodes", eval_episodes, 1)
+    targets = None
+    if any(i.method == "adaptive" for i in interventions):
+        targets = np.array(
+            [i.target_rate if i.method == "adaptive" else np.nan for i in interventions]
+        )
+    return EvaluationCheckpoint(eval_every, eval_episodes, len(interventions), targets)
+
+
+class SACTrainingLoop:
+    """Collect, learn and step lambda for a population of SAC copilots, one step at a time.
+
+    Callbacks (:mod:`iasa.learning.callbacks`) read ``step`` (steps done), ``steps``,
+    ``members``, ``batch`` (the environments and the rule) and ``learner``, and may
+    call :meth:`evaluate`; see :func:`train_sac_population` for the arguments.
+    """
+
+    def __init__(
+        self,
+        config: SACConfig,
+        interventions: list[InterventionConfig],
+        seeds: list[int],
+        steps: int,
+        pilot: str | list[str] = "laggy",
+        pad: str | list[str] = "center",
+        pilot_params: dict | None = None,
+    ) -> None:
+        check_sac_population(interventions, seeds)
+        self.steps = check_whole("steps", steps, 1)
+        self.config, self.interventions, self.seeds = config, list(interventions), seeds
+        self.pilot, self.pad, self.pilot_params = pilot, pad, pilot_params
+        self.members = members = len(seeds)
+        self.batch = ContinuousCopilotBatch(
+            members, pilot, interventions, pad=pad, pilot_params=pilot_params, adapt_penalty=False
+        )
+        obs_size = self.batch.observation_space.shape[0]
+        self.action_size = self.batch.action_space.shape[0]
+        self.learner = PopulationSAC(obs_size, self.action_size, seeds, config)
+        self.replay = ContinuousReplay(
+            config.buffer_size, obs_size, self.action_size, seeds, config.batch_size
+        )
+        self.warmup = MemberDraws(seeds, "sac-warmup", kind="uniform")
+        self.alpha = intervention_alphas(self.interventions)
+        if self.alpha is not None:  # the tolerance rule's sampled commands
+            self.candidates = MemberDraws(seeds, "sac-tolerance", kind="uniform")
+            self.critic = OpenGateCritic(self.learner.critic)
+        self.obs = self.batch.reset([env_seed(seed) for seed in seeds])
+        self.returns, self.penalised_returns = np.zeros(members), np.zeros(members)
+        self.episodes = np.zeros(members, dtype=np.int64)
+        self.greedy_counts = np.zeros(members, dtype=np.int64)  # greedy gate open, per episode
+        self.curves: list[list[dict[str, Any]]] = [[] for _ in seeds]
+        self.step = 0
+
+    def run(self, callbacks: list[Callback]) -> None:
+        """Train for every step, calling the callbacks."""
+        config, rule = self.config, self.batch.rule
+        for step in range(self.steps):
+            settled = step >= config.learning_starts
+            info, greedy = self._collect(step, settled, callbacks)
+            if settled and step % config.train_freq == 0:
+                penalty = torch.from_numpy(rule.penalty.astype(np.float32))
+                losses = self.learner.update(self.replay.sample(), penalty)
+                self._stop_if(self.learner.non_finite(losses), step)
+            if rule.dual is not None:  # after the policy update, as for Double DQN copilots
+                rule.adapt(info["intervened"], greedy, settled)
+                self._stop_if(non_finite_lambda(rule.penalty), step)
+            if (step + 1) % WEIGHTS_CHECK_EVERY == 0 or step + 1 == self.steps:
+                self._stop_if(self.learner.non_finite_weights(), step)
+            self.step = step + 1
+            for callback in callbacks:
+                callback.on_step(self)
+
+    def _act(self, settled: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The actions to execute ``[P, 3]`` and whether each greedy gate is open ``[P]``.
+
+        Uniformly random actions during the warm-up, then samples of the policy;
+        the greedy gate is the deterministic action's (no noise is drawn for it).
+        A tolerance member's gate, executed and greedy, is the tolerance rule's
+        on the command proposed (warm-up or sampled) and on the deterministic one,
+        against the same commands sampled from its ``"sac-tolerance"`` stream.
+        """
+        obs = torch.from_numpy(self.obs).unsqueeze(1)
+        if not settled:
+            actions = self.warmup.draw(self.action_size).numpy()
+        acted, gate = self.learner.act_and_gate(obs, deterministic=not settled)
+        greedy = gate[:, 0].numpy()
+        if settled:
+            actions = acted[:, 0].numpy()
+        if self.alpha is None:
+            return actions, greedy
+        deterministic = self.learner.act(obs, deterministic=True) if settled else acted
+        count = DEFAULT_TOLERANCE_SAMPLES * COMMAND_SIZE
+        others = self.candidates.draw(count).numpy().reshape(self.members, -1, COMMAND_SIZE)
+        # both judgments in one call of the critic: each member's two rows are consecutive
+        proposed = np.stack([actions, deterministic[:, 0].numpy()], axis=1).reshape(-1, 3)
+        twice = partial(np.repeat, repeats=2, axis=0)
+        judged = with_tolerance_gates(
+            proposed,
+            twice(self.alpha),
+            self.critic,
+            twice(self.obs),
+            twice(self.batch.pilot_actions),
+            twice(others),
+        ).reshape(self.members, 2, -1)
+        greedy = np.where(np.isnan(self.alpha), greedy, judged[:, 1, GATE] > 0)
+        return judged[:, 0], greedy
+
+    def _collect(
+        self, step: int, settled: bool, callbacks: list[Callback]
+    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """Act, step the environments, store, end finished episodes."""
+        batch, obs = self.batch, self.obs
+        actions, greedy = self._act(settled)
+        reward, terminated, truncated, info = batch.step(actions)
+        next_obs = batch.observations()
+        self.replay.add(
+            obs, info["copilot_action"], info["raw_reward"], info["charged"], next_obs, terminated
+        )
+        self.returns += info["raw_reward"]
+        self.penalised_returns += reward
+        self.greedy_counts += greedy
+        done = np.flatnonzero(terminated | truncated)
+        for index in done:
+            self._end_episode(int(index), step, info, settled, callbacks)
+        if len(done):
+            batch.observe_pilot(done)
+            next_obs = batch.observations()
+        self.obs = next_obs
+        return info, greedy
+
+    def _end_episode(
+        self,
+        index: int,
+        step: int,
+        info: dict[str, np.ndarray],
+        settled: bool,
+        callbacks: list[Callback],
+    ) -> None:
+        batch = self.batch
+        episode_steps = int(batch.episode_steps[index])
+        row = {
+            "step": step + 1,
+            "episode": int(self.episodes[index]),
+            **episode_metrics(batch, info, index, self.penalised_returns, self.returns),
+            "greedy_rate": float(self.greedy_counts[index] / episode_steps),
+            "penalty": float(batch.rule.penalty[index]),
+            "alpha": float(self.learner.alpha[index]),
+        }
+        self.curves[index].append(row)
+        for callback in callbacks:
+            callback.on_episode(self, index, row)
+        self.episodes[index] += 1
+        self.returns[index] = self.penalised_returns[index] = 0.0
+        # the episode-level dual rules step on the episode just finished
+        batch.rule.end_episode(index, int(self.greedy_counts[index]), episode_steps, settled)
+        self.greedy_counts[index] = 0
+        batch.reset_one(index)
+
+    def _stop_if(self, found: tuple[str, int] | None, step: int) -> None:
+        _stop_if(found, step, self.steps, self.seeds)
+
+    def evaluate(self, episodes: int, seed: int) -> pd.DataFrame:
+        """Greedy episodes of every member with lambda frozen now; rows carry ``member``."""
+        return evaluate_sac_members(
+            self.learner,
+            self.interventions,
+            self.batch.rule.penalty,
+            episodes,
+            seed,
+            self.pilot,
+            self.pad,
+            self.pilot_params,
+        )
+
+    def final(self, member: int) -> Kept:
+        """The member's weights and lambda now."""
+        penalty = float(self.batch.rule.penalty[member])
+        return Kept(self.learner.member_state(member), penalty, self.steps)
+
+
+class _SACProgress(Callback):
+    """Every :data:`PROGRESS_EVERY` steps (and at the end), a summary of the latest episodes."""
+
+    def __init__(self, function: ProgressFn, members: int) -> None:
+        self.function = function
+        self.recent: deque[dict[str, Any]] = deque(maxlen=max(20, members))
+
+    def on_episode(self, loop: SACTrainingLoop, member: int, row: dict[str, Any]) -> None:
+        self.recent.append(row)
+
+    def on_step(self, loop: SACTrainingLoop) -> None:
+        if loop.step % PROGRESS_EVERY and loop.step != loop.steps:
+            return
+        penalty = loop.batch.rule.penalty
+        self.function(_summary(loop.step, loop.steps, loop.members, self.recent, penalty))
+
+
 def train_sac_population(
     config: SACConfig,
     interventions: list[InterventionConfig],
@@ -91,100 +380,51 @@ def train_sac_population(
     pilot_params: dict | None = None,
     progress: ProgressFn | None = None,
     on_episode: EpisodeFn | None = None,
+    eval_every: int = 0,
+    eval_episodes: int = 20,
 ) -> list[SACResult]:
     """Train one SAC copilot per ``(intervention, seed)`` for ``steps`` steps, all at once;
-    one result per member, in order, with its final weights and its episode curve.
+    one result per member, in order, with its kept weights and its episode curve.
+
+    With ``eval_every`` every member flies ``eval_episodes`` greedy episodes on the
+    held-out seeds (``TRAINING_EVAL_SEED + k``, lambda frozen) every ``eval_every``
+    steps, and keeps the weights of its best evaluation (the Double DQN trainer's
+    ``evaluation`` rule: :class:`~iasa.learning.callbacks.EvaluationCheckpoint`);
+    without, or before the first evaluation, its final weights.
 
     ``progress`` receives a summary every :data:`PROGRESS_EVERY` steps and at the end;
-    ``on_episode(member, row)`` each finished episode's curve row. Neither changes
-    what is trained."""
-    check_sac_population(interventions, seeds)
-    steps = check_whole("steps", steps, 1)
+    ``on_episode(member, row)`` each finished episode's curve row. None of these
+    (nor evaluation) changes what is trained."""
     torch.set_num_threads(1)  # small matrices: intra-op threads only synchronise
     started = time.perf_counter()
-    members = len(seeds)
-    batch = ContinuousCopilotBatch(
-        members, pilot, interventions, pad=pad, pilot_params=pilot_params, adapt_penalty=False
-    )
-    obs_size = batch.observation_space.shape[0]
-    action_size = batch.action_space.shape[0]
-    learner = PopulationSAC(obs_size, action_size, seeds, config)
-    replay = ContinuousReplay(config.buffer_size, obs_size, action_size, seeds, config.batch_size)
-    warmup = MemberDraws(seeds, "sac-warmup", kind="uniform")
-    obs = batch.reset([env_seed(seed) for seed in seeds])
-    returns, penalised_returns = np.zeros(members), np.zeros(members)
-    episodes = np.zeros(members, dtype=np.int64)
-    curves: list[list[dict]] = [[] for _ in seeds]
-    recent: deque[dict[str, Any]] = deque(maxlen=max(20, members))
-    greedy_counts = np.zeros(members, dtype=np.int64)  # deterministic gate open, per episode
-    adaptive = batch.rule.dual is not None
-    for step in range(steps):
-        settled = step >= config.learning_starts
-        if not settled:
-            actions = warmup.draw(action_size).numpy()
-        # the greedy gate every step; during the warm-up only that (no noise is drawn)
-        acted, gate = learner.act_and_gate(
-            torch.from_numpy(obs).unsqueeze(1), deterministic=not settled
-        )
-        greedy = gate[:, 0].numpy()
-        if settled:
-            actions = acted[:, 0].numpy()
-        reward, terminated, truncated, info = batch.step(actions)
-        next_obs = batch.observations()
-        replay.add(
-            obs, info["copilot_action"], info["raw_reward"], info["charged"], next_obs, terminated
-        )
-        returns += info["raw_reward"]
-        penalised_returns += reward
-        greedy_counts += greedy
-        done = np.flatnonzero(terminated | truncated)
-        for index in done:
-            episode_steps = int(batch.episode_steps[index])
-            row = {
-                "step": step + 1,
-                "episode": int(episodes[index]),
-                **episode_metrics(batch, info, int(index), penalised_returns, returns),
-                "greedy_rate": float(greedy_counts[index] / episode_steps),
-                "penalty": float(batch.rule.penalty[index]),
-                "alpha": float(learner.alpha[index]),
-            }
-            curves[index].append(row)
-            recent.append(row)
-            if on_episode is not None:
-                on_episode(int(index), row)
-            episodes[index] += 1
-            returns[index] = penalised_returns[index] = 0.0
-            # the episode-level dual rules step on the episode just finished
-            batch.rule.end_episode(int(index), int(greedy_counts[index]), episode_steps, settled)
-            greedy_counts[index] = 0
-            batch.reset_one(int(index))
-        if len(done):
-            batch.observe_pilot(done)
-            next_obs = batch.observations()
-        obs = next_obs
-        if step >= config.learning_starts and step % config.train_freq == 0:
-            penalty = torch.from_numpy(batch.rule.penalty.astype(np.float32))
-            losses = learner.update(replay.sample(), penalty)
-            _stop_if(learner.non_finite(losses), step, steps, seeds)
-        if adaptive:  # after the policy update, as for Double DQN copilots
-            batch.rule.adapt(info["intervened"], greedy, settled)
-            _stop_if(non_finite_lambda(batch.rule.penalty), step, steps, seeds)
-        if (step + 1) % WEIGHTS_CHECK_EVERY == 0 or step + 1 == steps:
-            _stop_if(learner.non_finite_weights(), step, steps, seeds)
-        if progress is not None and ((step + 1) % PROGRESS_EVERY == 0 or step + 1 == steps):
-            progress(_summary(step + 1, steps, members, recent, batch.rule.penalty))
+    loop = SACTrainingLoop(config, interventions, seeds, steps, pilot, pad, pilot_params)
+    evaluation = evaluation_checkpoint(loop.interventions, eval_every, eval_episodes)
+    callbacks: list[Callback] = [] if evaluation is None else [evaluation]
+    if on_episode is not None:
+        callbacks.append(EpisodeHook(on_episode))
+    if progress is not None:
+        callbacks.append(_SACProgress(progress, loop.members))
+    loop.run(callbacks)
     seconds = time.perf_counter() - started
-    return [
-        SACResult(
-            seed=seed,
-            intervention=interventions[index],
-            state=learner.member_state(index),
-            penalty=float(batch.rule.penalty[index]),
-            curve=pd.DataFrame(curves[index], columns=list(SAC_CURVE_COLUMNS)),
-            seconds=seconds,
+    results = []
+    for index, seed in enumerate(seeds):
+        name, kept = "final", loop.final(index)
+        if evaluation is not None and (found := evaluation.kept(index)) is not None:
+            name, kept = evaluation.name, found
+        results.append(
+            SACResult(
+                seed=seed,
+                intervention=loop.interventions[index],
+                state=kept.state,
+                penalty=kept.penalty,
+                curve=pd.DataFrame(loop.curves[index], columns=list(SAC_CURVE_COLUMNS)),
+                seconds=seconds,
+                evaluations=pd.DataFrame() if evaluation is None else evaluation.table(index),
+                checkpoint=name,
+                checkpoint_step=kept.step,
+            )
         )
-        for index, seed in enumerate(seeds)
-    ]
+    return results
 
 
 def _stop_if(found: tuple[str, int] | None, step: int, steps: int, seeds: list[int]) -> None:
@@ -223,8 +463,10 @@ def train_continuous_population(
     on_episode: EpisodeFn | None = None,
 ) -> list[TrainResult]:
     """Train compatible continuous runs (one population) with :func:`train_sac_population`;
-    one :class:`TrainResult` per run, in order, as the Double DQN trainer's: the final
-    weights (checkpoint ``"final"`` at the last step), no periodic evaluations."""
+    one :class:`TrainResult` per run, in order, as the Double DQN trainer's: with the
+    runs' ``eval_every`` the weights of the best periodic evaluation (checkpoint
+    ``"evaluation"``, the evaluations in ``evaluations``), else the final weights
+    (``"final"`` at the last step, no evaluations)."""
     check_population(runs)
     first = runs[0]
     if first.actions != "continuous":
@@ -239,6 +481,8 @@ def train_continuous_population(
         pilot_params=dict(first.pilot_params) or None,
         progress=progress,
         on_episode=on_episode,
+        eval_every=first.eval_every,
+        eval_episodes=first.eval_episodes,
     )
     return [
         TrainResult(
@@ -246,10 +490,10 @@ def train_continuous_population(
             state=result.state,
             penalty=result.penalty,
             curve=result.curve,
-            evaluations=pd.DataFrame(),
+            evaluations=result.evaluations,
             seconds=result.seconds,
-            checkpoint="final",
-            checkpoint_step=run.steps,
+            checkpoint=result.checkpoint,
+            checkpoint_step=result.checkpoint_step,
         )
         for run, result in zip(runs, trained, strict=True)
     ]

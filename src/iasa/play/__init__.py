@@ -1,8 +1,9 @@
 """Fly it yourself: keyboard (or gamepad) play with a live copilot, recorded sessions.
 
-- :mod:`iasa.play.keyboard`: keys and gamepad -> the six actions; :class:`HumanPilot`.
+- :mod:`iasa.play.keyboard`: keys and gamepad -> the six actions (:class:`HumanPilot`)
+  or the continuous lander's ``[main, lateral]`` commands (:class:`HumanCommandPilot`).
 - :mod:`iasa.play.app`: the game loop (:class:`PlayApp`), copilots built exactly as
-  in training and evaluation.
+  in training and evaluation (Double DQN on the discrete lander, SAC on the continuous one).
 - :mod:`iasa.play.hud`: the heads-up display drawn over Gymnasium's rendering.
 - :mod:`iasa.play.session`: crash-safe recording and :func:`load_session`.
 - :mod:`iasa.play.protocol`: the solo/assisted study protocol.

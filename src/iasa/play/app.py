@@ -1,4 +1,4 @@
-"""The game loop: a person flies the six-action lander, a copilot assists, everything is recorded.
+"""The game loop: a person flies the lander, a copilot assists, everything is recorded.
 
 The copilot acts through exactly the code used in training and evaluation: a
 :class:`~iasa.copilot_env.CopilotBatch` of one lander whose pilot is the
@@ -7,6 +7,13 @@ The copilot acts through exactly the code used in training and evaluation: a
 :class:`~iasa.learning.policy.PopulationPolicy`. Solo flight is the penalty
 method with penalty 0 and the pilot-alone policy, as in
 :func:`iasa.evaluation.evaluate_pilot_alone`.
+
+On the continuous lander (``actions="continuous"``) the batch is a
+:class:`~iasa.continuous_env.ContinuousCopilotBatch` whose pilot is the
+:class:`~iasa.play.keyboard.HumanCommandPilot` (``[main, lateral]`` commands), a
+SAC copilot acts with its deterministic policy
+(:func:`~iasa.learning.continuous_policy.copilot_policy`, as evaluation does), and
+solo flight keeps the gate closed (:func:`~iasa.rollout.gate_closed`).
 
 Each frame: read the controls (pygame events, a gamepad, and an optional
 *control script* for tests), let the human pilot act on them
@@ -37,32 +44,50 @@ import torch
 
 from iasa import __version__
 from iasa.calibration import at_penalty, calibrate
+from iasa.continuous_env import ContinuousCopilotBatch
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError, check_choice, check_range, renamed
 from iasa.evaluation import _config_columns
 from iasa.interventions import InterventionConfig
 from iasa.io import check_writable
 from iasa.lander import MAX_EPISODE_STEPS, PAD_MODES
+from iasa.learning.config import ACTION_KINDS
+from iasa.learning.continuous_policy import copilot_policy
 from iasa.learning.online import OnlineConfig, OnlineLearner
-from iasa.learning.policy import PopulationPolicy
 from iasa.models import Model, load_model, model_dir, observation_layout
 from iasa.play.dial import AssistanceDial
 from iasa.play.hud import Hud, HudState
-from iasa.play.keyboard import COMMANDS, GamepadControls, HumanPilot, KeyboardControls
+from iasa.play.keyboard import (
+    CENTRED,
+    COMMANDS,
+    GamepadControls,
+    HumanCommandPilot,
+    HumanPilot,
+    KeyboardControls,
+    StickPosition,
+)
 from iasa.play.protocol import PlannedEpisode, plain_plan, protocol_plan
 from iasa.play.session import (
+    ACTION_COLUMNS,
     SESSION_FILE,
     SessionWriter,
+    action_fields,
     load_session,
     read_meta,
     recorded_episodes,
+    session_actions,
     state_fields,
 )
 from iasa.play.window import open_window
-from iasa.rollout import CopilotPolicy, pilot_alone
+from iasa.rollout import CopilotPolicy, gate_closed, pilot_alone
 
 VIEW_SIZE = (600, 400)  # Gymnasium's Lunar Lander viewport
 DEFAULT_FPS = 50  # the environment's own render_fps
+#: Per lander (``actions``): its batch, and the copilot that always agrees (solo flight).
+LANDERS: dict[str, tuple[type[CopilotBatch], CopilotPolicy]] = {
+    "discrete": (CopilotBatch, pilot_alone),
+    "continuous": (ContinuousCopilotBatch, gate_closed),
+}
 
 
 @dataclass
@@ -84,8 +109,14 @@ class PlayConfig:
     target_rate: float | None = None  # ... or the rate to calibrate its lambda to
     learn: bool = False  # the copilot keeps learning from the assisted episodes
     updates_per_step: float | None = None  # with learn; None: the model's own ratio
+    actions: str | None = None  # discrete or continuous; None: the copilot's own (solo: discrete)
 
     def __post_init__(self) -> None:
+        if self.actions is not None:
+            check_choice("actions", self.actions, ACTION_KINDS)
+        self.actions = self._lander_flown()
+        if self.actions == "continuous":
+            self._check_continuous()
         if self.pad is not None:
             check_choice("pad", self.pad, PAD_MODES)
         if self.episodes is not None:
@@ -107,6 +138,31 @@ class PlayConfig:
         if self.copilot == "none" and (self.penalty is not None or self.target_rate is not None):
             raise ConfigError("penalty/target-rate: need a conditioned copilot (--copilot MODEL)")
         self._check_learning()
+
+    def _lander_flown(self) -> str:
+        """The lander flown: the copilot's kind (refused if ``actions`` asks for the other),
+        else ``actions`` (solo: discrete by default)."""
+        if self.copilot == "none":
+            return self.actions or "discrete"
+        model = load_model(self.copilot)
+        if self.actions is not None:
+            model.check_actions(self.actions)
+        return model.actions
+
+    def _check_continuous(self) -> None:
+        """What the continuous lander does not offer (yet): learning in play, the dial."""
+        if self.learn or self.updates_per_step is not None:
+            raise ConfigError(
+                "learn: learning during play is Double DQN only; a continuous-action (SAC) "
+                "copilot cannot learn online yet (leave out --learn and --updates-per-step)"
+            )
+        for name, value in (("penalty", self.penalty), ("target-rate", self.target_rate)):
+            if value is not None:
+                raise ConfigError(
+                    f"{name}: {value!r} is not allowed on the continuous lander; the assistance "
+                    "dial turns penalty-conditioned Double DQN copilots and SAC copilots are "
+                    f"not conditioned (leave out --{name})"
+                )
 
     def _check_learning(self) -> None:
         if not self.learn:
@@ -161,9 +217,11 @@ class Flight:
         return int(self.batch.rule.budget[0]) if self.batch.rule.uses_budget else None
 
 
-def solo_flight(pilot: HumanPilot, pad: str, max_episode_steps: int) -> Flight:
-    """The person alone: penalty method with penalty 0, the pilot-alone policy."""
-    batch = CopilotBatch(
+def solo_flight(pilot: HumanPilot | HumanCommandPilot, pad: str, max_episode_steps: int) -> Flight:
+    """The person alone on the pilot's lander: penalty method with penalty 0, the copilot
+    that always agrees."""
+    batch_class, agree = LANDERS[pilot.actions]
+    batch = batch_class(
         1,
         pilot=pilot,
         intervention=InterventionConfig.pilot_alone(),
@@ -172,7 +230,7 @@ def solo_flight(pilot: HumanPilot, pad: str, max_episode_steps: int) -> Flight:
         max_episode_steps=max_episode_steps,
         render_mode="rgb_array",
     )
-    return Flight("solo", batch, pilot_alone, "SOLO FLIGHT", _config_columns(None, "human", pad))
+    return Flight("solo", batch, agree, "SOLO FLIGHT", _config_columns(None, "human", pad))
 
 
 def _count(number: int) -> str:
@@ -184,7 +242,8 @@ def _count(number: int) -> str:
 
 
 def copilot_title(model_run: Any, penalty: float) -> str:
-    """E.g. ``COPILOT budget 50 (laggy, 500k steps)``, ``COPILOT tolerance alpha=0.7 (...)``."""
+    """E.g. ``COPILOT budget 50 (laggy, 500k steps)``, ``COPILOT tolerance alpha=0.7 (...)``;
+    a continuous-action copilot ``COPILOT SAC penalty 0.1 (...)``."""
     intervention = model_run.intervention
     name, value = intervention.parameter_name, intervention.parameter
     setting = f"{value:g}" if name == model_run.method else f"{name}={value:g}"
@@ -194,7 +253,8 @@ def copilot_title(model_run: Any, penalty: float) -> str:
         low, high = intervention.penalty_range
         setting = f"conditioned, lambda {low:g}-{high:g}"
     trained = f"{model_run.pilot}, {_count(model_run.steps)} steps"
-    return f"COPILOT {model_run.method} {setting} (trained with {trained})"
+    kind = "SAC " if model_run.actions == "continuous" else ""
+    return f"COPILOT {kind}{model_run.method} {setting} (trained with {trained})"
 
 
 def deployed_model(model: Model, penalty: float | None, target_rate: float | None) -> Model:
@@ -211,21 +271,23 @@ def deployed_model(model: Model, penalty: float | None, target_rate: float | Non
 
 def copilot_flight(
     path: str,
-    pilot: HumanPilot,
+    pilot: HumanPilot | HumanCommandPilot,
     pad: str | None,
     max_episode_steps: int,
     penalty: float | None = None,
     target_rate: float | None = None,
 ) -> Flight:
-    """A saved copilot of any method, acting through the training/evaluation code."""
+    """A saved copilot of any method, acting through the training/evaluation code (on the
+    pilot's lander: a copilot of the other kind is refused)."""
     model = load_model(path)
     run = model.run
     if run.intervention is None:
         raise ConfigError(f"copilot: {path} is a pilot model, not a copilot")
     pad = pad or run.pad
-    model.check_fits(observation_layout(pad, run.method, run.conditioned))
+    layout = observation_layout(pad, run.method, run.conditioned, pilot.actions)
+    model.check_fits(layout, pilot.actions)
     model = deployed_model(model, penalty, target_rate)
-    batch = CopilotBatch(
+    batch = LANDERS[pilot.actions][0](
         1,
         pilot=pilot,
         intervention=run.intervention,
@@ -235,7 +297,7 @@ def copilot_flight(
         render_mode="rgb_array",
     )
     batch.rule.set_penalty(model.penalty)  # adaptive lambda frozen at its trained value
-    policy = PopulationPolicy.from_models([model])
+    policy = copilot_policy([model], batch)
     title = copilot_title(run, model.penalty)
     dial = (
         AssistanceDial(run.intervention.penalty_range, model.penalty) if model.conditioned else None
@@ -256,8 +318,9 @@ class Frame:
     phase: str = "flying"  # "flying", "paused" or "ended" (outcome banner)
 
 
-#: A control script: the controls held (and commands given) on a frame.
-ControlScript = Callable[[Frame], Iterable[str]]
+#: A control script: the controls held (and commands given) on a frame, and optionally a
+#: :class:`~iasa.play.keyboard.StickPosition` held as a gamepad's left stick.
+ControlScript = Callable[[Frame], Iterable[str | StickPosition]]
 
 
 @dataclass
@@ -277,7 +340,8 @@ class PlayApp:
     """A play session: ``PlayApp(config).run()`` flies the planned episodes and records them.
 
     ``script`` (tests, demos) is called every frame; the engine controls it
-    returns are held on that frame together with the keyboard's and gamepad's,
+    returns are held on that frame together with the keyboard's and gamepad's
+    (a stick position it returns stands for the gamepad's stick, if pushed further),
     and the commands it returns (pause, restart, quit) are given once.
     """
 
@@ -287,7 +351,8 @@ class PlayApp:
         torch.set_num_threads(1)
         self.config = config
         self.script = script
-        self.pilot = HumanPilot()
+        self.actions: str = config.actions  # resolved by the config: "discrete" or "continuous"
+        self.pilot = HumanCommandPilot() if self.actions == "continuous" else HumanPilot()
         self.plan = config.plan()
         self.flights: dict[str, Flight] = {}
         if config.copilot != "none":
@@ -342,16 +407,20 @@ class PlayApp:
         return len(finished), number, offset, finished
 
     # -- input -----------------------------------------------------------------------
-    def poll(self, episode: _Episode, phase: str) -> tuple[set[str], set[str]]:
-        """This frame's held engine controls and given commands."""
+    def poll(self, episode: _Episode, phase: str) -> tuple[set[str], StickPosition, set[str]]:
+        """This frame's held engine controls, stick position and given commands."""
         held: set[str] = set()
         commands: set[str] = set()
+        stick = CENTRED
         if self.script is not None:
             frame = Frame(
                 self.frame_number, episode.number, episode.step, episode.flight.condition, phase
             )
             for name in self.script(frame):
-                (commands if name in COMMANDS else held).add(name)
+                if isinstance(name, StickPosition):
+                    stick = name
+                else:
+                    (commands if name in COMMANDS else held).add(name)
         for event in pygame.event.get():
             if event.type == pygame.QUIT:
                 commands.add("quit")
@@ -361,8 +430,9 @@ class PlayApp:
                 if command is not None:
                     commands.add(command)
         held |= self.keyboard.controls() | self.gamepads.controls()
+        stick = max(stick, self.gamepads.stick(), key=StickPosition.deflection)
         self.frame_number += 1
-        return held, commands
+        return held, stick, commands
 
     # -- drawing -------------------------------------------------------------------
     def _picture(self, flight: Flight) -> pygame.Surface:
@@ -395,8 +465,7 @@ class PlayApp:
             intervention_rate=episode.interventions / max(1, episode.step),
             budget=flight.budget,
             budget_left=last.get("budget_left", flight.budget),
-            pilot_action=last.get("pilot_action", self.pilot.action),
-            executed_action=last.get("executed_action"),
+            **self._actions_shown(last),
             intervened=bool(last.get("intervened", False)),
             note=note,
             assistance="" if flight.dial is None else flight.dial.describe(),
@@ -405,16 +474,33 @@ class PlayApp:
             setattr(state, name, value)
         return state
 
+    def _actions_shown(self, last: dict[str, Any]) -> dict[str, Any]:
+        """The HUD's actions: the last step's (before an episode's first step, yours as
+        held now); on the continuous lander commands, the copilot's and the gate."""
+        if self.actions == "discrete":
+            pilot_action = last.get("pilot_action", self.pilot.action)
+            return {"pilot_action": pilot_action, "executed_action": last.get("executed_action")}
+        if not last:
+            return {"pilot_command": tuple(self.pilot.command.tolist())}
+        return {
+            "pilot_command": (last["pilot_main"], last["pilot_lateral"]),
+            "copilot_command": (last["copilot_main"], last["copilot_lateral"]),
+            "gate": last["copilot_gate"],
+            "executed_command": (last["executed_main"], last["executed_lateral"]),
+        }
+
     def _show(self, picture: pygame.Surface, state: HudState) -> None:
         self.screen.blit(picture, (0, 0))
         self.hud.draw(self.screen, state)
         pygame.display.flip()
 
     # -- one episode -------------------------------------------------------------------
-    def _step(self, episode: _Episode, held: set[str]) -> tuple[bool, dict[str, Any]]:
+    def _step(
+        self, episode: _Episode, held: set[str], stick: StickPosition
+    ) -> tuple[bool, dict[str, Any]]:
         """One step of the running episode; returns whether it ended and the recorded row."""
         batch = episode.flight.batch
-        self.pilot.hold(held)
+        self.pilot.hold(held, stick)
         batch.observe_pilot()  # the copilot sees this frame's keys
         observations = batch.observations()
         state = batch.states[0].copy()
@@ -436,9 +522,7 @@ class PlayApp:
             "condition": episode.flight.condition,
             "step": episode.step,
             **dict(zip(state_fields(batch.pad), state.tolist(), strict=True)),
-            "pilot_action": int(infos["pilot_action"][0]),
-            "copilot_action": int(infos["copilot_action"][0]),
-            "executed_action": int(infos["executed_action"][0]),
+            **action_fields(self.actions, *(infos[k][0] for k in ACTION_COLUMNS)),
             "intervened": int(infos["intervened"][0]),
             "charged": int(infos["charged"][0]),
             "reward": float(reward[0]),
@@ -483,7 +567,7 @@ class PlayApp:
         fps = self.config.fps
         while True:
             frame_started = time.perf_counter()
-            held, commands = self.poll(episode, "paused" if paused else "flying")
+            held, stick, commands = self.poll(episode, "paused" if paused else "flying")
             if "quit" in commands:
                 self._end_episode(episode, "quit")
                 return "quit"
@@ -499,7 +583,7 @@ class PlayApp:
                 self._learn_until(frame_started, min(fps or 30, 30))
                 self.clock.tick(min(fps or 30, 30))
                 continue
-            ended, row = self._step(episode, held)
+            ended, row = self._step(episode, held, stick)
             picture = self._picture(flight)
             self._show(picture, self._hud_state(episode))
             self._learn_until(frame_started, fps)
@@ -511,11 +595,11 @@ class PlayApp:
 
     def _banner(self, episode: _Episode, picture: pygame.Surface, outcome: str) -> str:
         """Show the outcome for ``end_pause`` seconds (quit still works)."""
-        state = self._hud_state(episode, outcome=outcome, intervened=False)
+        state = self._hud_state(episode, outcome=outcome)
         state.episode -= 1  # the counter already moved on
         until = time.perf_counter() + self.config.end_pause
         while True:
-            _, commands = self.poll(episode, "ended")
+            _, _, commands = self.poll(episode, "ended")
             self._show(picture, state)
             if "quit" in commands:
                 self.quit_requested = True
@@ -531,6 +615,7 @@ class PlayApp:
             "package_version": __version__,
             "started": datetime.now(UTC).isoformat(timespec="seconds"),
             "pilot": "human",
+            "actions": self.actions,
             "pad": self.pad,
             "seed": config.seed,
             "fps": config.fps,
@@ -583,8 +668,8 @@ def _resolved(copilot: str) -> str:
 
 #: What a session folder must agree on to be resumed (fps, window and pauses may differ).
 RESUME_KEYS = (
-    "pilot", "pad", "seed", "copilot_path", "protocol", "max_episode_steps", "learn", "online",
-    "columns",
+    "pilot", "actions", "pad", "seed", "copilot_path", "protocol", "max_episode_steps", "learn",
+    "online", "columns",
 )  # fmt: skip
 
 
@@ -597,6 +682,8 @@ def _comparable(key: str, meta: dict[str, Any]) -> Any:
         value = {c: {k: v for k, v in cols.items() if k != "model"} for c, cols in value.items()}
     if key == "learn":
         value = bool(value)
+    if key == "actions":  # sessions before the continuous lander: discrete
+        value = session_actions(meta)
     return json.dumps(value, sort_keys=True)
 
 
@@ -605,7 +692,8 @@ def check_resumable(folder: Path, recorded: dict[str, Any], wanted: dict[str, An
     for key in RESUME_KEYS:
         before, now = _comparable(key, recorded), _comparable(key, wanted)
         if before != now:
-            shown = {"copilot_path": "copilot", "columns": "copilot settings"}.get(key, key)
+            shown = {"copilot_path": "copilot", "columns": "copilot settings", "actions": "lander"}
+            shown = shown.get(key, key)
             detail = f": {before} there, {now} now" if len(before) + len(now) < 160 else ""
             raise ConfigError(
                 f"out: {str(folder)!r} holds another session (its {shown} differs{detail}); "

@@ -17,6 +17,14 @@ def play(
     copilot: Annotated[
         str, typer.Option(help="A saved copilot (model folder) of any method, or none (solo).")
     ] = "none",
+    actions: Annotated[
+        str | None,
+        typer.Option(
+            help="The lander: discrete (six actions, keys on/off) or continuous (\\[main, "
+            "lateral] commands: keys full thrust, a gamepad stick proportional; SAC "
+            "copilots). Default: the copilot's own kind (solo: discrete)."
+        ),
+    ] = None,
     pad: Annotated[
         str | None, typer.Option(help="center or random (default: the copilot's own pad).")
     ] = None,
@@ -71,6 +79,7 @@ def play(
 
     config = PlayConfig(
         copilot=copilot,
+        actions=actions,
         pad=pad,
         episodes=episodes,
         seed=seed,
@@ -106,8 +115,14 @@ def session_summary(
     """Print solo vs assisted mean return, outcome rates and intervention rate of sessions."""
     import pandas as pd
 
-    from iasa.play.session import load_session, summarize_session
+    from iasa.play.session import load_session, read_meta, session_actions, summarize_session
 
+    landers = {session_actions(read_meta(folder)) for folder in folders}
+    if len(landers) > 1:  # their rows would pool flights of two different games
+        raise ConfigError(
+            "sessions: flown on the discrete and the continuous lander; summarise the "
+            "sessions of each lander in their own command"
+        )
     tables = [load_session(folder)[0] for folder in folders]
     episodes = pd.concat(tables, ignore_index=True)
     if episodes.empty:
@@ -162,10 +177,11 @@ def export(
     """Write a recorded session as a Minari dataset (offline RL data, with its metadata)."""
     from iasa.export import FORMATS, export_session
     from iasa.io import check_writable
-    from iasa.play.session import read_meta
+    from iasa.play.session import read_meta, require_discrete
 
     check_choice("format", format, FORMATS)
-    read_meta(session)  # a session folder, before anything is written
+    # a session folder of the six discrete actions, before anything is written
+    require_discrete(read_meta(session), session, "export")
     target = Path(out or f"{session.rstrip('/')}-minari")
     if target.exists():
         raise ConfigError(f"out: {target} exists; give a new folder for the dataset")

@@ -16,7 +16,7 @@ class AssistanceDial:
     """Levels ``0`` (most assistance: the range's low lambda) to ``LEVELS - 1`` (least).
 
     >>> dial = AssistanceDial((0.01, 10.0), start=1.0)
-    >>> dial.more(); round(dial.penalty, 4)
+    >>> round(dial.more(), 4)  # one step toward more assistance: a lower lambda
     0.5623
     """
 

@@ -11,6 +11,12 @@ Legend (see ``docs/play.md``):
   what the lander executes ("ship"): left arrow = lateral engine pushing
   toward -x, up arrow = main engine, right arrow = toward +x; a lit box is an
   engine on; a box drawn orange is an engine the copilot changed;
+- on the continuous lander the top-right panel holds bars instead: one row for
+  your ``[main, lateral]`` command ("you") and one for the copilot's ("copilot"),
+  each engine's bar filled from 0 to the command (bright where the engine fires:
+  main > 0, |lateral| > 0.5; the shaded part of a bar is where it is off) with the
+  power it gives, the row being executed marked, and the gate below them (open:
+  the copilot flies; closed: you fly);
 - an orange frame around the whole picture, and a caption saying which engine
   was changed, on every frame where the copilot overrode the person;
 - at the end of an episode a banner with the outcome (landed, landed off the
@@ -25,6 +31,7 @@ from dataclasses import dataclass
 import pygame
 
 from iasa.actions import lateral_engine, main_engine
+from iasa.play.keyboard import LATERAL_THRESHOLD, MAIN_THRESHOLD
 
 HUD_COLOUR = (0, 200, 255)  # panel frames and titles
 TEXT_COLOUR = (235, 235, 235)
@@ -39,6 +46,7 @@ OUTCOME_STYLE = {
 }
 LATERAL_NAMES = ("left", "off", "right")
 KEY_HELP = "W/Up main engine   A/Left, D/Right side engines   P pause   R restart   Esc/Q quit"
+BAR_OFF_FILL = (55, 55, 75)  # the part of a command bar where the engine is off
 
 
 @dataclass
@@ -62,6 +70,11 @@ class HudState:
     outcome: str | None = None  # set during the end-of-episode pause
     note: str = ""  # e.g. the protocol block
     assistance: str = ""  # the assistance dial of a conditioned copilot
+    # the continuous lander (pilot_command set): [main, lateral] commands and the gate
+    pilot_command: tuple[float, float] | None = None  # yours
+    copilot_command: tuple[float, float] | None = None  # the copilot's proposal
+    gate: float | None = None  # > 0: the copilot asks to fly
+    executed_command: tuple[float, float] | None = None
 
 
 def describe_override(pilot_action: int, executed_action: int) -> str:
@@ -74,6 +87,26 @@ def describe_override(pilot_action: int, executed_action: int) -> str:
     if side_pilot != side_done:
         parts.append(f"side {LATERAL_NAMES[side_pilot]}->{LATERAL_NAMES[side_done]}")
     return ", ".join(parts)
+
+
+def engine_power(engine: str, command: float) -> str:
+    """What a command does to Gymnasium's continuous lander: ``"off"``, ``"75%"``
+    (main) or ``"left 60%"`` / ``"right 100%"`` (lateral)."""
+    if engine == "main":
+        return "off" if command <= MAIN_THRESHOLD else f"{50 + 50 * min(command, 1.0):.0f}%"
+    if abs(command) <= LATERAL_THRESHOLD:
+        return "off"
+    return f"{'left' if command < 0 else 'right'} {100 * min(abs(command), 1.0):.0f}%"
+
+
+def describe_command_override(pilot: tuple[float, float], executed: tuple[float, float]) -> str:
+    """What the copilot's command changed, e.g. ``"main off->78%, side left 100%->off"``."""
+    parts = []
+    for k, (engine, label) in enumerate((("main", "main"), ("lateral", "side"))):
+        before, after = engine_power(engine, pilot[k]), engine_power(engine, executed[k])
+        if before != after:
+            parts.append(f"{label} {before}->{after}")
+    return ", ".join(parts) or "same engines as yours"
 
 
 class Hud:
@@ -102,8 +135,13 @@ class Hud:
         surface.blit(fill, rect.topleft)
         pygame.draw.rect(surface, colour, rect, width=2)
 
-    def _status_panel(self, surface: pygame.Surface, state: HudState) -> None:
-        lines: list[tuple[str, tuple[int, int, int]]] = [(state.title, HUD_COLOUR)]
+    def _status_panel(self, surface: pygame.Surface, state: HudState, right: int) -> None:
+        """The status panel, kept left of ``right`` (a long title is split at its " (")."""
+        title = [state.title]
+        if self.font.size(state.title)[0] + 3 * self.pad > right and " (" in state.title:
+            head, _, tail = state.title.partition(" (")
+            title = [head, "(" + tail]
+        lines: list[tuple[str, tuple[int, int, int]]] = [(t, HUD_COLOUR) for t in title]
         if state.note:
             lines.append((state.note, TEXT_COLOUR))
         lines.append((f"episode {state.episode}/{state.episodes}   step {state.step}", TEXT_COLOUR))
@@ -156,9 +194,10 @@ class Hud:
         lateral = int(lateral_engine(action))
         return {"left": lateral == 0, "main": bool(main_engine(action)), "right": lateral == 2}
 
-    def _engine_panel(self, surface: pygame.Surface, state: HudState) -> None:
+    def _engine_panel(self, surface: pygame.Surface, state: HudState) -> int:
+        """The discrete lander's engines (yours, the ship's); returns the panel's left edge."""
         if state.pilot_action is None:
-            return
+            return self.width
         box = self.font.get_linesize() + self.pad
         label_width = max(self.small.size(t)[0] for t in ("you", "ship")) + self.pad
         rows = [("you", state.pilot_action)]
@@ -177,6 +216,84 @@ class Hud:
                 x = rect.left + self.pad + label_width + column * (box + self.pad)
                 changed = label == "ship" and engines[kind] != person[kind]
                 self._engine_box(surface, pygame.Rect(x, y, box, box), kind, engines[kind], changed)
+        return rect.left
+
+    def _command_bar(
+        self, surface: pygame.Surface, rect: pygame.Rect, engine: str, command: float, colour
+    ) -> None:
+        """One engine's command over [-1, 1], filled from 0; shaded where it is off."""
+        threshold = MAIN_THRESHOLD if engine == "main" else LATERAL_THRESHOLD
+        centre = rect.centerx
+        half = rect.width / 2
+
+        def x_of(value: float) -> int:
+            return round(centre + half * max(-1.0, min(1.0, value)))
+
+        low = -1.0 if engine == "main" else -threshold
+        off = pygame.Rect(x_of(low), rect.top, x_of(threshold) - x_of(low), rect.height)
+        pygame.draw.rect(surface, BAR_OFF_FILL, off)
+        fires = (command > threshold) if engine == "main" else abs(command) > threshold
+        left, right = sorted((x_of(0.0), x_of(command)))
+        inner = rect.inflate(0, -rect.height // 3)
+        fill = pygame.Rect(left, inner.top, max(2, right - left), inner.height)
+        pygame.draw.rect(surface, colour if fires else DIM_COLOUR, fill)
+        pygame.draw.line(surface, TEXT_COLOUR, (centre, rect.top), (centre, rect.bottom - 1))
+        pygame.draw.rect(surface, DIM_COLOUR, rect, width=1)
+
+    def _gate_line(self, state: HudState) -> tuple[str, str, tuple[int, int, int]]:
+        """The gate's state (text, detail, colour): who flies."""
+        detail = "" if state.gate is None else f"  (gate {state.gate:+.2f})"
+        if state.intervened:
+            return "GATE OPEN: copilot flies", detail, OVERRIDE_COLOUR
+        if state.gate is not None and state.gate > 0:  # a budget copilot with none left
+            return "GATE OPEN, no budget: you fly", detail, TEXT_COLOUR
+        return "GATE CLOSED: you fly", detail, TEXT_COLOUR
+
+    def _command_panel(self, surface: pygame.Surface, state: HudState) -> int:
+        """The continuous lander's commands (yours, the copilot's) and the gate; returns
+        the panel's left edge."""
+        line, small = self.font.get_linesize(), self.small.get_linesize()
+        label_width = max(self.small.size(t)[0] for t in ("you", "copilot")) + self.pad
+        bar = max(48, self.width // 14)
+        column = bar + self.pad + self.small.size("R 100%")[0] + self.pad
+        rows = [("you", state.pilot_command)]
+        if state.assisted and state.copilot_command is not None:
+            rows.append(("copilot", state.copilot_command))
+        width = 2 * self.pad + label_width + 2 * column
+        height = 2 * self.pad + small + len(rows) * (line + self.pad)
+        if state.assisted:
+            gate, detail, gate_colour = self._gate_line(state)
+            gate_width = self.font.size(gate)[0] + self.small.size(detail)[0]
+            width = max(width, gate_width + 2 * self.pad)
+            height += line
+        rect = pygame.Rect(self.width - width - self.pad, self.pad, width, height)
+        self._panel(surface, rect)
+        x = rect.left + self.pad + label_width
+        y = rect.top + self.pad
+        for k, name in enumerate(("main engine", "side engine")):
+            self._text(surface, name, (x + k * column, y), self.small, DIM_COLOUR)
+        y += small
+        for label, command in rows:
+            flying = (label == "copilot") == state.intervened  # the row the lander executes
+            colour = OVERRIDE_COLOUR if label == "copilot" else TEXT_COLOUR
+            text_y = y + (line - small) // 2
+            self._text(surface, label, (rect.left + self.pad, text_y), self.small,
+                       colour if flying else DIM_COLOUR)  # fmt: skip
+            for k, engine in enumerate(("main", "lateral")):
+                value = float(command[k])
+                bar_rect = pygame.Rect(x + k * column, y, bar, line)
+                self._command_bar(surface, bar_rect, engine, value, colour)
+                power = engine_power(engine, value).replace("left ", "L ").replace("right ", "R ")
+                self._text(surface, power, (bar_rect.right + self.pad, text_y), self.small, colour)
+            if flying and state.assisted:
+                frame = pygame.Rect(rect.left + 2, y - 2, rect.width - 4, line + 4)
+                pygame.draw.rect(surface, colour, frame, width=1)
+            y += line + self.pad
+        if state.assisted:
+            shown = self._text(surface, gate, (rect.left + self.pad, y), colour=gate_colour)
+            self._text(surface, detail, (shown.right, y + (line - small) // 2), self.small,
+                       DIM_COLOUR)  # fmt: skip
+        return rect.left
 
     def _centered(self, surface: pygame.Surface, lines, y: int) -> None:
         for text, font, colour in lines:
@@ -189,15 +306,23 @@ class Hud:
 
     # -- the whole display ---------------------------------------------------------
     def draw(self, surface: pygame.Surface, state: HudState) -> None:
-        if state.intervened:
+        continuous = state.pilot_command is not None
+        if state.intervened and state.outcome is None:  # not on the episode's outcome banner
             pygame.draw.rect(surface, OVERRIDE_COLOUR, surface.get_rect(), width=self.border)
-            caption = "COPILOT: " + describe_override(state.pilot_action, state.executed_action)
+            if continuous:
+                change = describe_command_override(state.pilot_command, state.executed_command)
+                caption = "COPILOT FLYING: " + change
+            else:
+                caption = "COPILOT: " + describe_override(state.pilot_action, state.executed_action)
             image = self.font.render(caption, True, OVERRIDE_COLOUR)
             rect = image.get_rect(midbottom=(self.width // 2, self.height - 3 * self.pad - 12))
             self._panel(surface, rect.inflate(2 * self.pad, self.pad), OVERRIDE_COLOUR)
             surface.blit(image, rect)
-        self._status_panel(surface, state)
-        self._engine_panel(surface, state)
+        if continuous:
+            right = self._command_panel(surface, state)
+        else:
+            right = self._engine_panel(surface, state)
+        self._status_panel(surface, state, right)
         self._text(
             surface,
             KEY_HELP,

@@ -2,10 +2,12 @@
 
 A session is a folder:
 
-- ``session.json``: what was flown (pad, seeds, the copilot and its config
-  columns, the episode plan), written atomically when the session starts.
+- ``session.json``: what was flown (the lander's ``actions``, pad, seeds, the
+  copilot and its config columns, the episode plan), written atomically when the
+  session starts.
 - ``episode-0000.csv``, ``episode-0001.csv``, ...: one file per episode, one
-  row per step (:data:`STEP_FIELDS`). The episode being flown is
+  row per step (:func:`step_fields`; on the continuous lander the actions are
+  commands, one column per number: :func:`action_fields`). The episode being flown is
   ``episode-NNNN.partial.csv``, appended one line-buffered row per step, so a
   closed window or a killed process (even ``kill -9``) loses nothing already
   recorded. When the lander's episode ends the file is flushed, synced and
@@ -24,7 +26,8 @@ recorded ones.
 
 :func:`load_session` returns the same columns as the evaluation tables
 (:mod:`iasa.evaluation`, :mod:`iasa.rollout`), with ``pilot="human"``, so the
-figure code takes sessions as it takes evaluations; episodes that did not end
+figure code takes sessions as it takes evaluations (continuous sessions, like
+continuous evaluations, hold each step's actions as vectors); episodes that did not end
 by the lander are ``partial=True`` with ``outcome`` saying why
 (``"restarted"``, ``"quit"`` or ``"unfinished"``).
 """
@@ -46,7 +49,7 @@ from iasa.errors import ConfigError
 from iasa.evaluation import _config_columns
 from iasa.io import write_atomic, write_json_atomic
 from iasa.lander import OUTCOMES
-from iasa.models import STATE_NAMES
+from iasa.models import COMMAND_NAMES, GATED_ACTION_NAMES, STATE_NAMES
 from iasa.rollout import EPISODE_COLUMNS, STEP_COLUMNS, summarize
 
 SESSION_FORMAT = "iasa-session"
@@ -58,6 +61,14 @@ CONDITIONS = ("solo", "assisted")
 END_STATUSES = ("finished", "partial", "restarted", "quit")
 #: The evaluation's config columns, in its order (``pilot`` is ``"human"`` here).
 CONFIG_COLUMNS = tuple(_config_columns(None, "human", "center"))
+#: The recorded actions' names (``{who}_action``; continuous: ``{who}_{number}``).
+ACTION_COLUMNS = ("pilot_action", "copilot_action", "executed_action")
+#: Per continuous action column: the numbers it is recorded as.
+COMMAND_PARTS = {
+    "pilot_action": COMMAND_NAMES,  # the person's command: main, lateral
+    "copilot_action": GATED_ACTION_NAMES,  # the copilot's: main, lateral, gate
+    "executed_action": COMMAND_NAMES,
+}
 _EPISODE_FILE = re.compile(r"^episode-(\d+)(?:\.(partial|restarted|quit))?\.csv$")
 
 
@@ -66,8 +77,49 @@ def state_fields(pad: str) -> tuple[str, ...]:
     return (*STATE_NAMES, "pad_x") if pad == "random" else STATE_NAMES
 
 
-def step_fields(pad: str) -> tuple[str, ...]:
+def command_columns(column: str) -> tuple[str, ...]:
+    """The columns a continuous action is recorded in: ``pilot_action`` ->
+    ``pilot_main, pilot_lateral``; ``copilot_action`` -> ``copilot_main, copilot_lateral,
+    copilot_gate``; ``executed_action`` -> ``executed_main, executed_lateral``."""
+    who = column.removesuffix("_action")
+    return tuple(f"{who}_{part}" for part in COMMAND_PARTS[column])
+
+
+def action_fields(actions: str, pilot: Any, copilot: Any, executed: Any) -> dict[str, Any]:
+    """A step's recorded actions: discrete, ``pilot_action``, ``copilot_action`` and
+    ``executed_action`` (0..5); continuous, their numbers (see :func:`command_columns`)."""
+    if actions == "discrete":
+        return dict(zip(ACTION_COLUMNS, (int(pilot), int(copilot), int(executed)), strict=True))
+    row: dict[str, Any] = {}
+    for column, values in zip(ACTION_COLUMNS, (pilot, copilot, executed), strict=True):
+        numbers = np.asarray(values, dtype=np.float32).tolist()
+        row.update(zip(command_columns(column), numbers, strict=True))
+    return row
+
+
+def session_actions(meta: dict[str, Any]) -> str:
+    """The lander a session was flown on: ``discrete`` (also sessions recorded before the
+    continuous lander) or ``continuous``."""
+    return str(meta.get("actions", "discrete"))
+
+
+def require_discrete(meta: dict[str, Any], folder: str | Path, use: str) -> None:
+    """Refuse a session flown on the continuous lander for ``use``, which takes the six
+    discrete actions only."""
+    if session_actions(meta) != "discrete":
+        raise ConfigError(
+            f"{use}: {folder} was flown on the continuous lander; this takes sessions "
+            "of the six discrete actions"
+        )
+
+
+def step_fields(pad: str, actions: str = "discrete") -> tuple[str, ...]:
     """Columns of the per-step files, in order."""
+    # the person's keys, what the copilot proposed (the person's own when solo), what was
+    # executed; on the continuous lander as numbers (solo: the person's command, gate -1)
+    recorded = ACTION_COLUMNS
+    if actions != "discrete":
+        recorded = tuple(name for column in ACTION_COLUMNS for name in command_columns(column))
     return (
         "time",  # seconds since the session started
         "episode",
@@ -75,9 +127,7 @@ def step_fields(pad: str) -> tuple[str, ...]:
         "condition",
         "step",
         *state_fields(pad),
-        "pilot_action",  # the person's keys
-        "copilot_action",  # what the copilot proposed (the person's own when solo)
-        "executed_action",
+        *recorded,
         "intervened",
         "charged",
         "reward",  # raw_reward minus the copilot's intervention penalty
@@ -115,7 +165,7 @@ class SessionWriter:
         else:
             self.meta = {"format": SESSION_FORMAT, "format_version": SESSION_FORMAT_VERSION}
             self.meta.update(meta)
-        self.fields = step_fields(self.meta["pad"])
+        self.fields = step_fields(self.meta["pad"], session_actions(self.meta))
         write_json_atomic(self.folder / SESSION_FILE, self.meta)
         self._file: IO[str] | None = None
         self._writer: Any = None
@@ -255,15 +305,21 @@ def load_session(folder: str | Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     episodes = pd.DataFrame(episode_rows, columns=names)
     episodes = _with_config(episodes, columns, folder.name)
     episodes = episodes[[*EPISODE_COLUMNS, *config_names, *extra]]
+    actions = session_actions(meta)
     if step_tables:
         steps = pd.concat(step_tables, ignore_index=True)
     else:
-        steps = pd.DataFrame(columns=[*step_fields(meta["pad"]), "partial"])
+        steps = pd.DataFrame(columns=[*step_fields(meta["pad"], actions), "partial"])
     if "learning" not in steps.columns:  # recorded before --learn existed
         steps["learning"] = 0
     steps = _with_config(steps, columns, folder.name)
     steps["outcome"] = steps["outcome"].astype(object).where(steps["outcome"].notna(), "")
-    for name in ("episode", "step", "pilot_action", "copilot_action", "executed_action"):
+    integers = ("episode", "step")
+    if actions == "discrete":
+        integers += ACTION_COLUMNS
+    else:
+        steps = _with_command_vectors(steps)
+    for name in integers:
         steps[name] = steps[name].astype(np.int64)
     for name in ("intervened", "charged", "partial", "learning"):
         steps[name] = steps[name].astype(bool)
@@ -272,6 +328,16 @@ def load_session(folder: str | Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     rest = [c for c in steps.columns if c not in STEP_COLUMNS and c not in config_names]
     steps = steps[[*STEP_COLUMNS, *[c for c in rest if c not in extra], *config_names, *extra]]
     return episodes.reset_index(drop=True), steps.reset_index(drop=True)
+
+
+def _with_command_vectors(steps: pd.DataFrame) -> pd.DataFrame:
+    """A continuous session's steps with ``pilot_action``, ``copilot_action`` and
+    ``executed_action`` as one float32 vector per row, as in a continuous evaluation's."""
+    steps = steps.copy()
+    for column in ACTION_COLUMNS:
+        numbers = steps[list(command_columns(column))].to_numpy(np.float32)
+        steps[column] = pd.Series(list(numbers), index=steps.index, dtype=object)
+    return steps
 
 
 def _with_config(table: pd.DataFrame, columns: dict[str, dict], session: str) -> pd.DataFrame:

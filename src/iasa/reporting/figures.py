@@ -22,7 +22,13 @@ from matplotlib.figure import Figure
 from iasa.io import write_atomic
 from iasa.lander import CHUNKS
 from iasa.reporting.comparisons import main_copilots, pilot_alone_summary, summarize_settings
-from iasa.reporting.results import Results, order_methods, order_pilots
+from iasa.reporting.results import (
+    ACTION_LABELS,
+    INTERVENTION_MEANING,
+    Results,
+    order_methods,
+    order_pilots,
+)
 from iasa.schema import FIGURE3_SETTINGS, OUTCOMES
 
 #: Heat-map frame in normalised lander coordinates: x in [-1, 1] (the episode ends at
@@ -148,11 +154,16 @@ def _method_legend(figure: Figure, methods: Sequence[str], extra: Sequence = ())
 
 
 def tradeoff_figure(
-    copilots: pd.DataFrame, metric: str = "return", pad: str = "center", confidence: float = 0.95
+    copilots: pd.DataFrame,
+    metric: str = "return",
+    pad: str = "center",
+    confidence: float = 0.95,
+    actions: str = "discrete",
 ) -> Figure | None:
     """Figure 2: one panel per pilot, ``metric`` against intervention rate, one curve per
     method (points = settings sorted by rate, mean over seeds, CI over seeds both ways),
-    the pilot alone as a dashed line. ``None`` when there are no copilots on ``pad``."""
+    the pilot alone as a dashed line. ``None`` when there are no copilots on ``pad``.
+    The title names the copilots' kind of ``actions``."""
     from matplotlib.lines import Line2D
 
     summary = summarize_settings(main_copilots(copilots, pad), confidence)
@@ -199,7 +210,8 @@ def tradeoff_figure(
     _suptitle(
         figure,
         f"{METRIC_LABELS.get(metric, metric).capitalize()} against intervention rate "
-        f"({pad} pad; mean over up to {seeds} seeds, {confidence:.0%} bootstrap CIs)",
+        f"({pad} pad; {ACTION_LABELS[actions]}; mean over up to {seeds} seeds, "
+        f"{confidence:.0%} bootstrap CIs)",
     )
     return figure
 
@@ -348,13 +360,14 @@ def heatmap_figure(
     return figure
 
 
-def figure3(positions: pd.DataFrame) -> tuple[Figure | None, list[str]]:
+def figure3(positions: pd.DataFrame, actions: str = "discrete") -> tuple[Figure | None, list[str]]:
     """Figure 3 from a positions table: sensor pilot, centre pad, reference settings.
     Returns the figure (``None`` when nothing matches) and notes on substituted settings."""
     panels = figure3_panels(positions)
     notes = [p.note for p in panels if p.note]
     title = (
-        "Sensor pilot, centre pad: where interventions happen (top) and positions visited (bottom)"
+        f"Sensor pilot, centre pad, {ACTION_LABELS[actions]}: where interventions happen (top) "
+        "and positions visited (bottom)"
     )
     return heatmap_figure(panels, title), notes
 
@@ -419,7 +432,11 @@ def _labelled(values: Sequence[float], most: int = 6) -> set[float]:
 
 
 def training_figure(
-    training: pd.DataFrame, metric: str = "return", pad: str = "center", bins: int = 40
+    training: pd.DataFrame,
+    metric: str = "return",
+    pad: str = "center",
+    bins: int = 40,
+    actions: str = "discrete",
 ) -> Figure | None:
     """Training curves of ``metric`` against step: one row per pilot, one column per
     method, one line per setting (mean over seeds, binned). ``None`` without rows."""
@@ -459,7 +476,7 @@ def training_figure(
     _suptitle(
         figure,
         f"Training: {METRIC_LABELS.get(metric, metric)} per training episode "
-        f"({pad} pad; mean over seeds in {bins} step bins)",
+        f"({pad} pad; {ACTION_LABELS[actions]}; mean over seeds in {bins} step bins)",
     )
     return figure
 
@@ -469,6 +486,7 @@ def adaptive_figure(
     training: pd.DataFrame | None = None,
     pad: str = "center",
     confidence: float = 0.95,
+    actions: str = "discrete",
 ) -> Figure | None:
     """The adaptive method: achieved intervention rate against its target (y = x dashed),
     with the conditioned copilot calibrated to each target (dotted, hollow markers) when
@@ -523,7 +541,10 @@ def adaptive_figure(
         ax.set_ylabel("\u03bb")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, frameon=False)
-    title = f"Adaptive penalty ({pad} pad; mean over seeds, {confidence:.0%} bootstrap CIs)"
+    title = (
+        f"Adaptive penalty ({pad} pad; {ACTION_LABELS[actions]}; mean over seeds, "
+        f"{confidence:.0%} bootstrap CIs)"
+    )
     if curves is None:
         title += "; \u03bb over training: not in these results"
     _suptitle(figure, title)
@@ -566,34 +587,38 @@ def make_figures(results: Results, out: str | Path) -> list[FigureOutcome]:
         outcomes.append(outcome)
 
     copilots, training, positions = results.copilots, results.training, results.positions
+    actions, kind = results.actions, f" ({results.actions_label})"
+    intervention = f"An intervention is a step where {INTERVENTION_MEANING[actions]}."
     no_main = f"{NOT_IN_RESULTS} (no copilots flown by their own pilot on the centre pad)"
     for metric, label in (("return", "task return"), ("success", "success rate")):
         emit(
             f"figure2_{metric}",
-            f"Figure 2: {label} against intervention rate",
+            f"Figure 2: {label} against intervention rate{kind}",
             f"Mean over seeds of each setting's {label} against its intervention rate, "
             "one curve per method (points are settings, sorted by intervention rate); "
             "error bars are 95% bootstrap confidence intervals over seeds in both "
-            "directions; the dashed line is the pilot flying alone.",
-            tradeoff_figure(copilots, metric),
+            f"directions; the dashed line is the pilot flying alone. {intervention}",
+            tradeoff_figure(copilots, metric, actions=actions),
             no_main,
         )
 
     if positions is None:
         emit("figure3_positions", "Figure 3: positions", "", None, f"positions: {NOT_IN_RESULTS}")
     else:
-        figure, notes = figure3(positions)
+        figure, notes = figure3(positions, actions)
         emit(
             "figure3_positions",
-            "Figure 3: where interventions happen (sensor pilot, centre pad)",
+            "Figure 3: where interventions happen "
+            f"(sensor pilot, centre pad; {results.actions_label})",
             "Histograms of the lander's normalised (x, y) position when the copilot "
             "decided: top row, steps where it intervened; bottom row, every step. "
+            f"{intervention} "
             "As in the paper, each map is divided by its total, so its cells sum to 1 "
             "(a distribution over positions); the colour scale is shared along a row. "
             "Positions outside the frame count in its edge cells. The cyan mark is the pad. "
             "Settings: "
             + ", ".join(f"{m} {v:g}" for m, v in FIGURE3_SETTINGS.items())
-            + " (the paper's), or the nearest value in these results.",
+            + " (the paper's, with discrete actions), or the nearest value in these results.",
             figure,
             f"{NOT_IN_RESULTS} (no sensor-pilot positions on the centre pad)",
             notes,
@@ -601,11 +626,11 @@ def make_figures(results: Results, out: str | Path) -> list[FigureOutcome]:
 
     emit(
         "adaptive_target",
-        "Adaptive penalty: achieved rate and \u03bb",
+        f"Adaptive penalty: achieved rate and \u03bb{kind}",
         "Left: the adaptive method's achieved evaluation intervention rate against its "
         "target (mean over seeds, 95% bootstrap CI; dashed: achieved = target). Right: "
         "\u03bb during training per target, mean over seeds in step bins.",
-        adaptive_figure(copilots, training),
+        adaptive_figure(copilots, training, actions=actions),
         f"{NOT_IN_RESULTS} (no adaptive copilots on the centre pad)",
         []
         if training is not None
@@ -616,11 +641,11 @@ def make_figures(results: Results, out: str | Path) -> list[FigureOutcome]:
         label = METRIC_LABELS[metric]
         emit(
             f"training_{metric}",
-            f"Training curves: {label}",
+            f"Training curves: {label}{kind}",
             f"Training {label} per episode against the training step, one row per pilot, "
             "one column per method, one line per setting; mean over seeds of each "
             "seed's episodes within equal step bins (centre pad).",
-            None if training is None else training_figure(training, metric),
+            None if training is None else training_figure(training, metric, actions=actions),
             f"training: {NOT_IN_RESULTS}",
         )
     return outcomes

@@ -37,8 +37,15 @@ from iasa.reporting.comparisons import (
     summarize_settings,
 )
 from iasa.reporting.figures import NOT_IN_RESULTS, FigureOutcome, make_figures, sensor_sides
-from iasa.reporting.results import Results, load_results, order_methods, order_pilots
-from iasa.schema import GROUP_COLUMNS, OUTCOMES
+from iasa.reporting.results import (
+    ACTION_LABELS,
+    INTERVENTION_MEANING,
+    Results,
+    load_results,
+    order_methods,
+    order_pilots,
+)
+from iasa.schema import GROUP_COLUMNS, METHODS, OUTCOMES
 
 DEFAULT_TARGET_RETURNS = (100.0, 200.0)
 DEFAULT_TARGET_RATES = (0.1, 0.3)
@@ -113,6 +120,7 @@ def run_table(results: Results) -> Table:
     rows = [
         ("results folder", str(results.folder)),
         ("preset", results.preset),
+        ("actions", results.actions_label),
         ("package version (sweep)", str(sweep.get("package_version", "-"))),
         ("package version (report)", __version__),
         ("pilots", ", ".join(order_pilots(copilots["pilot"]))),
@@ -126,7 +134,14 @@ def run_table(results: Results) -> Table:
         text = fmt_seconds(value) if key.endswith("seconds") and _is_number(value) else str(value)
         rows.append((f"timings: {key}", text))
     frame = pd.DataFrame(rows, columns=["", "value"])
-    return Table("What was run", frame)
+    caption = f"An intervention is a step where {INTERVENTION_MEANING[results.actions]}."
+    if results.continuous:
+        caption += (
+            " The pilots are the continuous versions of the simulated pilots "
+            "(iasa.continuous_pilots), flying the continuous lander alone too: compare these "
+            "copilots with a discrete sweep's through each one's pilot-alone line."
+        )
+    return Table("What was run", frame, caption)
 
 
 _COPILOT_KEYS = ["trained_pilot", "pad", "method", "parameter", "value", "seed"]
@@ -146,7 +161,7 @@ def _copilot_label(row: pd.Series) -> str:
     return "pilot alone" if row["method"] == "none" else row["method"]
 
 
-def figure2_table(copilots: pd.DataFrame, pad: str = "center") -> Table:
+def figure2_table(copilots: pd.DataFrame, pad: str = "center", actions: str = "discrete") -> Table:
     """Figure 2's numbers: per pilot and setting, mean over seeds [95% CI]."""
     summary = summarize_settings(main_copilots(copilots, pad))
     rows = []
@@ -173,7 +188,8 @@ def figure2_table(copilots: pd.DataFrame, pad: str = "center") -> Table:
             )
     frame = pd.DataFrame(rows)
     caption = (
-        f"Copilots flown by the pilot they were trained with, {pad} pad; mean over seeds of "
+        f"Copilots ({ACTION_LABELS[actions]}) flown by the pilot they were trained with, "
+        f"{pad} pad; mean over seeds of "
         "each copilot's mean over its evaluation episodes, [95% percentile-bootstrap CI over "
         "seeds]; return IQM: the interquartile mean over seeds, with its bootstrap CI (as "
         "rliable reports them). Return is the task's, before intervention penalties. Off "
@@ -181,7 +197,9 @@ def figure2_table(copilots: pd.DataFrame, pad: str = "center") -> Table:
         "pilot alone is one run (no seeds), so it has no CI."
     )
     missing = None if len(frame) else f"{NOT_IN_RESULTS} (no copilots on the {pad} pad)"
-    return Table(f"Figure 2 in numbers ({pad} pad)", frame, caption, missing)
+    return Table(
+        f"Figure 2 in numbers ({pad} pad, {ACTION_LABELS[actions]})", frame, caption, missing
+    )
 
 
 def _choice_frame(table: pd.DataFrame) -> pd.DataFrame:
@@ -206,9 +224,13 @@ def _choice_frame(table: pd.DataFrame) -> pd.DataFrame:
 
 
 def comparison_tables(
-    copilots: pd.DataFrame, target_returns: Sequence[float], target_rates: Sequence[float]
+    copilots: pd.DataFrame,
+    target_returns: Sequence[float],
+    target_rates: Sequence[float],
+    actions: str = "discrete",
 ) -> list[Table]:
     """The paper's two comparisons, one table per target."""
+    where = f"centre pad, {ACTION_LABELS[actions]}"
     tables = []
     for target in target_returns:
         frame = _choice_frame(lowest_rate_for_return(copilots, target))
@@ -218,7 +240,7 @@ def comparison_tables(
                 frame,
                 f"Per pilot and method, among settings whose mean return over seeds is >= "
                 f"{target:g}, the one with the lowest mean intervention rate; its return and "
-                "rate with 95% bootstrap CIs over seeds (centre pad).",
+                f"rate with 95% bootstrap CIs over seeds ({where}).",
                 None if len(frame) else f"{NOT_IN_RESULTS} (no copilots on the centre pad)",
             )
         )
@@ -230,14 +252,14 @@ def comparison_tables(
                 frame,
                 f"Per pilot and method, among settings whose mean intervention rate over seeds "
                 f"is <= {target:.0%}, the one with the highest mean return; with 95% bootstrap "
-                "CIs over seeds (centre pad).",
+                f"CIs over seeds ({where}).",
                 None if len(frame) else f"{NOT_IN_RESULTS} (no copilots on the centre pad)",
             )
         )
     return tables
 
 
-def adaptive_table(copilots: pd.DataFrame) -> Table:
+def adaptive_table(copilots: pd.DataFrame, actions: str = "discrete") -> Table:
     """The adaptive method: target, achieved rate, return, saved lambda."""
     summary = summarize_settings(main_copilots(copilots))
     dialled = (summary["method"] == "adaptive") | (
@@ -262,7 +284,8 @@ def adaptive_table(copilots: pd.DataFrame) -> Table:
     caption = (
         "Achieved evaluation intervention rate against the target (mean over seeds, "
         "95% bootstrap CI), and the \u03bb saved with the model, in force at its kept "
-        "checkpoint (mean over seeds), centre pad. A conditioned copilot's \u03bb is the one "
+        f"checkpoint (mean over seeds), centre pad, {ACTION_LABELS[actions]}. A conditioned "
+        "copilot's \u03bb is the one "
         "calibrated to the target on held-out episodes."
     )
     missing = None if len(frame) else f"{NOT_IN_RESULTS} (no adaptive copilots)"
@@ -284,7 +307,7 @@ def _fmt_fraction(value: float) -> str:
     return "-" if pd.isna(value) else f"{value:.2f}"
 
 
-def cross_tables(copilots: pd.DataFrame) -> list[Table]:
+def cross_tables(copilots: pd.DataFrame, actions: str = "discrete") -> list[Table]:
     """Our cross-evaluation matrix per copilot setting, and Reddy et al. 2018's beside it."""
     matrices = cross_evaluation(copilots)
     if not matrices:
@@ -306,7 +329,8 @@ def cross_tables(copilots: pd.DataFrame) -> list[Table]:
             Table(
                 f"Cross-evaluation, ours: {matrix.method}, {matrix.parameter} = {matrix.value:g}",
                 pd.DataFrame(rows),
-                "Random pad; mean return over seeds (each seed's mean over its episodes); "
+                f"Random pad, {ACTION_LABELS[actions]}; mean return over seeds (each seed's "
+                "mean over its episodes); "
                 "on the diagonal (success/off pad/crash). Row 'none' is the pilot flying alone.",
             )
         )
@@ -331,7 +355,14 @@ def cross_tables(copilots: pd.DataFrame) -> list[Table]:
             "with no pilot input) is shown as our noop pilot, which always sends "
             "'do nothing', so their none/none cell is the noop pilot alone. Our 'crash' "
             "is body contact or leaving the screen, and coming to rest off the pad is counted "
-            "apart (off pad); their outcome accounting may differ.",
+            "apart (off pad); their outcome accounting may differ. Their copilots chose among "
+            "six discrete actions"
+            + (
+                "; ours here have continuous actions (SAC), so the tables compare the "
+                "setting, not the same kind of agent."
+                if actions == "continuous"
+                else "."
+            ),
         )
     )
     return tables
@@ -342,12 +373,23 @@ def findings_table(results: Results, target_return: float) -> Table:
     table = qualitative_findings(results.copilots, target_return, interventions_left_right=sides)
     holds = {True: "yes", False: "no", None: "cannot tell"}
     frame = table.assign(holds=[holds[h] for h in table["holds"]])
-    return Table(
-        "The seed's qualitative findings, measured",
-        frame,
+    caption = (
         "Each verdict follows the rule beside it, from these results alone (centre pad); "
-        "read it with the figures, not instead of them.",
+        "read it with the figures, not instead of them."
     )
+    absent = [m for m in METHODS if m not in set(results.copilots["method"])]
+    if absent:
+        caption += (
+            f" Not in these results: {', '.join(absent)}; 'every method' means the methods "
+            "present, and a finding about an absent method cannot be told."
+        )
+    if results.continuous:
+        caption += (
+            " The seed stated these findings for six discrete actions and Double DQN "
+            "copilots; here they are tested on continuous actions with SAC copilots, as "
+            "hypotheses: the rules are the same, an intervention is an open gate."
+        )
+    return Table("The seed's qualitative findings, measured", frame, caption)
 
 
 def config_text(results: Results) -> str:
@@ -479,7 +521,7 @@ def build_report(
         results = load_results(results)
     out = Path(out) if out is not None else results.folder / "report"
     outcomes = {o.name: o for o in make_figures(results, out)}
-    copilots = results.copilots
+    copilots, actions = results.copilots, results.actions
     target_returns = list(target_returns) or list(DEFAULT_TARGET_RETURNS)
     target_rates = list(target_rates) or list(DEFAULT_TARGET_RATES)
 
@@ -487,16 +529,17 @@ def build_report(
         Section("Run", [run_table(results)]),
         Section(
             "Figure 2: return and success against intervention rate",
-            [figure2_table(copilots)],
+            [figure2_table(copilots, actions=actions)],
             [outcomes["figure2_return"], outcomes["figure2_success"]],
         ),
         Section(
-            "The paper's comparisons", comparison_tables(copilots, target_returns, target_rates)
+            "The paper's comparisons",
+            comparison_tables(copilots, target_returns, target_rates, actions),
         ),
         Section("Figure 3: where interventions happen", figures=[outcomes["figure3_positions"]]),
         Section(
             "The adaptive penalty",
-            [adaptive_table(copilots)],
+            [adaptive_table(copilots, actions)],
             [outcomes["adaptive_target"]],
         ),
         Section(
@@ -504,7 +547,8 @@ def build_report(
             figures=[outcomes["training_return"], outcomes["training_intervention_rate"]],
         ),
         Section(
-            "Cross-evaluation on the random pad, beside Reddy et al. 2018", cross_tables(copilots)
+            "Cross-evaluation on the random pad, beside Reddy et al. 2018 (discrete actions)",
+            cross_tables(copilots, actions),
         ),
         Section("Qualitative findings", [findings_table(results, max(target_returns))]),
         Section("Sweep configuration", text=config_text(results)),
@@ -512,7 +556,7 @@ def build_report(
     notes = [*results.notes]
     if notes:
         sections.append(Section("Notes", [Table("Absent tables", pd.DataFrame({"note": notes}))]))
-    title = f"iasa results: {results.preset}"
+    title = f"iasa results: {results.preset} ({results.actions_label})"
     html_path = write_text_atomic(out / "report.html", render_html(title, sections))
     md_path = write_text_atomic(out / "summary.md", render_markdown(title, sections, out))
     return Report(html_path, md_path, list(outcomes.values()))

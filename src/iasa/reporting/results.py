@@ -6,6 +6,9 @@ Optional: ``positions.parquet`` (per-step positions, for Figure 3) and
 ``None`` and the figures that need them are skipped, not failed. Tables of
 the old layout are read in the current one (:func:`iasa.schema.current_layout`),
 and the notes say what they cannot tell (off-pad landings among crashes).
+
+A folder holds one kind of action (:attr:`Results.actions`): its tables' ``actions``
+column, or, in tables written before it, its sweep config's (discrete when absent).
 """
 
 from __future__ import annotations
@@ -41,6 +44,20 @@ NO_OFF_PAD_NOTE = (
     "coming to rest off the pad, and off_pad is unknown (shown as -)"
 )
 
+#: The column of a sweep's tables naming its kind of action (``RunConfig.actions``).
+ACTIONS = "actions"
+#: Each kind of action as titles and captions name it.
+ACTION_LABELS = {
+    "discrete": "six discrete actions, Double DQN copilots",
+    "continuous": "continuous actions, SAC copilots",
+}
+#: What counts as an intervention with each kind of action (captions say it).
+INTERVENTION_MEANING = {
+    "discrete": "the executed action differed from the pilot's",
+    "continuous": "the copilot's gate was open, so its [main, lateral] command was executed "
+    "instead of the pilot's",
+}
+
 EPISODE_COLUMNS = ("episode", "return", "intervention_rate", "outcome", *GROUP_COLUMNS, "seed")
 COPILOT_COLUMNS = (*GROUP_COLUMNS, "seed", *SUMMARY_METRICS)
 POSITION_COLUMNS = ("episode", "x", "y", "intervened", "pilot", "pad", *SETTING_COLUMNS, "seed")
@@ -67,6 +84,16 @@ class Results:
     positions: pd.DataFrame | None = None
     training: pd.DataFrame | None = None
     notes: list[str] = field(default_factory=list)
+    actions: str = "discrete"  # the copilots' kind of action (a key of ACTION_LABELS)
+
+    @property
+    def actions_label(self) -> str:
+        """``"continuous actions, SAC copilots"``: the kind of action, for titles."""
+        return ACTION_LABELS[self.actions]
+
+    @property
+    def continuous(self) -> bool:
+        return self.actions == "continuous"
 
     @property
     def preset(self) -> str:
@@ -134,6 +161,21 @@ def _read_sweep(path: Path) -> dict[str, Any]:
     return sweep
 
 
+def _actions(copilots: pd.DataFrame, sweep: dict[str, Any], path: Path) -> str:
+    """The one kind of action of a folder's copilots (see :data:`ACTIONS`)."""
+    if ACTIONS in copilots.columns:
+        kinds = sorted({str(k) for k in copilots[ACTIONS].dropna()})
+    else:  # written before the column: the sweep's config says (discrete when it does not)
+        kinds = [str((sweep.get("config") or {}).get(ACTIONS, "discrete"))]
+    unknown = [k for k in kinds if k not in ACTION_LABELS]
+    if unknown or len(kinds) != 1:
+        raise ConfigError(
+            f"{path}: {ACTIONS} {', '.join(map(repr, kinds)) or 'empty'}; a results folder "
+            f"holds one of {', '.join(map(repr, ACTION_LABELS))} (report other kinds apart)"
+        )
+    return kinds[0]
+
+
 def load_results(folder: str | Path) -> Results:
     """Read and check a results folder; a folder that is not one raises :class:`ConfigError`."""
     folder = Path(folder)
@@ -151,13 +193,15 @@ def load_results(folder: str | Path) -> Results:
     if episodes.empty:
         raise ConfigError(f"{folder / EPISODES_FILE}: holds no episodes")
     copilots = _read_table(folder / COPILOTS_FILE, COPILOT_COLUMNS)
+    sweep = _read_sweep(folder / SWEEP_FILE)
     results = Results(
         folder=folder,
         episodes=episodes,
         copilots=copilots,
-        sweep=_read_sweep(folder / SWEEP_FILE),
+        sweep=sweep,
         positions=_read_optional(folder / POSITIONS_FILE, POSITION_COLUMNS),
         training=_read_optional(folder / TRAINING_FILE, TRAINING_COLUMNS),
+        actions=_actions(copilots, sweep, folder / COPILOTS_FILE),
     )
     for name, table in ((POSITIONS_FILE, results.positions), (TRAINING_FILE, results.training)):
         if table is None:

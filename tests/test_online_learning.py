@@ -1,0 +1,167 @@
+"""The online learner's own settings (:class:`iasa.learning.online.OnlineConfig`): learning
+rate, target copies and exploration in learning episodes, on the fake lander."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fake_lander import FakeLander, cycling_pilot
+from play_helpers import save_random_copilot
+
+from iasa.copilot_env import CopilotBatch
+from iasa.errors import ConfigError
+from iasa.interventions import InterventionConfig
+from iasa.learning.online import OnlineConfig, OnlineLearner, fly_episode
+from iasa.models import load_model
+
+EPISODE_LENGTH = 10
+
+
+@pytest.fixture(scope="module")
+def copilot(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An untrained penalty copilot (centre pad: 8 state + 6 one-hot inputs)."""
+    return save_random_copilot(tmp_path_factory.mktemp("models") / "penalty", "penalty")
+
+
+def fake_learner(copilot: Path, seed: int = 0, **config) -> tuple[OnlineLearner, CopilotBatch]:
+    """A learner flying the fake lander (episodes of 10 steps) with the cycling pilot."""
+    batch = CopilotBatch(
+        1,
+        cycling_pilot(),
+        InterventionConfig("penalty", penalty=0.5),
+        adapt_penalty=False,
+        landers=[FakeLander(EPISODE_LENGTH)],
+    )
+    return OnlineLearner(load_model(copilot), batch.rule, OnlineConfig(**config), seed), batch
+
+
+def state_equal(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def greedy_replayed(learner: OnlineLearner, copilot: Path) -> np.ndarray:
+    """Whether each stored action is what the copilot, untrained further, proposes."""
+    n = learner.replay.size
+    obs = learner.replay.obs[0, :n].numpy()
+    fresh, _ = fake_learner(copilot)
+    return learner.replay.actions[0, :n].numpy().astype(int) == one_by_one(fresh.greedy, obs)
+
+
+def one_by_one(policy, obs: np.ndarray) -> np.ndarray:
+    """``policy``'s actions on each observation alone (it acts on one lander)."""
+    pilot = obs[:, 8:14].argmax(axis=1)
+    return np.array([policy(obs[i : i + 1], pilot[i : i + 1])[0] for i in range(len(obs))])
+
+
+def test_the_learning_rate_and_target_copies_default_to_the_models(copilot: Path) -> None:
+    ddqn = load_model(copilot).run.ddqn
+    learner, _ = fake_learner(copilot)
+    assert learner.learner.optimizer.lr == ddqn.learning_rate
+    assert learner.target_every == ddqn.target_update  # one update per step
+    tuned, _ = fake_learner(copilot, learning_rate=1e-4, target_update=7)
+    assert tuned.learner.optimizer.lr == 1e-4 and tuned.target_every == 7
+
+
+def test_the_target_network_is_copied_every_target_update_updates(copilot: Path) -> None:
+    learner, batch = fake_learner(copilot, learning_starts=1, target_update=4)
+    online, target = learner.learner.online, learner.learner.target
+    copies = []
+    learner.start_episode(0, learning=True)
+    batch.reset_one(0, 0)
+    batch.observe_pilot()
+    for _ in range(EPISODE_LENGTH):
+        obs = batch.observations()
+        action = learner.policy(obs, batch.pilot_actions)
+        _, terminated, _, info = batch.step(action)
+        learner.record(obs, int(action[0]), 0.5, bool(info["charged"][0]), bool(terminated[0]))
+        if learner.work(None):
+            copies.append(state_equal(online.member_state(0), target.member_state(0)))
+    assert copies == [(k + 1) % 4 == 0 for k in range(EPISODE_LENGTH - 1)]
+
+
+def test_epsilon_explores_in_learning_episodes_only(copilot: Path) -> None:
+    learner, batch = fake_learner(copilot, epsilon=1.0, learning_starts=1_000)
+    for episode in range(5):
+        fly_episode(batch, learner, seed=episode, episode=episode)
+    assert (~greedy_replayed(learner, copilot)).sum() > 20  # random: 5 in 6 differ
+    learner.start_episode(5, learning=False)
+    obs = learner.replay.obs[0, :50].numpy()
+    assert np.array_equal(one_by_one(learner.policy, obs), one_by_one(learner.greedy, obs))
+    greedy, batch = fake_learner(copilot, learning_starts=1_000)  # epsilon 0: never explores
+    for episode in range(5):
+        fly_episode(batch, greedy, seed=episode, episode=episode)
+    assert greedy_replayed(greedy, copilot).all()
+
+
+def test_a_small_epsilon_explores_about_that_often(copilot: Path) -> None:
+    learner, batch = fake_learner(copilot, epsilon=0.25, learning_starts=1_000)
+    for episode in range(40):
+        fly_episode(batch, learner, seed=episode, episode=episode)
+    random_share = (~greedy_replayed(learner, copilot)).mean() * 6 / 5  # 1 in 6 agree
+    assert 0.15 < random_share < 0.35
+
+
+def test_learning_with_exploration_is_deterministic_per_seed(copilot: Path) -> None:
+    def session(seed: int) -> OnlineLearner:
+        learner, batch = fake_learner(
+            copilot, seed, epsilon=0.3, learning_starts=4, learning_rate=3e-4, target_update=5
+        )
+        for episode in range(3):
+            fly_episode(batch, learner, seed=episode, episode=episode)
+        return learner
+
+    first, again, other = session(0), session(0), session(1)
+    assert state_equal(first.state(), again.state())
+    size = first.replay.size
+    assert np.array_equal(first.replay.table[0, :size], again.replay.table[0, :size])
+    assert not np.array_equal(first.replay.actions[0, :size], other.replay.actions[0, :size])
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("epsilon", 1.5, "epsilon: 1.5 is not allowed"),
+        ("epsilon", -0.1, "epsilon: -0.1 is not allowed"),
+        ("target_update", 0, "target_update: 0 is not allowed"),
+        ("target_update", 2.5, "target_update: 2.5 is not allowed"),
+        ("learning_rate", 0.0, "learning_rate: 0.0 is not allowed"),
+    ],
+)
+def test_bad_settings_are_refused(field: str, value: float, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        OnlineConfig(**{field: value})
+
+
+def test_rehearsal_fills_the_replay_with_the_copilots_training_flight(copilot: Path) -> None:
+    learner, _ = fake_learner(copilot, rehearsal=200)
+    replay, envs = learner.replay, 8  # rows of 8 landers flown side by side
+    assert replay.size == 200 and learner.transitions == 0 and learner.learned_from == []
+    assert (learner.row_episodes[:200] == -1).all()
+    obs, next_obs = replay.obs[0, :200].numpy(), replay.next_obs[0, :200].numpy()
+    ended = replay.terminated[0, :200].numpy() > 0
+    assert len(np.unique(obs[:, 1])) > 100  # the real lander's heights, not the fake's
+    # s' is the same lander's next s, except where its episode ended (and it was reset)
+    moved_on = np.abs(next_obs[:-envs] - obs[envs:]).max(axis=1) > 0
+    assert np.array_equal(moved_on, ended[:-envs])
+    pilot = obs[:, 8:14].argmax(axis=1)
+    actions = replay.actions[0, :200].numpy().astype(int)
+    assert np.array_equal(replay.charged[0, :200].numpy(), actions != pilot)
+    again, _ = fake_learner(copilot, rehearsal=200)
+    assert np.array_equal(again.replay.table[0, :200], replay.table[0, :200])
+
+
+def test_rehearsed_learning_starts_at_once_and_resumes_without_rehearsing(
+    copilot: Path, tmp_path: Path
+) -> None:
+    learner, batch = fake_learner(copilot, rehearsal=40)  # more than a batch (32)
+    fly_episode(batch, learner, seed=0, episode=0)
+    assert learner.updates == EPISODE_LENGTH and learner.replay.size == 40 + EPISODE_LENGTH
+    learner.save(tmp_path, 0)
+    base = load_model(copilot)
+    resumed = OnlineLearner.resume(tmp_path, base, batch.rule, OnlineConfig(rehearsal=40))
+    size = learner.replay.size
+    assert resumed.replay.size == size
+    assert np.array_equal(resumed.replay.table[0, :size], learner.replay.table[0, :size])
+    assert resumed.row_episodes[:size].tolist() == [-1] * 40 + [0] * EPISODE_LENGTH
