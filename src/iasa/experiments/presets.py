@@ -1,5 +1,5 @@
 """Named sweeps: ``paper`` (the seed's Table 1 grid), ``quick`` (the main job; its goal
-is 45 min on 2 cores, measured 45 min 7 s) and ``tiny`` (for tests); with continuous
+is 45 min on 2 cores; measured 46 min 1 s on an AMD EPYC) and ``tiny`` (for tests); with continuous
 actions (SAC copilots), ``continuous-quick`` and ``continuous-tiny``."""
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ def paper() -> SweepConfig:
 
 
 def quick() -> SweepConfig:
-    """The main job: every pilot and method at 300k steps, 2 seeds (45 min on 2 cores).
+    """The main job: every pilot and method at 300k steps, 2 seeds (about 46 min on 2 cores).
 
     300k steps is the least the "main job" issue allows (the README says what the
     copilots reach by then, and what longer runs add). The penalty curve
