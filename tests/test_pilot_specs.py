@@ -99,3 +99,18 @@ def test_the_command_line_takes_a_spec_wherever_a_pilot_is_named(tmp_path: Path)
     bad = run_iasa("rollout", "--pilot", "noisy:p=7", cwd=tmp_path)
     assert bad.returncode == 2 and "p: 7.0 is not allowed" in bad.stderr
     assert "Traceback" not in bad.stderr
+
+
+def test_a_continuous_runs_pilot_is_canonical_against_the_continuous_defaults() -> None:
+    from iasa.learning.config import RunConfig
+
+    penalty = InterventionConfig("penalty", penalty=0.1)
+    # continuous laggy and noisy fly the heuristic by default, the discrete ones the optimal
+    assert canonical_pilot("noisy:base=optimal", defaults={"base": "heuristic"}) == (
+        "noisy:base=optimal"
+    )
+    assert canonical_pilot("noisy:base=optimal") == "noisy"
+    continuous = RunConfig(pilot="noisy:base=heuristic", intervention=penalty, actions="continuous")
+    assert continuous.pilot == "noisy"
+    discrete = RunConfig(pilot="noisy:base=heuristic", intervention=penalty)
+    assert discrete.pilot == "noisy:base=heuristic"

@@ -388,27 +388,37 @@ def check_pilot_params(
     return typed
 
 
-def pilot_spec(name: str, params: dict[str, Any] | None = None) -> str:
+def pilot_spec(
+    name: str, params: dict[str, Any] | None = None, defaults: dict[str, Any] | None = None
+) -> str:
     """The canonical spec of a pilot: its name, then the parameters that differ from the
-    defaults, sorted (``"noisy:mode=burst,p=0.25"``; ``"noisy"`` at the defaults)."""
+    defaults (``defaults`` overrides some: the continuous lander's base), sorted
+    (``"noisy:mode=burst,p=0.25"``; ``"noisy"`` at the defaults)."""
     if name == CLONE_PILOT:
         return f"{name}:{(params or {})['path']}"
-    defaults = _PARAM_DEFAULTS.get(name, {})
+    own = _PARAM_DEFAULTS.get(name, {})
+    defaults = {**own, **{k: v for k, v in (defaults or {}).items() if k in own}}
     changed = {k: v for k, v in sorted((params or {}).items()) if defaults.get(k) != v}
     if not changed:
         return name
     return f"{name}:" + ",".join(f"{k}={_text(v)}" for k, v in changed.items())
 
 
-def canonical_pilot(spec: str, params: dict[str, Any] | None = None, field: str = "pilot") -> str:
-    """A spec (plus extra ``params``) in canonical form; bad ones are refused."""
+def canonical_pilot(
+    spec: str,
+    params: dict[str, Any] | None = None,
+    field: str = "pilot",
+    defaults: dict[str, Any] | None = None,
+) -> str:
+    """A spec (plus extra ``params``) in canonical form (see :func:`pilot_spec`); bad
+    ones are refused."""
     name, parsed = parse_pilot(spec, field)
     if params:
         overlap = set(parsed) & set(params)
         if overlap:
             raise ConfigError(f"pilot: {spec!r} and pilot_params both set {sorted(overlap)}")
         parsed.update(check_pilot_params(name, dict(params)))
-    return pilot_spec(name, parsed)
+    return pilot_spec(name, parsed, defaults)
 
 
 def clone_path(text: str, field: str = "pilot") -> str:

@@ -127,7 +127,7 @@ class RunConfig:
     sac: SACConfig = field(default_factory=SACConfig)
 
     def __post_init__(self) -> None:
-        if self.actions == "continuous":  # as given: the canonical form drops base=optimal
+        if self.actions == "continuous":
             self._check_continuous_pilot()
         self._check_pilot()
         if (self.pilot is None) != (self.intervention is None):
@@ -174,7 +174,13 @@ class RunConfig:
             if self.pilot_params:
                 refuse("pilot_params", dict(self.pilot_params), "left out when there is no pilot")
             return
-        object.__setattr__(self, "pilot", canonical_pilot(self.pilot, dict(self.pilot_params)))
+        defaults = None
+        if self.actions == "continuous":  # laggy and noisy fly the heuristic unless told
+            from iasa.continuous_pilots import DEFAULT_CONTINUOUS_BASE
+
+            defaults = {"base": DEFAULT_CONTINUOUS_BASE}
+        pilot = canonical_pilot(self.pilot, dict(self.pilot_params), defaults=defaults)
+        object.__setattr__(self, "pilot", pilot)
         object.__setattr__(self, "pilot_params", {})
 
     @property
