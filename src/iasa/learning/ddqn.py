@@ -250,10 +250,10 @@ class PopulationLearner:
         for k in range(len(layers) - 1, -1, -1):
             weight, bias = layers[k]
             layer_input = obs if k == 0 else hidden[k - 1]
-            narrow = buffers.narrow[k]
-            if narrow is not None:
+            transposed = buffers.transposed_grads[k]
+            if transposed is not None:
                 d_t = d_out.transpose(1, 2)
-                weight.grad.copy_(torch.bmm(d_t, layer_input, out=narrow).transpose(1, 2))
+                weight.grad.copy_(torch.bmm(d_t, layer_input, out=transposed).transpose(1, 2))
                 torch.sum(d_t, dim=2, keepdim=True, out=bias.grad.transpose(1, 2))
             else:
                 torch.bmm(layer_input.transpose(1, 2), d_out, out=weight.grad)
@@ -261,9 +261,9 @@ class PopulationLearner:
             if k == 0:
                 break
             d_in = buffers.d_hidden[k - 1]
-            if narrow is not None:  # into rows-first order: relu's gradient is slow strided
+            if transposed is not None:  # into rows-first order: relu's gradient is slow strided
                 d_in.copy_(
-                    torch.bmm(weight, d_t, out=buffers.d_narrow_input[k - 1]).transpose(1, 2)
+                    torch.bmm(weight, d_t, out=buffers.d_transposed_input[k - 1]).transpose(1, 2)
                 )
             else:
                 torch.bmm(d_out, weight.transpose(1, 2), out=d_in)
@@ -321,24 +321,25 @@ class _UpdateBuffers:
             offset += p.numel()
         sizes = network.sizes
         last = len(network.layers) - 1
-        narrow = [k == last and network.transposed_output for k in range(last + 1)]
+        transposed = [k == last and network.transposed_output for k in range(last + 1)]
         #: per layer: its transposed weight gradient's buffer if computed transposed, else None
-        self.narrow = [
+        self.transposed_grads = [
             torch.empty(members, w.shape[2], w.shape[1]) if n else None
-            for (w, _), n in zip(network.layers, narrow, strict=True)
+            for (w, _), n in zip(network.layers, transposed, strict=True)
         ]
 
         def outputs(width: int, transposed: bool) -> torch.Tensor:
             return torch.empty(members, *((width, size) if transposed else (size, width)))
 
-        layer_outputs = list(zip(sizes[1:], narrow, strict=True))
+        layer_outputs = list(zip(sizes[1:], transposed, strict=True))
         self.hidden = [outputs(width, n) for width, n in layer_outputs]
         self.next_hidden = [outputs(width, n) for width, n in layer_outputs]
         self.target_hidden = [outputs(width, n) for width, n in layer_outputs]
         self.d_hidden = [outputs(width, False) for width in sizes[1:-1]]
-        # the gradient of layer k's input, computed transposed when layer k is narrow
-        self.d_narrow_input = [
-            outputs(w, True) if n else None for w, n in zip(sizes[1:-1], narrow[1:], strict=True)
+        # the gradient of layer k's input, computed transposed when layer k is
+        self.d_transposed_input = [
+            outputs(w, True) if n else None
+            for w, n in zip(sizes[1:-1], transposed[1:], strict=True)
         ]
         self.d_output = torch.empty(members, size, sizes[-1])
         self.inverse_size = float(np.float32(1.0) / np.float32(size))

@@ -205,6 +205,39 @@ def non_finite_lambda(penalty: np.ndarray) -> tuple[str, int] | None:
     return None if finite.all() else ("lambda", int(np.flatnonzero(~finite)[0]))
 
 
+def end_member_episode(
+    loop: Any,
+    index: int,
+    step: int,
+    info: dict[str, np.ndarray],
+    settled: bool,
+    callbacks: list[Callback],
+    **extra: float,
+) -> None:
+    """End member ``index``'s episode in a training loop (Double DQN or SAC): its curve row
+    (with the loop's ``extra`` columns), the callbacks, the episode-level dual step on its
+    greedy interventions, the counters reset, and a fresh episode."""
+    batch = loop.batch
+    steps = int(batch.episode_steps[index])
+    row = {
+        "step": step + 1,
+        "episode": int(loop.episode_counts[index]),
+        **episode_metrics(batch, info, index, loop.penalised_returns, loop.returns),
+        "greedy_rate": float(loop.greedy_counts[index] / steps),
+        "penalty": float(batch.rule.penalty[index]),
+        **extra,
+    }
+    loop.curves[index].append(row)
+    for callback in callbacks:
+        callback.on_episode(loop, index, row)
+    loop.episode_counts[index] += 1
+    loop.penalised_returns[index] = loop.returns[index] = 0.0
+    # the episode-level dual rules step on the episode just finished
+    batch.rule.end_episode(index, int(loop.greedy_counts[index]), steps, settled)
+    loop.greedy_counts[index] = 0
+    batch.reset_one(index)
+
+
 class TrainingLoop:
     """Collect, learn and step lambda for a population, one environment step at a time.
 
@@ -295,26 +328,7 @@ class TrainingLoop:
         settled: bool,
         callbacks: list[Callback],
     ) -> None:
-        batch = self.batch
-        row = {
-            "step": step + 1,
-            "episode": int(self.episode_counts[index]),
-            **episode_metrics(batch, info, index, self.penalised_returns, self.returns),
-            "greedy_rate": float(self.greedy_counts[index] / batch.episode_steps[index]),
-            "epsilon": self.epsilon,
-            "penalty": float(batch.rule.penalty[index]),
-        }
-        self.curves[index].append(row)
-        for callback in callbacks:
-            callback.on_episode(self, index, row)
-        self.episode_counts[index] += 1
-        self.penalised_returns[index] = self.returns[index] = 0.0
-        # the episode-level dual rules step on the episode just finished
-        batch.rule.end_episode(
-            index, int(self.greedy_counts[index]), int(batch.episode_steps[index]), settled
-        )
-        self.greedy_counts[index] = 0
-        batch.reset_one(index)
+        end_member_episode(self, index, step, info, settled, callbacks, epsilon=self.epsilon)
 
     def _learn(
         self, step: int, info: dict[str, np.ndarray], greedy_intervened: np.ndarray, settled: bool

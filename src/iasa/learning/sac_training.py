@@ -80,10 +80,16 @@ from iasa.learning.continuous_policy import (
     with_tolerance_gates,
 )
 from iasa.learning.continuous_replay import ContinuousReplay
-from iasa.learning.population import TrainResult, check_population, env_seed, non_finite_lambda
+from iasa.learning.population import (
+    TrainResult,
+    check_population,
+    end_member_episode,
+    env_seed,
+    non_finite_lambda,
+)
 from iasa.learning.sac import MemberDraws, PopulationSAC
 from iasa.learning.sac_config import SACConfig, check_sac_method
-from iasa.rollout import episode_metrics, run_episodes
+from iasa.rollout import run_episodes
 from iasa.schema import EPISODE_METRICS
 
 #: One row per training episode.
@@ -221,7 +227,7 @@ class SACTrainingLoop:
             self.critic = OpenGateCritic(self.learner.critic)
         self.obs = self.batch.reset([env_seed(seed) for seed in seeds])
         self.returns, self.penalised_returns = np.zeros(members), np.zeros(members)
-        self.episodes = np.zeros(members, dtype=np.int64)
+        self.episode_counts = np.zeros(members, dtype=np.int64)
         self.greedy_counts = np.zeros(members, dtype=np.int64)  # greedy gate open, per episode
         self.curves: list[list[dict[str, Any]]] = [[] for _ in seeds]
         self.step = 0
@@ -311,25 +317,8 @@ class SACTrainingLoop:
         settled: bool,
         callbacks: list[Callback],
     ) -> None:
-        batch = self.batch
-        episode_steps = int(batch.episode_steps[index])
-        row = {
-            "step": step + 1,
-            "episode": int(self.episodes[index]),
-            **episode_metrics(batch, info, index, self.penalised_returns, self.returns),
-            "greedy_rate": float(self.greedy_counts[index] / episode_steps),
-            "penalty": float(batch.rule.penalty[index]),
-            "alpha": float(self.learner.alpha[index]),
-        }
-        self.curves[index].append(row)
-        for callback in callbacks:
-            callback.on_episode(self, index, row)
-        self.episodes[index] += 1
-        self.returns[index] = self.penalised_returns[index] = 0.0
-        # the episode-level dual rules step on the episode just finished
-        batch.rule.end_episode(index, int(self.greedy_counts[index]), episode_steps, settled)
-        self.greedy_counts[index] = 0
-        batch.reset_one(index)
+        alpha = float(self.learner.alpha[index])
+        end_member_episode(self, index, step, info, settled, callbacks, alpha=alpha)
 
     def _stop_if(self, found: tuple[str, int] | None, step: int) -> None:
         _stop_if(found, step, self.steps, self.seeds)
