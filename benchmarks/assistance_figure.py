@@ -92,15 +92,21 @@ def load(
     return tables
 
 
-def load_sweeps(sweep: Path, relabel: Path | None, paper: Path | None) -> dict[str, pd.DataFrame]:
-    """The same tables from one sweep's ``copilots.parquet`` holding adaptive, fixed-penalty
-    and conditioned copilots (``experiments/assistance-500k.toml``), the relabelled
-    conditioned copilots of another sweep, and optionally the paper rule's evaluations."""
+def load_sweeps(
+    sweeps: list[Path], relabel: Path | None, paper: Path | None
+) -> dict[str, pd.DataFrame]:
+    """The same tables from sweeps' ``copilots.parquet`` holding adaptive, fixed-penalty
+    and conditioned copilots (``experiments/assistance-500k.toml`` and
+    ``penalty-500k.toml``), the relabelled conditioned copilots of another sweep, and
+    optionally the paper rule's evaluations."""
     tables = {}
     if paper is not None and paper.is_file():
         table = pd.read_parquet(paper)
         tables["paper rule"] = table[table["checkpoint"] == "within"]
-    table = pd.read_parquet(sweep)
+    table = pd.concat([pd.read_parquet(sweep) for sweep in sweeps], ignore_index=True)
+    table = table.drop_duplicates(
+        ["pilot", "trained_pilot", "method", "parameter", "value", "seed"]
+    )
     tables["alone"] = table[table["method"] == "none"]
     table = table[table["pilot"] == table["trained_pilot"]].rename(columns={"value": "target"})
     tables["adaptive (default)"] = table[table["method"] == "adaptive"]
@@ -138,8 +144,9 @@ def main() -> None:
     parser.add_argument(
         "--sweep",
         default=None,
-        help="copilots.parquet of one sweep with adaptive, penalty and conditioned copilots "
-        "(experiments/assistance-500k.toml); replaces --default, --copilots and --wide",
+        help="copilots.parquet of sweeps (comma-separated) with adaptive, penalty and "
+        "conditioned copilots (experiments/assistance-500k.toml, penalty-500k.toml); "
+        "replaces --default, --copilots and --wide",
     )
     parser.add_argument(
         "--relabel", default=None, help="with --sweep: copilots.parquet of relabelled ones"
@@ -148,7 +155,8 @@ def main() -> None:
     args = parser.parse_args()
     if args.sweep is not None:
         relabel = None if args.relabel is None else Path(args.relabel)
-        tables = load_sweeps(Path(args.sweep), relabel, Path(args.paper))
+        sweeps = [Path(p) for p in args.sweep.split(",")]
+        tables = load_sweeps(sweeps, relabel, Path(args.paper))
     else:
         wide = None if args.wide is None else Path(args.wide)
         tables = load(Path(args.paper), Path(args.default), Path(args.copilots), wide)

@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 os.environ["SDL_VIDEODRIVER"] = "dummy"  # before pygame is imported anywhere
-os.environ.setdefault("MKL_CBWR", "AVX2,STRICT")  # as iasa sets it, before torch is imported
+os.environ.setdefault("MKL_CBWR", "AVX2,STRICT")  # as iasa sets it, before MKL first runs
 
 
 def pytest_configure(config: pytest.Config) -> None:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -392,3 +395,25 @@ def test_runner_refuses_the_same_run_twice(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="listed twice: " + run.name):
         train_runs([run, copilot("penalty", penalty=0.1), run], tmp_path, workers=1)
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize(
+    ("imports", "warned"),
+    [
+        ("import torch; torch.ones(8, 8) @ torch.ones(8, 8); import iasa", True),
+        ("import torch, iasa; torch.ones(8, 8) @ torch.ones(8, 8)", False),
+        ("import iasa, torch", False),
+    ],
+)
+def test_iasa_warns_when_mkl_ran_before_it_could_make_it_reproducible(
+    imports: str, warned: bool
+) -> None:
+    env = {k: v for k, v in os.environ.items() if k != "MKL_CBWR"}
+    done = subprocess.run(
+        [sys.executable, "-W", "always", "-c", imports],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert ("cannot take effect" in done.stderr) == warned

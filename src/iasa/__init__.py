@@ -1,14 +1,11 @@
 """Intervention-Aware Shared Autonomy: copilots that assist a pilot on Lunar Lander."""
 
-import os
-
-# MKL rounds a float32 product by where its operands lie in memory (seen on an AMD
-# EPYC) unless its conditional numerical reproducibility is on; it is read when MKL
-# loads, so before torch is imported (a MKL_CBWR already set is kept). Without it a
-# population's member could differ from its solo run in the last bits.
-os.environ.setdefault("MKL_CBWR", "AVX2,STRICT")
-
 from gymnasium.envs.registration import register, registry
+
+from iasa.mkl import request_reproducible
+
+# before torch computes anything: MKL reads its reproducibility setting at its first call
+request_reproducible()
 
 __version__ = "0.1.0"
 

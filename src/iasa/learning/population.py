@@ -15,6 +15,7 @@ callbacks (:mod:`iasa.learning.callbacks`).
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -430,6 +431,7 @@ def train_population(
     on_episode: EpisodeFn | None = None,
     progress_every: int = 1000,
     alternative_checkpoints: bool = False,
+    callbacks: Sequence[Callback] = (),
 ) -> list[TrainResult]:
     """Train every run of a compatible population at once; one result per run, in order.
 
@@ -437,19 +439,21 @@ def train_population(
     ``on_episode(member, row)`` each finished training episode. With
     ``alternative_checkpoints`` an adaptive run also returns, in
     ``alternatives``, what every rule of :data:`ADAPTIVE_CHECKPOINTS` would keep.
+    ``callbacks`` are called after the checkpoint rules (to record or measure more).
     """
     torch.set_num_threads(1)
     started = time.perf_counter()
     loop = TrainingLoop(runs)
     rules, compared = checkpoint_rules(runs, alternative_checkpoints)
-    callbacks: list[Callback] = [*rules]
-    callbacks += [rule for rule in compared.values() if rule not in rules]
+    hooks: list[Callback] = [*rules]
+    hooks += [rule for rule in compared.values() if rule not in rules]
+    hooks += callbacks
     if on_episode is not None:
-        callbacks.append(EpisodeHook(on_episode))
-    callbacks.append(MemoryTrim())
+        hooks.append(EpisodeHook(on_episode))
+    hooks.append(MemoryTrim())
     if progress is not None:
-        callbacks.append(ProgressReport(progress, progress_every, loop.members))
-    loop.run(callbacks)
+        hooks.append(ProgressReport(progress, progress_every, loop.members))
+    loop.run(hooks)
 
     seconds = time.perf_counter() - started
     evaluation = next((r for r in rules if isinstance(r, EvaluationCheckpoint)), None)

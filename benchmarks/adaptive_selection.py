@@ -1,0 +1,267 @@
+"""Which of its periodic evaluations should an adaptive copilot keep?
+
+The default adaptive copilot (``pid`` dual rule, weights kept by ``evaluation``)
+flies 20 held-out greedy episodes every 10k steps and keeps the best evaluation
+whose intervention rate is within 0.02 of its target. This benchmark trains one
+population of them (pilots x targets x seeds), keeps the weights of *every*
+evaluation, and then deploys (100 greedy episodes on the evaluation seeds) the
+evaluation each selection picks:
+
+- ``penalised``: the best return after penalties (lambda then) within the band
+  (the rule before this benchmark; checked against what training kept);
+- ``return``: the best task return within the band;
+- ``closest``: the evaluation whose rate is closest to the target;
+- ``rotated-*``: the same three on evaluations of the same weights on a new set
+  of 20 held-out episodes each time (the training evaluations reuse one set,
+  and a set of 20 can be harder or easier than most);
+- ``two-stage``: the best 4 returns within 0.05 of the target are flown again
+  on 50 fresh episodes, and the best return within the band there is kept.
+
+Outside the band (none inside), each keeps the closest. Prints, per selection,
+the deployed rate against the target (mean over seeds), the mean and worst miss,
+the cells within 0.03, and the return.
+
+    python benchmarks/adaptive_selection.py --out results/adaptive-selection
+    python benchmarks/adaptive_selection.py --steps 20000 --seeds 0 --pilots laggy --out /tmp/s
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+
+from iasa.interventions import InterventionConfig
+from iasa.io import write_atomic
+from iasa.learning.callbacks import Callback, Kept
+from iasa.learning.checkpoint import BAND
+from iasa.learning.config import RunConfig
+from iasa.learning.network import StackedMLP
+from iasa.learning.population import CHECKPOINT_EVAL_EVERY, evaluate_members, train_population
+from iasa.seeding import EVAL_SEED
+from iasa.stats import bootstrap_ci
+
+#: selection -> (which evaluations, score column, band)
+SELECTIONS = {
+    "penalised": ("fixed", "penalised_return", BAND),
+    "return": ("fixed", "return", BAND),
+    "closest": ("fixed", "return", 0.0),
+    "rotated-penalised": ("rotated", "penalised_return", BAND),
+    "rotated-return": ("rotated", "return", BAND),
+    "rotated-closest": ("rotated", "return", 0.0),
+    "two-stage": ("fixed", "return", 0.05),  # then re-evaluated, see ``two_stage``
+}
+ROTATED_SEED = 2_100_000  # the benchmark's rotating held-out sets (20 episodes each)
+SECOND_SEED = 4_000_000  # the two-stage rule's fresh episodes
+CANDIDATES = 4  # the two-stage rule re-evaluates this many candidates
+SECOND_EPISODES = 50
+
+
+class Snapshots(Callback):
+    """Every member's weights and lambda at every periodic evaluation step."""
+
+    def __init__(self, every: int) -> None:
+        self.every = every
+        self.kept: dict[int, list[Kept]] = {}
+
+    def on_step(self, loop: Any) -> None:
+        if loop.step % self.every:
+            return
+        penalty = loop.batch.rule.penalty
+        self.kept[loop.step] = [
+            Kept(loop.learner.online.member_state(m), float(penalty[m]), loop.step)
+            for m in range(loop.members)
+        ]
+
+
+def select(evaluations: pd.DataFrame, target: float, score: str, band: float) -> int:
+    """The step of the evaluation a selection keeps (the first among equals)."""
+    distance = (evaluations["intervention_rate"] - target).abs().to_numpy()
+    inside = distance <= band + 1e-12
+    if inside.any():
+        scores = np.where(inside, evaluations[score].to_numpy(), -np.inf)
+        return int(evaluations["step"].iloc[int(np.argmax(scores))])
+    return int(evaluations["step"].iloc[int(np.argmin(distance))])
+
+
+def evaluate_pairs(
+    runs: list[RunConfig],
+    snapshots: Snapshots,
+    pairs: list[tuple[int, int]],
+    episodes: int,
+    seed: int,
+) -> pd.DataFrame:
+    """Greedy episodes of the weights of each (member, step); one row per pair."""
+    kept = [snapshots.kept[step][member] for member, step in pairs]
+    network = StackedMLP.from_states([k.state for k in kept])
+    penalty = np.array([k.penalty for k in kept])
+    table = evaluate_members(network, [runs[m] for m, _ in pairs], penalty, episodes, seed)
+    means = table.groupby("member")[["return", "penalised_return", "intervention_rate"]].mean()
+    success = table.assign(s=table["outcome"] == "success").groupby("member")["s"].mean()
+    return means.assign(
+        success=success,
+        member=[m for m, _ in pairs],
+        step=[s for _, s in pairs],
+        penalty=penalty,
+    ).reset_index(drop=True)
+
+
+def two_stage(runs: list[RunConfig], snapshots: Snapshots, fixed: list[pd.DataFrame]) -> list[int]:
+    """Candidates: the best ``CANDIDATES`` returns within 0.05 on the fixed evaluations
+    (the closest if none); re-evaluated on fresh episodes, the best return within the
+    band there (else the closest) is kept."""
+    pairs = []
+    for member, table in enumerate(fixed):
+        target = runs[member].intervention.target_rate
+        distance = (table["intervention_rate"] - target).abs()
+        inside = table[distance <= 0.05 + 1e-12]
+        chosen = (
+            inside.nlargest(CANDIDATES, "return") if len(inside) else table.loc[[distance.idxmin()]]
+        )
+        pairs += [(member, int(step)) for step in chosen["step"]]
+    second = evaluate_pairs(runs, snapshots, pairs, SECOND_EPISODES, SECOND_SEED)
+    return [
+        select(group, runs[member].intervention.target_rate, "return", BAND)
+        for member, group in second.groupby("member", sort=True)
+    ]
+
+
+def run_pilots(args: argparse.Namespace, pilots: list[str]) -> pd.DataFrame:
+    """Train one population, deploy every selection's weights; one row per member and selection."""
+    torch.set_num_threads(1)
+    runs = [
+        RunConfig(
+            pilot=pilot,
+            intervention=InterventionConfig("adaptive", target_rate=target),
+            seed=seed,
+            steps=args.steps,
+        )
+        for pilot in pilots
+        for target in args.targets
+        for seed in args.seeds
+    ]
+    started = time.perf_counter()
+
+    def progress(info: dict) -> None:
+        rate = info["step"] * info["members"] / (time.perf_counter() - started)
+        print(f"{','.join(pilots)}: step {info['step']:,}, {rate:,.0f} steps/s", flush=True)
+
+    snapshots = Snapshots(CHECKPOINT_EVAL_EVERY)
+    results = train_population(
+        runs, progress=progress, progress_every=50_000, callbacks=[snapshots]
+    )
+    members = range(len(runs))
+    fixed = [r.evaluations for r in results]
+    rotated_rows = [
+        evaluate_pairs(runs, snapshots, [(m, step) for m in members], 20, ROTATED_SEED + 20 * index)
+        for index, step in enumerate(sorted(snapshots.kept))
+    ]
+    rotated_all = pd.concat(rotated_rows, ignore_index=True)
+    rotated = [rotated_all[rotated_all["member"] == m].sort_values("step") for m in members]
+    picks: dict[str, list[int]] = {}
+    for name, (which, score, band) in SELECTIONS.items():
+        tables = fixed if which == "fixed" else rotated
+        if name == "two-stage":
+            picks[name] = two_stage(runs, snapshots, fixed)
+            continue
+        picks[name] = [
+            select(tables[m], runs[m].intervention.target_rate, score, band) for m in members
+        ]
+    assert picks["penalised"] == [r.checkpoint_step for r in results]  # the library's rule
+    pairs = sorted({(m, steps[m]) for steps in picks.values() for m in members})
+    deployed = evaluate_pairs(runs, snapshots, pairs, args.episodes, EVAL_SEED)
+    deployed = deployed.set_index(["member", "step"])
+    rows = []
+    for name, steps in picks.items():
+        which = SELECTIONS[name][0]
+        for m in members:
+            run, tables = runs[m], fixed if which == "fixed" else rotated
+            during = tables[m][tables[m]["step"] == steps[m]].iloc[0]
+            got = deployed.loc[(m, steps[m])]
+            rows.append(
+                {
+                    "selection": name,
+                    "pilot": run.pilot,
+                    "target": run.intervention.target_rate,
+                    "seed": run.seed,
+                    "kept_step": steps[m],
+                    "training_rate": during["intervention_rate"],
+                    "saved_penalty": got["penalty"],
+                    "return": got["return"],
+                    "intervention_rate": got["intervention_rate"],
+                    "success": got["success"],
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def summarise(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Per selection, pilot and target (means over seeds, CIs); and per selection overall."""
+    cells = []
+    for (name, pilot, target), group in table.groupby(["selection", "pilot", "target"]):
+        rate = group["intervention_rate"].to_numpy(dtype=float)
+        low, high = bootstrap_ci(rate)
+        cells.append(
+            {
+                "selection": name,
+                "pilot": pilot,
+                "target": target,
+                "achieved": rate.mean(),
+                "low": low,
+                "high": high,
+                "training_rate": group["training_rate"].mean(),
+                "return": group["return"].mean(),
+                "success": group["success"].mean(),
+            }
+        )
+    per_cell = pd.DataFrame(cells)
+    per_cell["miss"] = per_cell["achieved"] - per_cell["target"]
+    overall = per_cell.groupby("selection").agg(
+        mean_miss=("miss", lambda m: m.abs().mean()),
+        worst_miss=("miss", lambda m: m.abs().max()),
+        signed_miss=("miss", "mean"),
+        within=("miss", lambda m: int((m.abs() <= 0.03).sum())),
+        cells=("miss", "size"),
+        ret=("return", "mean"),
+        success=("success", "mean"),
+    )
+    return per_cell, overall
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--steps", type=int, default=150_000)
+    parser.add_argument("--seeds", type=lambda s: [int(x) for x in s.split(",")], default=[0, 1, 2])
+    parser.add_argument(
+        "--targets",
+        type=lambda s: [float(x) for x in s.split(",")],
+        default=[0.05, 0.1, 0.2, 0.3, 0.5],
+    )
+    parser.add_argument(
+        "--pilots", type=lambda s: s.split(","), default=["noop", "laggy", "noisy", "sensor"]
+    )
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", default="results/adaptive-selection")
+    args = parser.parse_args()
+    path = Path(args.out) / "selections.parquet"
+    if not path.exists():
+        groups = [list(g) for g in np.array_split(args.pilots, min(args.workers, len(args.pilots)))]
+        with ProcessPoolExecutor(len(groups)) as pool:
+            tables = list(pool.map(run_pilots, [args] * len(groups), groups))
+        table = pd.concat(tables, ignore_index=True)
+        write_atomic(path, lambda tmp: table.to_parquet(tmp, index=False))
+    per_cell, overall = summarise(pd.read_parquet(path))
+    with pd.option_context("display.width", 200, "display.max_rows", 500):
+        print(per_cell.round(3).to_string(index=False))
+        print(overall.round(3).to_string())
+
+
+if __name__ == "__main__":
+    main()
