@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
-import numpy as np
+from types import SimpleNamespace
 
-from iasa.learning.checkpoint import BestTrainingMean
+import numpy as np
+import pandas as pd
+
+from iasa.learning.callbacks import EvaluationCheckpoint
+from iasa.learning.checkpoint import CANDIDATES, BestTrainingMean, pick_near_target
+from iasa.seeding import RECHECK_SEED, TRAINING_EVAL_SEED
 
 
 class Clock:
@@ -104,3 +109,93 @@ def test_final_rule_keeps_nothing_so_the_final_weights_are_used() -> None:
     kept = BestTrainingMean(window=2, members=1, target_rates=np.array([0.3]), rule="final")
     feed_greedy(kept, [(100, 0.3)] * 4)
     assert kept.states == [None]
+
+
+class FakeOnline:
+    """A population whose member ``m``'s 'weights' are one number (the step they are from)."""
+
+    def __init__(self, members: int) -> None:
+        self.w = np.zeros(members)
+
+    def member_state(self, member: int) -> dict[str, np.ndarray]:
+        return {"w": np.array([self.w[member]])}
+
+    def load_member_state(self, member: int, state: dict[str, np.ndarray]) -> None:
+        self.w[member] = state["w"][0]
+
+
+class FakeLoop:
+    """A training loop whose greedy evaluations are scripted per member, weights and seed:
+    ``looks[seed][member][weights] = (intervention rate, task return)``."""
+
+    def __init__(self, looks: dict[int, list[dict[int, tuple[float, float]]]]) -> None:
+        self.looks = looks
+        members = len(next(iter(looks.values())))
+        self.step = 0
+        self.batch = SimpleNamespace(rule=SimpleNamespace(penalty=np.ones(members)))
+        self.learner = SimpleNamespace(online=FakeOnline(members))
+        self.seeds: list[int] = []
+
+    def advance(self, step: int) -> None:
+        self.step = step
+        self.learner.online.w[:] = step
+
+    def evaluate(self, episodes: int, seed: int) -> pd.DataFrame:
+        self.seeds.append(seed)
+        rows = []
+        for member, looks in enumerate(self.looks[seed]):
+            rate, ret = looks[int(self.learner.online.w[member])]
+            for _ in range(episodes):
+                rows.append(
+                    {
+                        "member": member,
+                        "return": ret,
+                        "penalised_return": ret - 100 * rate,
+                        "intervention_rate": rate,
+                        "outcome": "success",
+                    }
+                )
+        return pd.DataFrame(rows)
+
+
+def test_adaptive_evaluation_keeps_the_best_second_look_near_the_target() -> None:
+    # member 0 adaptive (target 0.3); member 1 not (keeps its best penalised return)
+    first = {10: (0.5, 100), 20: (0.34, 50), 30: (0.31, 40), 40: (0.26, 60), 50: (0.29, 30),
+             60: (0.33, 45), 70: (0.2, 999)}  # fmt: skip
+    second = {40: (0.22, 70), 20: (0.30, 20), 60: (0.29, 55), 30: (0.27, 80)}
+    other = {step: (0.0, -step if step != 30 else 500) for step in first}
+    loop = FakeLoop({TRAINING_EVAL_SEED: [first, other], RECHECK_SEED: [second, other]})
+    rule = EvaluationCheckpoint(10, 2, 2, np.array([0.3, np.nan]))
+    for step in first:
+        loop.advance(step)
+        rule.on_step(loop)
+    # candidates: the 4 best returns within 0.05 of 0.3 (step 50's 30 is the fifth)
+    assert [kept.step for _, kept in rule.candidates[0]] == [40, 20, 60, 30]
+    rule.on_end(loop)
+    assert loop.seeds == [TRAINING_EVAL_SEED] * 7 + [RECHECK_SEED] * CANDIDATES
+    # second look: 40 and 30 fall outside 0.02 of the target; 60 returns more than 20
+    assert rule.kept(0).step == 60
+    assert rule.kept(1).step == 30
+    np.testing.assert_array_equal(loop.learner.online.w, [70, 70])  # final weights restored
+    table = rule.table(0)
+    assert list(table.loc[table["recheck"], "step"]) == [40, 20, 60, 30]
+    rates = table.loc[table["recheck"], "intervention_rate"]
+    np.testing.assert_allclose(rates, [0.22, 0.30, 0.29, 0.27])
+
+
+def test_adaptive_evaluation_keeps_the_closest_when_none_came_near() -> None:
+    first = {10: (0.5, 100), 20: (0.4, 50), 30: (0.45, 70)}
+    loop = FakeLoop({TRAINING_EVAL_SEED: [first]})
+    rule = EvaluationCheckpoint(10, 2, 1, np.array([0.3]))
+    for step in first:
+        loop.advance(step)
+        rule.on_step(loop)
+    rule.on_end(loop)  # one candidate: no second look
+    assert rule.kept(0).step == 20
+    assert loop.seeds == [TRAINING_EVAL_SEED] * 3
+
+
+def test_pick_near_target_prefers_the_band_then_the_closest() -> None:
+    assert pick_near_target(np.array([5.0, 9.0, 7.0]), np.array([0.31, 0.25, 0.29]), 0.3) == 2
+    assert pick_near_target(np.array([5.0, 9.0]), np.array([0.4, 0.25]), 0.3) == 1
+    assert pick_near_target(np.array([3.0, 3.0]), np.array([0.3, 0.3]), 0.3) == 0

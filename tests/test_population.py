@@ -14,10 +14,12 @@ import pandas as pd
 import pytest
 
 import iasa.interventions as interventions
+import iasa.learning.callbacks as callbacks
 import iasa.learning.policy as policy_module
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig
+from iasa.learning.checkpoint import CANDIDATES, RECHECK_EPISODES, pick_near_target
 from iasa.learning.config import DDQNConfig, RunConfig
 from iasa.learning.ddqn import PopulationLearner
 from iasa.learning.network import StackedMLP
@@ -30,7 +32,7 @@ from iasa.learning.population import (
 )
 from iasa.learning.runner import plan_units, train_runs
 from iasa.models import load_model
-from iasa.seeding import TRAINING_EVAL_SEED
+from iasa.seeding import RECHECK_SEED, TRAINING_EVAL_SEED
 
 DDQN = DDQNConfig(learning_starts=200, buffer_size=2000, target_update=300)
 SHORT = DDQNConfig(learning_starts=100, buffer_size=2000, target_update=300)
@@ -167,6 +169,39 @@ def test_periodic_evaluation_keeps_the_best_checkpoint() -> None:
     again = evaluate_members(network, [run], np.array([0.5]), 2, TRAINING_EVAL_SEED)
     kept = evaluations["penalised_return"][best]
     assert again["penalised_return"].mean() == pytest.approx(kept, abs=1e-9)
+
+
+def test_adaptive_copilots_keep_the_best_second_look_and_train_like_solo(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(callbacks, "CANDIDATE_BAND", 1.0)  # every evaluation is a candidate
+    runs = [
+        RunConfig(
+            pilot=pilot,
+            intervention=InterventionConfig("adaptive", target_rate=0.3, dual="pid"),
+            seed=seed,
+            steps=1000,
+            ddqn=SHORT,
+            eval_every=200,
+            eval_episodes=2,
+        )
+        for seed, pilot in ((0, "sensor"), (1, "noop"))
+    ]
+    population = train_population(runs)
+    for run, result in zip(runs, population, strict=True):
+        table = result.evaluations
+        first, second = table[~table["recheck"]], table[table["recheck"]]
+        assert list(first["step"]) == [200, 400, 600, 800, 1000]
+        assert list(second["step"]) == list(first.nlargest(CANDIDATES, "return")["step"])
+        chosen = pick_near_target(second["return"].to_numpy(), second["intervention_rate"], 0.3)
+        assert result.checkpoint_step == second["step"].iloc[chosen]
+        # the kept weights score as their second look on the same episodes
+        network = StackedMLP.from_states([result.state])
+        again = evaluate_members(
+            network, [run], np.array([result.penalty]), RECHECK_EPISODES, RECHECK_SEED
+        )
+        assert again["return"].mean() == pytest.approx(second["return"].iloc[chosen], abs=1e-9)
+        assert_same_training(result, train(run))  # the second look is per member too
 
 
 def test_training_mean_keeps_the_weights_that_flew_the_best_window() -> None:

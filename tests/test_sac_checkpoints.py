@@ -13,7 +13,7 @@ import torch
 from iasa.evaluation import evaluate_models
 from iasa.interventions import InterventionConfig
 from iasa.learning.callbacks import EvaluationCheckpoint
-from iasa.learning.checkpoint import keep_near_target
+from iasa.learning.checkpoint import CANDIDATE_BAND, CANDIDATES, pick_near_target
 from iasa.learning.config import RunConfig
 from iasa.learning.runner import train_runs
 from iasa.learning.sac import SACConfig
@@ -60,11 +60,19 @@ def test_the_saved_weights_are_those_of_the_best_evaluation(tmp_path: Path) -> N
 
 def test_an_adaptive_copilot_keeps_its_best_evaluation_near_the_target() -> None:
     result = train_sac_population(TINY, [ADAPTIVE], [3], 400, pilot="noop", **EVAL)[0]
-    best, closest, chosen = -np.inf, np.inf, None
-    for row in result.evaluations.itertuples():
-        distance = abs(row.intervention_rate - ADAPTIVE.target_rate)
-        keep, best, closest = keep_near_target(row.penalised_return, distance, best, closest)
-        chosen = row.step if keep else chosen
+    table, target = result.evaluations, ADAPTIVE.target_rate
+    first, second = table[~table["recheck"]], table[table["recheck"]]
+    distance = (first["intervention_rate"] - target).abs()
+    near = first[distance <= CANDIDATE_BAND]
+    if len(second):  # the candidates' second look decides
+        assert list(second["step"]) == list(near.nlargest(CANDIDATES, "return")["step"])
+        chosen = second["step"].iloc[
+            pick_near_target(second["return"].to_numpy(), second["intervention_rate"], target)
+        ]
+    elif len(near):
+        chosen = near["step"].iloc[0]
+    else:
+        chosen = first["step"].iloc[int(distance.to_numpy().argmin())]
     assert (result.checkpoint, result.checkpoint_step) == ("evaluation", chosen)
 
 

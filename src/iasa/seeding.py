@@ -27,3 +27,4 @@ def member_rng(seed: int, stream: str) -> np.random.Generator:
 EVAL_SEED = 1_000_000  # evaluation: every model faces the same episodes
 TRAINING_EVAL_SEED = 2_000_000  # periodic evaluations during training (checkpoints)
 CALIBRATION_SEED = 3_000_000  # finding a conditioned copilot's lambda for a target rate
+RECHECK_SEED = 4_000_000  # an adaptive copilot's second look at its candidate weights

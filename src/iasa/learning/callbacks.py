@@ -19,8 +19,14 @@ from typing import Any, Protocol
 import numpy as np
 import pandas as pd
 
-from iasa.learning.checkpoint import BestTrainingMean, keep_near_target
-from iasa.seeding import TRAINING_EVAL_SEED
+from iasa.learning.checkpoint import (
+    CANDIDATE_BAND,
+    CANDIDATES,
+    RECHECK_EPISODES,
+    BestTrainingMean,
+    pick_near_target,
+)
+from iasa.seeding import RECHECK_SEED, TRAINING_EVAL_SEED
 
 ProgressFn = Callable[[dict[str, Any]], None]
 EpisodeFn = Callable[[int, dict[str, Any]], None]
@@ -57,6 +63,9 @@ class Callback:
     def on_step(self, loop: TrainingLoop) -> None:
         """``loop.step`` environment steps (and their updates) are done."""
 
+    def on_end(self, loop: TrainingLoop) -> None:
+        """Training is over (the loop holds its final weights)."""
+
 
 class CheckpointRule(Callback):
     """A callback that keeps weights; ``kept(member)`` is ``None`` until it has some."""
@@ -89,11 +98,16 @@ class EvaluationCheckpoint(CheckpointRule):
     """Every ``every`` steps, greedy episodes on held-out seeds; keeps the best evaluation.
 
     Held-out seeds are ``TRAINING_EVAL_SEED + k``, with lambda frozen at its
-    current value. Without ``targets`` the best mean (penalised) return is kept;
-    with them (adaptive) the best return within the band around each member's
-    target, else the closest (:func:`~iasa.learning.checkpoint.keep_near_target`);
-    a member whose target is NaN (not adaptive, in a mixed population) keeps its best.
-    ``rows[member]`` lists every evaluation.
+    current value. Without ``targets`` the best mean (penalised) return is kept.
+    With them (adaptive) the weights of the :data:`~iasa.learning.checkpoint.CANDIDATES`
+    best task returns within :data:`~iasa.learning.checkpoint.CANDIDATE_BAND` of each
+    member's target are candidates (the closest evaluation while none is); at the end
+    (:meth:`on_end`) they fly :data:`~iasa.learning.checkpoint.RECHECK_EPISODES`
+    fresh episodes (``RECHECK_SEED + k``) and the best task return within
+    :data:`~iasa.learning.checkpoint.BAND` there is kept, else the closest rate
+    (:func:`~iasa.learning.checkpoint.pick_near_target`). A member whose target is
+    NaN (not adaptive, in a mixed population) keeps its best. ``rows[member]`` lists
+    every evaluation; the second look's rows say ``recheck``.
     """
 
     name = "evaluation"
@@ -104,40 +118,85 @@ class EvaluationCheckpoint(CheckpointRule):
         self.every, self.episodes, self.targets = every, episodes, targets
         self.rows: list[list[dict[str, Any]]] = [[] for _ in range(members)]
         self.best = np.full(members, -np.inf)
-        self.closest = np.full(members, np.inf)  # adaptive: distance of the kept one to the target
         self.kept_weights: list[Kept | None] = [None] * members
+        # adaptive members: (task return, weights) of candidates, and whether any was in band
+        self.candidates: list[list[tuple[float, Kept]]] = [[] for _ in range(members)]
+        self.closest = np.full(members, np.inf)  # distance of the fallback while none is in band
+
+    def _constrained(self, member: int) -> bool:
+        return self.targets is not None and not np.isnan(self.targets[member])
 
     def on_step(self, loop: TrainingLoop) -> None:
         if loop.step % self.every:
             return
-        table = loop.evaluate(self.episodes, TRAINING_EVAL_SEED)
+        for member, row in self._evaluate(loop, self.episodes, TRAINING_EVAL_SEED).items():
+            self.rows[member].append({"step": loop.step, **row, "recheck": False})
+            if self._constrained(member):
+                self._add_candidate(member, row, loop)
+            elif row["penalised_return"] > self.best[member]:  # what the copilot maximises
+                self.best[member] = row["penalised_return"]
+                self.kept_weights[member] = self._weights(loop, member)
+
+    @staticmethod
+    def _weights(loop: TrainingLoop, member: int) -> Kept:
+        penalty = float(loop.batch.rule.penalty[member])
+        return Kept(loop.learner.online.member_state(member), penalty, loop.step)
+
+    @staticmethod
+    def _evaluate(loop: TrainingLoop, episodes: int, seed: int) -> dict[int, dict[str, float]]:
+        table = loop.evaluate(episodes, seed)
         metrics = ["return", "penalised_return", "intervention_rate"]
         means = table.groupby("member")[metrics].mean()
         success = table.assign(s=table["outcome"] == "success").groupby("member")["s"].mean()
-        for member in range(len(self.rows)):
-            score = float(means.loc[member, "penalised_return"])  # what the copilot maximises
-            rate = float(means.loc[member, "intervention_rate"])
-            self.rows[member].append(
-                {
-                    "step": loop.step,
-                    "return": float(means.loc[member, "return"]),
-                    "penalised_return": score,
-                    "intervention_rate": rate,
-                    "success": float(success.loc[member]),
-                }
-            )
-            if self.targets is not None and not np.isnan(self.targets[member]):
-                keep, best, self.closest[member] = keep_near_target(
-                    score, abs(rate - self.targets[member]), self.best[member], self.closest[member]
-                )
-            else:
-                keep, best = score > self.best[member], score
-            if keep:
-                self.best[member] = best
-                penalty = float(loop.batch.rule.penalty[member])
-                self.kept_weights[member] = Kept(
-                    loop.learner.online.member_state(member), penalty, loop.step
-                )
+        return {
+            member: {
+                "return": float(means.loc[member, "return"]),
+                "penalised_return": float(means.loc[member, "penalised_return"]),
+                "intervention_rate": float(means.loc[member, "intervention_rate"]),
+                "success": float(success.loc[member]),
+            }
+            for member in means.index
+        }
+
+    def _add_candidate(self, member: int, row: dict[str, float], loop: TrainingLoop) -> None:
+        distance = abs(row["intervention_rate"] - self.targets[member])
+        candidates = self.candidates[member]
+        if distance <= CANDIDATE_BAND:
+            if np.isfinite(self.closest[member]):  # the first in band: drop the fallback
+                candidates.clear()
+                self.closest[member] = -np.inf
+            candidates.append((row["return"], self._weights(loop, member)))
+            candidates.sort(key=lambda c: -c[0])  # stable: the earlier among equals first
+            del candidates[CANDIDATES:]
+        elif self.closest[member] > distance:  # none in band yet: the closest is the fallback
+            candidates[:] = [(row["return"], self._weights(loop, member))]
+            self.closest[member] = distance
+        self.kept_weights[member] = candidates[0][1] if candidates else None
+
+    def on_end(self, loop: TrainingLoop) -> None:
+        """The second look: each adaptive member's candidates fly fresh episodes, and the best
+        return near the target is kept. The final weights are restored afterwards."""
+        members = [m for m, c in enumerate(self.candidates) if len(c) > 1]
+        if not members:
+            return
+        online = loop.learner.online
+        final = {m: online.member_state(m) for m in members}
+        looks: dict[int, list[dict[str, float]]] = {m: [] for m in members}
+        for index in range(max(len(self.candidates[m]) for m in members)):
+            loaded = [m for m in members if index < len(self.candidates[m])]
+            for m in loaded:
+                online.load_member_state(m, self.candidates[m][index][1].state)
+            rows = self._evaluate(loop, RECHECK_EPISODES, RECHECK_SEED)
+            for m in loaded:
+                looks[m].append(rows[m])
+                step = self.candidates[m][index][1].step
+                self.rows[m].append({"step": step, **rows[m], "recheck": True})
+        for m in members:
+            online.load_member_state(m, final[m])
+            returns = np.array([row["return"] for row in looks[m]])
+            rates = np.array([row["intervention_rate"] for row in looks[m]])
+            chosen = pick_near_target(returns, rates, float(self.targets[m]))
+            self.kept_weights[m] = self.candidates[m][chosen][1]
 
     def kept(self, member: int) -> Kept | None:
         return self.kept_weights[member]

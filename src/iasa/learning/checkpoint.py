@@ -24,10 +24,19 @@ problem, and :data:`ADAPTIVE_CHECKPOINTS` are the ways to pick its weights:
   :data:`BAND` of the target; if no window ever is, the window closest to it;
 - ``final``: the final weights;
 - ``evaluation``: every ``CHECKPOINT_EVAL_EVERY`` steps the greedy copilot flies
-  held-out episodes (seeds 2,000,000 + k, not the evaluation's); the best
-  return among evaluations whose intervention rate is within :data:`BAND` of
-  the target is kept (the closest one while none is), see
-  :func:`iasa.learning.population.train_population`.
+  held-out episodes (seeds 2,000,000 + k, not the evaluation's); the weights of
+  the :data:`CANDIDATES` best task returns among evaluations whose rate is
+  within :data:`CANDIDATE_BAND` of the target are candidates (the closest
+  evaluation while none is). At the end the candidates fly
+  :data:`RECHECK_EPISODES` fresh episodes (seeds 4,000,000 + k), and the best
+  task return there within :data:`BAND` of the target is kept (else the
+  closest). One fixed set of 20 episodes can be harder or easier than most:
+  it put the rate of a sensor copilot 0.03-0.05 above its rate on 200 other
+  episodes, so keeping by it alone undershot the target (the sensor pilot by
+  0.025 on average); the second look on other episodes removes that bias
+  (``benchmarks/adaptive_selection.py``: mean miss 0.010 and 20 of 20 cells
+  within 0.03, against 0.016 and 18 of 20). See
+  :class:`iasa.learning.callbacks.EvaluationCheckpoint`.
 """
 
 from __future__ import annotations
@@ -44,6 +53,19 @@ ADAPTIVE_CHECKPOINTS = ("within", "band", "final", "evaluation")
 #: the rules for every other run (``DDQNConfig.checkpoint``; ``evaluation`` by default)
 CHECKPOINTS = ("evaluation", "training-mean", "final")
 BAND = 0.02  # the ``band`` rule's tolerance around the target rate
+CANDIDATE_BAND = 0.05  # ``evaluation``: how near the target a candidate's first look must be
+CANDIDATES = 4  # ``evaluation``: candidates kept for the second look
+RECHECK_EPISODES = 50  # ``evaluation``: episodes of the second look
+
+
+def pick_near_target(returns: np.ndarray, rates: np.ndarray, target: float) -> int:
+    """The index of the best return within :data:`BAND` of ``target`` (the first among
+    equals), or of the rate closest to it if none is."""
+    distance = np.abs(np.asarray(rates, dtype=float) - target)
+    inside = distance <= BAND
+    if inside.any():
+        return int(np.argmax(np.where(inside, returns, -np.inf)))
+    return int(np.argmin(distance))
 
 
 def keep_near_target(

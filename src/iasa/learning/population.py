@@ -294,6 +294,8 @@ class TrainingLoop:
             self.step = step + 1
             for callback in callbacks:
                 callback.on_step(self)
+        for callback in callbacks:
+            callback.on_end(self)
 
     def _collect(
         self, step: int, settled: bool, callbacks: list[Callback]

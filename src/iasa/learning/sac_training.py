@@ -250,6 +250,8 @@ class SACTrainingLoop:
             self.step = step + 1
             for callback in callbacks:
                 callback.on_step(self)
+        for callback in callbacks:
+            callback.on_end(self)
 
     def _act(self, settled: bool) -> tuple[np.ndarray, np.ndarray]:
         """The actions to execute ``[P, 3]`` and whether each greedy gate is open ``[P]``.
