@@ -8,14 +8,18 @@ evaluation, and then deploys (100 greedy episodes on the evaluation seeds) the
 evaluation each selection picks:
 
 - ``penalised``: the best return after penalties (lambda then) within the band
-  (the rule before this benchmark; checked against what training kept);
+  (the rule before this benchmark);
 - ``return``: the best task return within the band;
 - ``closest``: the evaluation whose rate is closest to the target;
 - ``rotated-*``: the same three on evaluations of the same weights on a new set
   of 20 held-out episodes each time (the training evaluations reuse one set,
   and a set of 20 can be harder or easier than most);
 - ``two-stage``: the best 4 returns within 0.05 of the target are flown again
-  on 50 fresh episodes, and the best return within the band there is kept.
+  on 50 fresh episodes, and the best return within the band there is kept
+  (the library's rule since this benchmark; checked against what training kept);
+- ``two-stage/20k`` and ``two-stage/after50k``: the same on the evaluations
+  every 20k steps, or after the first 50k steps only (half or two thirds of
+  the periodic evaluations' cost).
 
 Outside the band (none inside), each keeps the closest. Prints, per selection,
 the deployed rate against the target (mean over seeds), the mean and worst miss,
@@ -61,6 +65,8 @@ ROTATED_SEED = 2_100_000  # the benchmark's rotating held-out sets (20 episodes 
 SECOND_SEED = 4_000_000  # the two-stage rule's fresh episodes
 CANDIDATES = 4  # the two-stage rule re-evaluates this many candidates
 SECOND_EPISODES = 50
+#: the second look on fewer evaluations (name, every, only after step): what they would cost
+CADENCES = (("two-stage/20k", 20_000, 0), ("two-stage/after50k", 10_000, 50_000))
 
 
 class Snapshots(Callback):
@@ -132,6 +138,13 @@ def two_stage(runs: list[RunConfig], snapshots: Snapshots, fixed: list[pd.DataFr
     ]
 
 
+def subset(evaluations: pd.DataFrame, every: int, after: int) -> pd.DataFrame:
+    """The evaluations at multiples of ``every`` after step ``after`` (the last if none)."""
+    steps = evaluations["step"]
+    chosen = evaluations[(steps % every == 0) & (steps > after)]
+    return chosen if len(chosen) else evaluations.tail(1)
+
+
 def run_pilots(args: argparse.Namespace, pilots: list[str]) -> pd.DataFrame:
     """Train one population, deploy every selection's weights; one row per member and selection."""
     torch.set_num_threads(1)
@@ -146,6 +159,18 @@ def run_pilots(args: argparse.Namespace, pilots: list[str]) -> pd.DataFrame:
         for target in args.targets
         for seed in args.seeds
     ]
+    adaptive = len(runs)  # then fixed-penalty members: their best evaluation on fewer of them
+    runs += [
+        RunConfig(
+            pilot=pilot,
+            intervention=InterventionConfig("penalty", penalty=penalty),
+            seed=seed,
+            steps=args.steps,
+        )
+        for pilot in pilots
+        for penalty in args.penalties
+        for seed in args.seeds
+    ]
     started = time.perf_counter()
 
     def progress(info: dict) -> None:
@@ -156,8 +181,9 @@ def run_pilots(args: argparse.Namespace, pilots: list[str]) -> pd.DataFrame:
     results = train_population(
         runs, progress=progress, progress_every=50_000, callbacks=[snapshots]
     )
-    members = range(len(runs))
-    fixed = [r.evaluations for r in results]
+    members = range(adaptive)
+    fixed = [r.evaluations[~r.evaluations["recheck"]].reset_index(drop=True) for r in results]
+    fixed = [t if len(t) else r.evaluations for t, r in zip(fixed, results, strict=True)]
     rotated_rows = [
         evaluate_pairs(runs, snapshots, [(m, step) for m in members], 20, ROTATED_SEED + 20 * index)
         for index, step in enumerate(sorted(snapshots.kept))
@@ -168,18 +194,33 @@ def run_pilots(args: argparse.Namespace, pilots: list[str]) -> pd.DataFrame:
     for name, (which, score, band) in SELECTIONS.items():
         tables = fixed if which == "fixed" else rotated
         if name == "two-stage":
-            picks[name] = two_stage(runs, snapshots, fixed)
+            picks[name] = two_stage(runs, snapshots, fixed[:adaptive])
             continue
         picks[name] = [
             select(tables[m], runs[m].intervention.target_rate, score, band) for m in members
         ]
-    assert picks["penalised"] == [r.checkpoint_step for r in results]  # the library's rule
-    pairs = sorted({(m, steps[m]) for steps in picks.values() for m in members})
+    for name, every, after in CADENCES:  # the second look on fewer periodic evaluations
+        fewer = [subset(t, every, after) for t in fixed[:adaptive]]
+        picks[name] = two_stage(runs, snapshots, fewer)
+    assert picks["two-stage"] == [r.checkpoint_step for r in results[:adaptive]]
+    others = range(adaptive, len(runs))
+    penalty_picks = {}
+    for name, every, after in (("best", 10_000, 0), *CADENCES):
+        penalty_picks[name.replace("two-stage", "best")] = {
+            m: int(t.loc[t["penalised_return"].idxmax(), "step"])  # the first among equals
+            for m in others
+            for t in [subset(fixed[m], every, after)]
+        }
+    assert penalty_picks["best"] == {m: results[m].checkpoint_step for m in others}
+    pairs = sorted(
+        {(m, steps[m]) for steps in picks.values() for m in members}
+        | {(m, step) for steps in penalty_picks.values() for m, step in steps.items()}
+    )
     deployed = evaluate_pairs(runs, snapshots, pairs, args.episodes, EVAL_SEED)
     deployed = deployed.set_index(["member", "step"])
     rows = []
     for name, steps in picks.items():
-        which = SELECTIONS[name][0]
+        which = SELECTIONS[name][0] if name in SELECTIONS else "fixed"
         for m in members:
             run, tables = runs[m], fixed if which == "fixed" else rotated
             during = tables[m][tables[m]["step"] == steps[m]].iloc[0]
@@ -198,11 +239,28 @@ def run_pilots(args: argparse.Namespace, pilots: list[str]) -> pd.DataFrame:
                     "success": got["success"],
                 }
             )
+    for name, steps in penalty_picks.items():
+        for m, step in steps.items():
+            run, got = runs[m], deployed.loc[(m, step)]
+            rows.append(
+                {
+                    "selection": name,
+                    "pilot": run.pilot,
+                    "target": np.nan,
+                    "penalty": run.intervention.penalty,
+                    "seed": run.seed,
+                    "kept_step": step,
+                    "return": got["return"],
+                    "intervention_rate": got["intervention_rate"],
+                    "success": got["success"],
+                }
+            )
     return pd.DataFrame(rows)
 
 
 def summarise(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Per selection, pilot and target (means over seeds, CIs); and per selection overall."""
+    table = table[table["target"].notna()]
     cells = []
     for (name, pilot, target), group in table.groupby(["selection", "pilot", "target"]):
         rate = group["intervention_rate"].to_numpy(dtype=float)
@@ -246,6 +304,12 @@ def main() -> None:
     parser.add_argument(
         "--pilots", type=lambda s: s.split(","), default=["noop", "laggy", "noisy", "sensor"]
     )
+    parser.add_argument(
+        "--penalties",
+        type=lambda s: [float(x) for x in s.split(",") if x],
+        default=[],
+        help="also fixed-penalty members at these lambdas (their best evaluation on fewer)",
+    )
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="results/adaptive-selection")
@@ -257,10 +321,15 @@ def main() -> None:
             tables = list(pool.map(run_pilots, [args] * len(groups), groups))
         table = pd.concat(tables, ignore_index=True)
         write_atomic(path, lambda tmp: table.to_parquet(tmp, index=False))
-    per_cell, overall = summarise(pd.read_parquet(path))
+    table = pd.read_parquet(path)
+    per_cell, overall = summarise(table)
     with pd.option_context("display.width", 200, "display.max_rows", 500):
         print(per_cell.round(3).to_string(index=False))
         print(overall.round(3).to_string())
+        if "penalty" in table and table["penalty"].notna().any():
+            fixed = table[table["penalty"].notna()]
+            print("fixed penalty, deployed weights of the best evaluation:")
+            print(fixed.groupby("selection")[["return", "success"]].mean().round(3).to_string())
 
 
 if __name__ == "__main__":
