@@ -195,6 +195,7 @@ def test_adaptive_copilots_keep_the_best_second_look_and_train_like_solo(
         assert list(second["step"]) == list(first.nlargest(CANDIDATES, "return")["step"])
         chosen = pick_near_target(second["return"].to_numpy(), second["intervention_rate"], 0.3)
         assert result.checkpoint_step == second["step"].iloc[chosen]
+        assert result.best_eval_penalised_return == second["penalised_return"].iloc[chosen]
         # the kept weights score as their second look on the same episodes
         network = StackedMLP.from_states([result.state])
         again = evaluate_members(

@@ -77,10 +77,17 @@ class TrainResult:
 
     @property
     def best_eval_penalised_return(self) -> float | None:
-        """The best periodic evaluation's mean return after penalties (what it was kept by)."""
-        if self.evaluations.empty:
+        """The mean return after penalties of the kept weights' evaluation: their second
+        look's (an adaptive copilot's), else the best periodic evaluation's."""
+        table = self.evaluations
+        if table.empty:
             return None
-        return float(self.evaluations["penalised_return"].max())
+        if "recheck" in table:
+            second = table[table["recheck"].astype(bool) & (table["step"] == self.checkpoint_step)]
+            if len(second):
+                return float(second["penalised_return"].iloc[0])
+            table = table[~table["recheck"].astype(bool)]
+        return float(table["penalised_return"].max())
 
 
 def env_seed(seed: int) -> int:
