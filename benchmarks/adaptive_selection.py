@@ -59,14 +59,17 @@ SELECTIONS = {
     "rotated-penalised": ("rotated", "penalised_return", BAND),
     "rotated-return": ("rotated", "return", BAND),
     "rotated-closest": ("rotated", "return", 0.0),
-    "two-stage": ("fixed", "return", 0.05),  # then re-evaluated, see ``two_stage``
 }
 ROTATED_SEED = 2_100_000  # the benchmark's rotating held-out sets (20 episodes each)
 SECOND_SEED = 4_000_000  # the two-stage rule's fresh episodes
 CANDIDATES = 4  # the two-stage rule re-evaluates this many candidates
 SECOND_EPISODES = 50
 #: the second look on fewer evaluations (name, every, only after step): what they would cost
-CADENCES = (("two-stage/20k", 20_000, 0), ("two-stage/after50k", 10_000, 50_000))
+CADENCES = (
+    ("two-stage", CHECKPOINT_EVAL_EVERY, 0),
+    ("two-stage/20k", 20_000, 0),
+    ("two-stage/after50k", 10_000, 50_000),
+)
 
 
 class Snapshots(Callback):
@@ -145,32 +148,28 @@ def subset(evaluations: pd.DataFrame, every: int, after: int) -> pd.DataFrame:
     return chosen if len(chosen) else evaluations.tail(1)
 
 
+def member_runs(
+    args: argparse.Namespace, pilots: list[str], interventions: list[InterventionConfig]
+) -> list[RunConfig]:
+    """One run per pilot, intervention and seed."""
+    return [
+        RunConfig(pilot=pilot, intervention=intervention, seed=seed, steps=args.steps)
+        for pilot in pilots
+        for intervention in interventions
+        for seed in args.seeds
+    ]
+
+
 def run_pilots(args: argparse.Namespace, pilots: list[str]) -> pd.DataFrame:
     """Train one population, deploy every selection's weights; one row per member and selection."""
     torch.set_num_threads(1)
-    runs = [
-        RunConfig(
-            pilot=pilot,
-            intervention=InterventionConfig("adaptive", target_rate=target),
-            seed=seed,
-            steps=args.steps,
-        )
-        for pilot in pilots
-        for target in args.targets
-        for seed in args.seeds
-    ]
+    runs = member_runs(
+        args, pilots, [InterventionConfig("adaptive", target_rate=t) for t in args.targets]
+    )
     adaptive = len(runs)  # then fixed-penalty members: their best evaluation on fewer of them
-    runs += [
-        RunConfig(
-            pilot=pilot,
-            intervention=InterventionConfig("penalty", penalty=penalty),
-            seed=seed,
-            steps=args.steps,
-        )
-        for pilot in pilots
-        for penalty in args.penalties
-        for seed in args.seeds
-    ]
+    runs += member_runs(
+        args, pilots, [InterventionConfig("penalty", penalty=p) for p in args.penalties]
+    )
     started = time.perf_counter()
 
     def progress(info: dict) -> None:
@@ -193,9 +192,6 @@ def run_pilots(args: argparse.Namespace, pilots: list[str]) -> pd.DataFrame:
     picks: dict[str, list[int]] = {}
     for name, (which, score, band) in SELECTIONS.items():
         tables = fixed if which == "fixed" else rotated
-        if name == "two-stage":
-            picks[name] = two_stage(runs, snapshots, fixed[:adaptive])
-            continue
         picks[name] = [
             select(tables[m], runs[m].intervention.target_rate, score, band) for m in members
         ]
@@ -205,7 +201,7 @@ def run_pilots(args: argparse.Namespace, pilots: list[str]) -> pd.DataFrame:
     assert picks["two-stage"] == [r.checkpoint_step for r in results[:adaptive]]
     others = range(adaptive, len(runs))
     penalty_picks = {}
-    for name, every, after in (("best", 10_000, 0), *CADENCES):
+    for name, every, after in CADENCES:
         penalty_picks[name.replace("two-stage", "best")] = {
             m: int(t.loc[t["penalised_return"].idxmax(), "step"])  # the first among equals
             for m in others

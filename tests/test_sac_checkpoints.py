@@ -10,10 +10,11 @@ import pandas as pd
 import pytest
 import torch
 
+import iasa.learning.callbacks as callbacks
 from iasa.evaluation import evaluate_models
 from iasa.interventions import InterventionConfig
 from iasa.learning.callbacks import EvaluationCheckpoint
-from iasa.learning.checkpoint import CANDIDATE_BAND, CANDIDATES, pick_near_target
+from iasa.learning.checkpoint import CANDIDATES, pick_near_target
 from iasa.learning.config import RunConfig
 from iasa.learning.runner import train_runs
 from iasa.learning.sac import SACConfig
@@ -58,12 +59,17 @@ def test_the_saved_weights_are_those_of_the_best_evaluation(tmp_path: Path) -> N
     assert len(set(results[0].evaluations["penalised_return"])) > 1  # a choice was made
 
 
-def test_an_adaptive_copilot_keeps_its_best_evaluation_near_the_target() -> None:
+@pytest.mark.parametrize("candidate_band", [0.05, 1.0])  # 1.0: every evaluation a candidate
+def test_an_adaptive_copilot_keeps_its_best_evaluation_near_the_target(
+    candidate_band: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(callbacks, "CANDIDATE_BAND", candidate_band)
     result = train_sac_population(TINY, [ADAPTIVE], [3], 400, pilot="noop", **EVAL)[0]
     table, target = result.evaluations, ADAPTIVE.target_rate
     first, second = table[~table["recheck"]], table[table["recheck"]]
     distance = (first["intervention_rate"] - target).abs()
-    near = first[distance <= CANDIDATE_BAND]
+    near = first[distance <= candidate_band]
+    assert bool(len(second)) == (candidate_band == 1.0)  # here only the wide band has several
     if len(second):  # the candidates' second look decides
         assert list(second["step"]) == list(near.nlargest(CANDIDATES, "return")["step"])
         chosen = second["step"].iloc[

@@ -119,9 +119,10 @@ class EvaluationCheckpoint(CheckpointRule):
         self.rows: list[list[dict[str, Any]]] = [[] for _ in range(members)]
         self.best = np.full(members, -np.inf)
         self.kept_weights: list[Kept | None] = [None] * members
-        # adaptive members: (task return, weights) of candidates, and whether any was in band
+        # adaptive members: (task return, weights) of the candidates, best first
         self.candidates: list[list[tuple[float, Kept]]] = [[] for _ in range(members)]
-        self.closest = np.full(members, np.inf)  # distance of the fallback while none is in band
+        self.near = np.zeros(members, dtype=bool)  # some evaluation came within CANDIDATE_BAND
+        self.closest = np.full(members, np.inf)  # distance of the fallback while none did
 
     def _constrained(self, member: int) -> bool:
         return self.targets is not None and not np.isnan(self.targets[member])
@@ -162,13 +163,13 @@ class EvaluationCheckpoint(CheckpointRule):
         distance = abs(row["intervention_rate"] - self.targets[member])
         candidates = self.candidates[member]
         if distance <= CANDIDATE_BAND:
-            if np.isfinite(self.closest[member]):  # the first in band: drop the fallback
+            if not self.near[member]:  # the first in band: drop the fallback
                 candidates.clear()
-                self.closest[member] = -np.inf
+                self.near[member] = True
             candidates.append((row["return"], self._weights(loop, member)))
             candidates.sort(key=lambda c: -c[0])  # stable: the earlier among equals first
             del candidates[CANDIDATES:]
-        elif self.closest[member] > distance:  # none in band yet: the closest is the fallback
+        elif not self.near[member] and distance < self.closest[member]:  # the fallback
             candidates[:] = [(row["return"], self._weights(loop, member))]
             self.closest[member] = distance
         self.kept_weights[member] = candidates[0][1] if candidates else None

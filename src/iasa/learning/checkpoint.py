@@ -31,9 +31,9 @@ problem, and :data:`ADAPTIVE_CHECKPOINTS` are the ways to pick its weights:
   :data:`RECHECK_EPISODES` fresh episodes (seeds 4,000,000 + k), and the best
   task return there within :data:`BAND` of the target is kept (else the
   closest). One fixed set of 20 episodes can be harder or easier than most:
-  it put the rate of a sensor copilot 0.03-0.05 above its rate on 200 other
-  episodes, so keeping by it alone undershot the target (the sensor pilot by
-  0.025 on average); the second look on other episodes removes that bias
+  it put the rate of two sensor copilots 0.02-0.07 above their rates on 200
+  other episodes, so keeping by it alone undershot the target (the sensor
+  pilot's kept weights by 0.027 on average); the second look on other episodes removes that bias
   (``benchmarks/adaptive_selection.py``: mean miss 0.010 and 20 of 20 cells
   within 0.03, against 0.016 and 18 of 20). See
   :class:`iasa.learning.callbacks.EvaluationCheckpoint`.
