@@ -521,6 +521,24 @@ def test_the_assistance_dial_turns_a_conditioned_copilots_lambda_live(tmp_path: 
     assert state.assistance.startswith(f"assistance {LEVELS - (one - 1)}/{LEVELS}")
 
 
+def test_a_resumed_session_keeps_the_dial_where_it_was_left(tmp_path: Path) -> None:
+    folder = save_random_copilot(tmp_path / "c", "penalty", penalty_range=(0.01, 10.0))
+    turns = {2: "assist_more", 3: "assist_more"}
+
+    def script(frame) -> set[str]:
+        return {turns[frame.step]} if frame.step in turns and frame.episode == 0 else set()
+
+    _, first, app = fly(tmp_path / "s", script, copilot=str(folder), episodes=1, penalty=1.0)
+    left = first["penalty"].iloc[-1]
+    assert left != 1.0 and app.flights["assisted"].dial.penalty == left
+    _, steps, app = fly(tmp_path / "s", script, copilot=str(folder), episodes=2, penalty=1.0)
+    resumed = steps[steps["episode"] == 1]["penalty"].to_numpy()
+    assert len(resumed) and (resumed == left).all()  # not back at the --penalty asked for
+    assert app.flights["assisted"].dial.level == app.flights["assisted"].dial.values.tolist().index(
+        left
+    )
+
+
 def app_episode(app: PlayApp, flight):
     from iasa.play.app import _Episode
 

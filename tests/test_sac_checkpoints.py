@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 import torch
 
 import iasa.learning.callbacks as callbacks
+from iasa.errors import ConfigError
 from iasa.evaluation import evaluate_models
 from iasa.interventions import InterventionConfig
 from iasa.learning.callbacks import EvaluationCheckpoint
@@ -119,3 +121,24 @@ def test_without_evaluation_or_before_the_first_the_final_weights_are_kept() -> 
     assert result.evaluations.empty
     for name, value in late.state.items():  # the same final weights either way
         np.testing.assert_array_equal(result.state[name], value, err_msg=name)
+
+
+def test_by_default_a_run_is_evaluated_as_a_double_dqn_one_and_final_keeps_the_last(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import iasa.learning.sac_training as sac_training
+
+    monkeypatch.setattr(sac_training, "CHECKPOINT_EVAL_EVERY", 100)
+    monkeypatch.setattr(sac_training, "CHECKPOINT_EVAL_EPISODES", 2)
+    default = RunConfig("noop", ADAPTIVE, steps=300, sac=TINY, actions="continuous")
+    final = RunConfig(
+        "noop", ADAPTIVE, steps=300, sac=replace(TINY, checkpoint="final"), actions="continuous"
+    )
+    evaluated, last = train_runs([default, final], out=None, workers=1)
+    assert evaluated.checkpoint == "evaluation"
+    first = evaluated.evaluations[~evaluated.evaluations["recheck"]]
+    assert list(first["step"]) == [100, 200, 300]
+    assert (last.checkpoint, last.checkpoint_step) == ("final", 300) and last.evaluations.empty
+    assert default.name != final.name  # the rule is part of the run's name
+    with pytest.raises(ConfigError, match="checkpoint: 'best' is not allowed"):
+        SACConfig(checkpoint="best")

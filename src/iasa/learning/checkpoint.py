@@ -52,6 +52,10 @@ from iasa.learning.network import StackedMLP
 ADAPTIVE_CHECKPOINTS = ("within", "band", "final", "evaluation")
 #: the rules for every other run (``DDQNConfig.checkpoint``; ``evaluation`` by default)
 CHECKPOINTS = ("evaluation", "training-mean", "final")
+# the ``evaluation`` rule, unless a run sets ``eval_every``: greedy held-out episodes
+# this often, this many
+CHECKPOINT_EVAL_EVERY = 10_000
+CHECKPOINT_EVAL_EPISODES = 20
 BAND = 0.02  # the ``band`` rule's tolerance around the target rate
 CANDIDATE_BAND = 0.05  # ``evaluation``: how near the target a candidate's first look must be
 CANDIDATES = 4  # ``evaluation``: candidates kept for the second look
@@ -60,12 +64,13 @@ RECHECK_EPISODES = 50  # ``evaluation``: episodes of the second look
 
 def pick_near_target(returns: np.ndarray, rates: np.ndarray, target: float) -> int:
     """The index of the best return within :data:`BAND` of ``target`` (the first among
-    equals), or of the rate closest to it if none is."""
-    distance = np.abs(np.asarray(rates, dtype=float) - target)
-    inside = distance <= BAND
-    if inside.any():
-        return int(np.argmax(np.where(inside, returns, -np.inf)))
-    return int(np.argmin(distance))
+    equals), or of the rate closest to it if none is: :func:`keep_near_target` over
+    the candidates in order."""
+    chosen, best, closest = 0, -np.inf, np.inf
+    for index, (score, rate) in enumerate(zip(returns, rates, strict=True)):
+        keep, best, closest = keep_near_target(float(score), abs(rate - target), best, closest)
+        chosen = index if keep else chosen
+    return chosen
 
 
 def keep_near_target(

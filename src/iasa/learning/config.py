@@ -153,8 +153,8 @@ class RunConfig:
 
     def _check_continuous(self) -> None:
         """A SAC copilot: a method SAC trains, no Double DQN settings. It keeps the weights
-        of its best periodic evaluation with ``eval_every``, else its final weights (the
-        Double DQN ``checkpoint`` rules are not used)."""
+        ``sac.checkpoint`` says (by default of its best periodic evaluation, as a Double
+        DQN copilot; the ``ddqn`` checkpoint settings are not used)."""
         if self.intervention is None:
             raise ConfigError(
                 "actions: 'continuous' trains copilots only; give a pilot and an intervention"

@@ -39,7 +39,12 @@ from iasa.learning.callbacks import (
     ProgressReport,
     TrainingMeanCheckpoint,
 )
-from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS, BestTrainingMean
+from iasa.learning.checkpoint import (
+    ADAPTIVE_CHECKPOINTS,
+    CHECKPOINT_EVAL_EPISODES,
+    CHECKPOINT_EVAL_EVERY,
+    BestTrainingMean,
+)
 from iasa.learning.config import RunConfig
 from iasa.learning.ddqn import PopulationLearner
 from iasa.learning.policy import PopulationPolicy, greedy_actions, tolerance_alphas
@@ -51,9 +56,6 @@ from iasa.seeding import member_rng, member_seed
 # greedy_rate: share of the episode's steps where the greedy choice would have
 # intervened (what the deployed copilot does), exploration aside
 CURVE_COLUMNS = ("step", "episode", *EPISODE_METRICS, "greedy_rate", "epsilon", "penalty")
-# weights kept by evaluation (the default rule): greedy held-out episodes this often, this many
-CHECKPOINT_EVAL_EVERY = 10_000
-CHECKPOINT_EVAL_EPISODES = 20
 _EXPLORE_CHUNK = 1024
 # steps between checks that every weight is finite (a loss or gradient is checked each update)
 WEIGHTS_CHECK_EVERY = 100

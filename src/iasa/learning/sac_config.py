@@ -6,11 +6,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import partial
 
-from iasa.errors import ConfigError, check_list, check_number, check_whole
+from iasa.errors import ConfigError, check_choice, check_list, check_number, check_whole
 from iasa.interventions import InterventionConfig
 
 #: The intervention methods the SAC trainer supports (not conditioned on lambda).
 SAC_METHODS = ("penalty", "budget", "adaptive", "tolerance")
+#: Which weights a SAC copilot keeps (``SACConfig.checkpoint``): the Double DQN
+#: trainer's ``evaluation`` rule (:mod:`iasa.learning.checkpoint`) or the final weights.
+SAC_CHECKPOINTS = ("evaluation", "final")
 
 
 def check_sac_method(intervention: InterventionConfig) -> None:
@@ -47,6 +50,10 @@ class SACConfig:
       Zoo's setting for LunarLanderContinuous; SB3's default 100 is for short runs).
     - ``initial_alpha = 1.0`` and ``target_entropy = None`` (``-action_dim``):
       SB3's ``ent_coef="auto"``; ``lr``, ``gamma``, ``tau``, ``train_freq``: SB3's.
+    - ``checkpoint = "evaluation"``: as a Double DQN copilot, the weights of the best
+      periodic greedy evaluation on held-out episodes (every ``CHECKPOINT_EVAL_EVERY``
+      steps unless the run sets ``eval_every``; an adaptive copilot's candidates get
+      the second look); ``"final"`` keeps the final weights (unless ``eval_every``).
     """
 
     hidden: tuple[int, ...] = (128, 128)  # ReLU widths of the actor and of each critic
@@ -59,6 +66,7 @@ class SACConfig:
     train_freq: int = 1  # environment steps per update
     initial_alpha: float = 1.0  # the entropy temperature a member starts with
     target_entropy: float | None = None  # None: -action_dim (SB3's "auto")
+    checkpoint: str = "evaluation"  # which weights are kept: SAC_CHECKPOINTS
 
     def __post_init__(self) -> None:
         widths = check_list(
@@ -71,6 +79,7 @@ class SACConfig:
         for name, (low, high, low_open) in _NUMBER_BOUNDS.items():
             value = check_number(name, getattr(self, name), low, high, low_open)
             object.__setattr__(self, name, value)
+        check_choice("checkpoint", self.checkpoint, SAC_CHECKPOINTS)
         if self.target_entropy is not None:
             value = check_number("target_entropy", self.target_entropy)
             object.__setattr__(self, "target_entropy", value)

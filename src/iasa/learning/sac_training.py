@@ -72,6 +72,7 @@ from iasa.continuous_interventions import COMMAND_SIZE, DEFAULT_TOLERANCE_SAMPLE
 from iasa.errors import ConfigError, TrainingDivergedError, check_whole
 from iasa.interventions import InterventionConfig
 from iasa.learning.callbacks import Callback, EpisodeHook, EvaluationCheckpoint, Kept
+from iasa.learning.checkpoint import CHECKPOINT_EVAL_EPISODES, CHECKPOINT_EVAL_EVERY
 from iasa.learning.config import RunConfig
 from iasa.learning.continuous_policy import (
     DeterministicActorPolicy,
@@ -454,14 +455,18 @@ def train_continuous_population(
     on_episode: EpisodeFn | None = None,
 ) -> list[TrainResult]:
     """Train compatible continuous runs (one population) with :func:`train_sac_population`;
-    one :class:`TrainResult` per run, in order, as the Double DQN trainer's: with the
-    runs' ``eval_every`` the weights of the best periodic evaluation (checkpoint
-    ``"evaluation"``, the evaluations in ``evaluations``), else the final weights
-    (``"final"`` at the last step, no evaluations)."""
+    one :class:`TrainResult` per run, in order, as the Double DQN trainer's: by default
+    (``sac.checkpoint`` ``"evaluation"``) or with the runs' ``eval_every`` the weights of
+    the best periodic evaluation (checkpoint ``"evaluation"``, the evaluations in
+    ``evaluations``; every :data:`CHECKPOINT_EVAL_EVERY` steps unless ``eval_every``
+    says), else, or in a run too short for one, the final weights (``"final"``)."""
     check_population(runs)
     first = runs[0]
     if first.actions != "continuous":
         raise ConfigError(f"actions: {first.actions!r} runs are trained by train_population")
+    eval_every, eval_episodes = first.eval_every, first.eval_episodes
+    if first.sac.checkpoint == "evaluation" and not eval_every:
+        eval_every, eval_episodes = CHECKPOINT_EVAL_EVERY, CHECKPOINT_EVAL_EPISODES
     trained = train_sac_population(
         first.sac,
         [run.intervention for run in runs],
@@ -472,8 +477,8 @@ def train_continuous_population(
         pilot_params=dict(first.pilot_params) or None,
         progress=progress,
         on_episode=on_episode,
-        eval_every=first.eval_every,
-        eval_episodes=first.eval_episodes,
+        eval_every=eval_every,
+        eval_episodes=eval_episodes,
     )
     return [
         TrainResult(

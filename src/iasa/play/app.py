@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import pygame
 import torch
 
@@ -396,6 +397,7 @@ class PlayApp:
             return 0, 0, 0.0, []
         recorded = recorded_episodes(self.folder)
         episodes, steps = load_session(self.folder)
+        self._restore_dial(steps)
         finished = episodes[~episodes["partial"]]["outcome"].tolist()
         if len(finished) >= len(self.plan):
             raise ConfigError(
@@ -405,6 +407,17 @@ class PlayApp:
         number = max((n for n, _ in recorded), default=-1) + 1
         offset = float(steps["time"].max()) if len(steps) else 0.0
         return len(finished), number, offset, finished
+
+    def _restore_dial(self, steps: pd.DataFrame) -> None:
+        """A resumed session's dial stands where the person left it: at the lambda of the
+        last assisted step recorded."""
+        flight = self.flights.get("assisted")
+        if flight is None or flight.dial is None or not len(steps):
+            return
+        assisted = steps[steps["condition"] == "assisted"]
+        if len(assisted):
+            flight.dial.set_penalty(float(assisted["penalty"].iloc[-1]))
+            flight.batch.rule.set_penalty(flight.dial.penalty)
 
     # -- input -----------------------------------------------------------------------
     def poll(self, episode: _Episode, phase: str) -> tuple[set[str], StickPosition, set[str]]:

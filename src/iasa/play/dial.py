@@ -24,8 +24,13 @@ class AssistanceDial:
         low, high = penalty_range
         self.values = np.geomspace(low, high, LEVELS)
         self.values[0], self.values[-1] = low, high
-        self.level = int(np.argmin(np.abs(np.log(self.values) - np.log(start))))
-        self.penalty = float(start)  # exactly as asked until the dial is turned
+        self.set_penalty(start)
+
+    def set_penalty(self, value: float) -> None:
+        """Stand at ``value`` (exactly, until the dial is turned: at the start, or where a
+        resumed session left it), on the level nearest it."""
+        self.level = int(np.argmin(np.abs(np.log(self.values) - np.log(value))))
+        self.penalty = float(value)
 
     def _set(self, level: int) -> float:
         self.level = min(LEVELS - 1, max(0, level))
