@@ -1,4 +1,5 @@
-"""Helpers for the play tests: quick copilot models, scripted sessions, an Xvfb screen reader.
+"""Helpers for the play tests: quick copilot models (Double DQN and SAC), scripted sessions,
+an Xvfb screen reader.
 
 Run as a script (``python tests/play_helpers.py fly OUT``) it flies a scripted
 solo session that slows down in its second episode, so a test can kill it
@@ -55,6 +56,30 @@ def save_random_copilot(
 
         saved_penalty = InterventionRule.initial_penalty(config)
     return save_model(folder, run, network.member_state(0), saved_penalty)
+
+
+def save_sac_copilot(folder: str | Path, method: str = "penalty", seed: int = 0, **params) -> Path:
+    """A SAC copilot with untrained (seeded random) weights and tiny settings (two hidden
+    layers of 16, batches of 32, a replay of 1000), saved as a real model folder."""
+    from iasa.interventions import InterventionConfig, InterventionRule
+    from iasa.learning.config import RunConfig
+    from iasa.learning.sac import PopulationSAC, SACConfig
+    from iasa.models import observation_layout, save_model
+
+    tiny = SACConfig(hidden=(16, 16), batch_size=32, buffer_size=1000, learning_starts=100)
+    params = params or {"penalty": {"penalty": 0.1}, "budget": {"budget": 5}}[method]
+    run = RunConfig(
+        "laggy", InterventionConfig(method, **params), seed=seed, steps=300,
+        actions="continuous", sac=tiny,
+    )  # fmt: skip
+    inputs = len(observation_layout("center", method, actions="continuous"))
+    state = PopulationSAC(inputs, 3, [seed], tiny).member_state(0)
+    return save_model(folder, run, state, InterventionRule.initial_penalty(run.intervention))
+
+
+def weights_equal(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
+    """Whether two models' (or learners') named arrays are identical."""
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
 
 
 def read_xvfb_screen(path: str | Path) -> np.ndarray:

@@ -16,16 +16,13 @@ import pandas as pd
 import pygame
 import pytest
 import typer
-from play_helpers import count_colour, save_random_copilot
+from play_helpers import count_colour, save_random_copilot, save_sac_copilot
 from typer.testing import CliRunner
 
 from iasa.errors import ConfigError
-from iasa.interventions import InterventionConfig, InterventionRule
 from iasa.lander import PadLunarLander
-from iasa.learning.config import RunConfig
 from iasa.learning.continuous_policy import DeterministicActorPolicy
-from iasa.learning.sac import PopulationSAC, SACConfig
-from iasa.models import STATE_NAMES, load_model, observation_layout, save_model
+from iasa.models import STATE_NAMES, load_model
 from iasa.play.app import PlayApp, PlayConfig
 from iasa.play.commands import register
 from iasa.play.hud import (
@@ -46,7 +43,6 @@ from iasa.play.keyboard import (
 )
 from iasa.play.session import load_session, step_fields, summarize_session
 
-TINY_SAC = SACConfig(hidden=(16, 16), batch_size=32, buffer_size=1000, learning_starts=100)
 ENGINE_SETS = [
     frozenset(c) for n in range(4) for c in itertools.combinations(("main", "left", "right"), n)
 ]
@@ -58,18 +54,6 @@ COMMAND_COLUMNS = [
 PILOT = ["pilot_main", "pilot_lateral"]
 COPILOT = ["copilot_main", "copilot_lateral"]
 EXECUTED = ["executed_main", "executed_lateral"]
-
-
-def save_sac_copilot(folder: Path, method: str = "penalty", seed: int = 0, **params) -> Path:
-    """A SAC copilot with untrained (seeded random) weights, saved as a real model folder."""
-    params = params or {"penalty": {"penalty": 0.1}, "budget": {"budget": 5}}[method]
-    run = RunConfig(
-        "laggy", InterventionConfig(method, **params), seed=seed, steps=300,
-        actions="continuous", sac=TINY_SAC,
-    )  # fmt: skip
-    inputs = len(observation_layout("center", method, actions="continuous"))
-    state = PopulationSAC(inputs, 3, [seed], TINY_SAC).member_state(0)
-    return save_model(folder, run, state, InterventionRule.initial_penalty(run.intervention))
 
 
 @pytest.fixture(scope="module")
@@ -365,12 +349,8 @@ def test_a_copilot_of_the_other_kind_is_refused_in_one_line(tmp_path: Path, sac_
     assert PlayConfig(copilot=str(discrete)).actions == "discrete"  # its own kind by default
 
 
-def test_learning_and_the_dial_are_refused_on_the_continuous_lander(
-    tmp_path: Path, sac_copilot
-) -> None:
+def test_the_dial_is_refused_on_the_continuous_lander(tmp_path: Path, sac_copilot) -> None:
     out = ["--out", str(tmp_path / "s")]
-    refused = one_line_error("play", "--copilot", str(sac_copilot), "--learn", *out)
-    assert "learning during play is Double DQN only" in refused
     refused = one_line_error("play", "--copilot", str(sac_copilot), "--penalty", "0.5", *out)
     assert "penalty: 0.5 is not allowed on the continuous lander" in refused
     refused = one_line_error("play", "--actions", "continuous", "--target-rate", "0.2", *out)

@@ -19,7 +19,13 @@ import numpy as np
 import pytest
 import typer
 from fake_lander import FakeLander, cycling_pilot
-from play_helpers import kill_mid_episode, learning_person, save_random_copilot, xvfb_server
+from play_helpers import (
+    kill_mid_episode,
+    learning_person,
+    save_random_copilot,
+    weights_equal,
+    xvfb_server,
+)
 from typer.testing import CliRunner
 
 from iasa.copilot_env import CopilotBatch
@@ -63,10 +69,6 @@ def fake_learner(
     )
     model = load_model(copilot)
     return OnlineLearner(model, batch.rule, OnlineConfig(**config), seed=0), batch
-
-
-def weights_equal(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
-    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
 
 
 # -- the online learner, no window -----------------------------------------------------

@@ -7,6 +7,7 @@ from collections.abc import Iterator
 
 import gymnasium as gym
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from stable_baselines3 import SAC
@@ -254,14 +255,26 @@ def test_bad_sac_settings_are_refused_by_name(field: str, value: object) -> None
 
 
 # -- training --------------------------------------------------------------------
-def short_training(penalties: list[float], seeds: list[int]) -> list:
+def short_training(penalties: list[float], seeds: list[int], progress=None) -> list:
     config = SACConfig(hidden=(16, 16), batch_size=16, learning_starts=150, buffer_size=1000)
     interventions = [InterventionConfig("penalty", penalty=p) for p in penalties]
-    return train_sac_population(config, interventions, seeds, steps=400, pilot="laggy")
+    return train_sac_population(
+        config, interventions, seeds, steps=400, pilot="laggy", progress=progress
+    )
 
 
 def test_short_training_on_the_lander_gives_finite_weights_and_a_curve() -> None:
-    results = short_training([0.1, 1.0], [0, 1])
+    reports: list[dict] = []
+    results = short_training([0.1, 1.0], [0, 1], progress=reports.append)
+    (report,) = reports  # 400 steps: one report, at the end
+    rows = pd.concat([r.curve for r in results])  # under 20 episodes: all are the latest
+    assert (report["step"], report["steps"], report["members"]) == (400, 400, 2)
+    assert report["penalty"] == pytest.approx(0.55)
+    assert set(report) == {"step", "steps", "members", "return", "intervention_rate", "penalty",
+                           "alpha"}  # fmt: skip
+    assert 0 < len(rows) <= 20
+    for key in ("return", "intervention_rate", "alpha"):
+        assert report[key] == pytest.approx(rows[key].mean()), key
     for result in results:
         assert all(np.isfinite(value).all() for value in result.state.values())
         assert list(result.curve.columns) == list(SAC_CURVE_COLUMNS)

@@ -38,7 +38,7 @@ class TrainingLoop(Protocol):
     step: int  # environment steps done
     steps: int  # environment steps in all
     members: int
-    epsilon: float
+    epsilon: float  # Double DQN loops only (ProgressReport's default)
     batch: Any  # the population's CopilotBatch (its ``rule`` holds lambda)
     learner: Any  # the PopulationLearner (its ``online`` network)
 
@@ -217,10 +217,15 @@ class EpisodeHook(Callback):
 
 
 class ProgressReport(Callback):
-    """Every ``every`` steps (and at the end), a summary of the latest training episodes."""
+    """Every ``every`` steps (and at the end), a summary of the latest training episodes:
+    their mean return and intervention rate, the mean lambda, and what the loop explores
+    with (``explores``: a Double DQN loop's epsilon now, a SAC one's mean temperature
+    ``alpha`` over those episodes)."""
 
-    def __init__(self, function: ProgressFn, every: int, members: int) -> None:
-        self.function, self.every = function, every
+    def __init__(
+        self, function: ProgressFn, every: int, members: int, explores: str = "epsilon"
+    ) -> None:
+        self.function, self.every, self.explores = function, every, explores
         self.recent: deque[dict[str, Any]] = deque(maxlen=max(20, members))
 
     def on_episode(self, loop: TrainingLoop, member: int, row: dict[str, Any]) -> None:
@@ -234,6 +239,7 @@ class ProgressReport(Callback):
         def mean(key: str) -> float:
             return float(np.mean([r[key] for r in latest])) if latest else float("nan")
 
+        explores = loop.epsilon if self.explores == "epsilon" else mean(self.explores)
         self.function(
             {
                 "step": loop.step,
@@ -242,7 +248,7 @@ class ProgressReport(Callback):
                 "return": mean("return"),
                 "intervention_rate": mean("intervention_rate"),
                 "penalty": float(loop.batch.rule.penalty.mean()),
-                "epsilon": loop.epsilon,
+                self.explores: explores,
             }
         )
 

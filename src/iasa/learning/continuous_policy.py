@@ -172,7 +172,13 @@ class DeterministicActorPolicy:
         return actions.reshape(len(obs), -1).numpy()
 
     def __call__(self, observations: np.ndarray, pilot_actions: np.ndarray) -> np.ndarray:
-        actions = self.actions(observations)
+        return self.gated(self.actions(observations), observations, pilot_actions)
+
+    def gated(
+        self, actions: np.ndarray, observations: np.ndarray, pilot_actions: np.ndarray
+    ) -> np.ndarray:
+        """``[N, A]`` ``actions`` with the tolerance members' gates set by the rule (the
+        others' as they are)."""
         if self.alpha is None:
             return actions
         alpha = np.repeat(self.alpha, len(actions) // len(self.alpha))

@@ -57,7 +57,6 @@ and sweeps train them, see :mod:`iasa.learning.runner`).
 from __future__ import annotations
 
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
@@ -71,7 +70,13 @@ from iasa.continuous_env import ContinuousCopilotBatch
 from iasa.continuous_interventions import COMMAND_SIZE, DEFAULT_TOLERANCE_SAMPLES, GATE
 from iasa.errors import ConfigError, TrainingDivergedError, check_whole
 from iasa.interventions import InterventionConfig
-from iasa.learning.callbacks import Callback, EpisodeHook, EvaluationCheckpoint, Kept
+from iasa.learning.callbacks import (
+    Callback,
+    EpisodeHook,
+    EvaluationCheckpoint,
+    Kept,
+    ProgressReport,
+)
 from iasa.learning.checkpoint import CHECKPOINT_EVAL_EPISODES, CHECKPOINT_EVAL_EVERY
 from iasa.learning.config import RunConfig
 from iasa.learning.continuous_policy import (
@@ -345,23 +350,6 @@ class SACTrainingLoop:
         return Kept(self.learner.member_state(member), penalty, self.steps)
 
 
-class _SACProgress(Callback):
-    """Every :data:`PROGRESS_EVERY` steps (and at the end), a summary of the latest episodes."""
-
-    def __init__(self, function: ProgressFn, members: int) -> None:
-        self.function = function
-        self.recent: deque[dict[str, Any]] = deque(maxlen=max(20, members))
-
-    def on_episode(self, loop: SACTrainingLoop, member: int, row: dict[str, Any]) -> None:
-        self.recent.append(row)
-
-    def on_step(self, loop: SACTrainingLoop) -> None:
-        if loop.step % PROGRESS_EVERY and loop.step != loop.steps:
-            return
-        penalty = loop.batch.rule.penalty
-        self.function(_summary(loop.step, loop.steps, loop.members, self.recent, penalty))
-
-
 def train_sac_population(
     config: SACConfig,
     interventions: list[InterventionConfig],
@@ -395,7 +383,7 @@ def train_sac_population(
     if on_episode is not None:
         callbacks.append(EpisodeHook(on_episode))
     if progress is not None:
-        callbacks.append(_SACProgress(progress, loop.members))
+        callbacks.append(ProgressReport(progress, PROGRESS_EVERY, loop.members, explores="alpha"))
     loop.run(callbacks)
     seconds = time.perf_counter() - started
     results = []
@@ -428,25 +416,6 @@ def _stop_if(found: tuple[str, int] | None, step: int, steps: int, seeds: list[i
         f"SAC member {member} (seed {seeds[member]}): its {what} is not finite (NaN or "
         f"infinity) at step {step + 1} of {steps}; training stopped; lower the learning rate"
     )
-
-
-def _summary(
-    step: int, steps: int, members: int, recent: deque[dict[str, Any]], penalty: np.ndarray
-) -> dict[str, Any]:
-    """A progress summary, with the keys of the Double DQN trainer's."""
-
-    def mean(key: str) -> float:
-        return float(np.mean([row[key] for row in recent])) if recent else float("nan")
-
-    return {
-        "step": step,
-        "steps": steps,
-        "members": members,
-        "return": mean("return"),
-        "intervention_rate": mean("intervention_rate"),
-        "penalty": float(np.mean(penalty)),
-        "alpha": mean("alpha"),
-    }
 
 
 def train_continuous_population(

@@ -20,12 +20,12 @@ Each frame: read the controls (pygame events, a gamepad, and an optional
 (``observe_pilot``), ask the copilot, step, record the step, draw the
 lander's ``rgb_array`` picture scaled into the window with the HUD on top.
 
-With ``learn`` the copilot keeps learning (:mod:`iasa.learning.online`):
-each step's transition is stored, owed updates run in the frame's spare
-time, and the model is saved in the session folder after each learning
-episode. A session folder that already holds a session with the same
-settings is resumed: finished episodes count, the plan continues, and a
-learning copilot continues from its last saved model.
+With ``learn`` the copilot keeps learning (:mod:`iasa.learning.online`: its
+training's replay and update, Double DQN or SAC): each step's transition is
+stored, owed updates run in the frame's spare time, and the model is saved in
+the session folder after each learning episode. A session folder that already
+holds a session with the same settings is resumed: finished episodes count, the
+plan continues, and a learning copilot continues from its last saved model.
 """
 
 from __future__ import annotations
@@ -151,12 +151,8 @@ class PlayConfig:
         return model.actions
 
     def _check_continuous(self) -> None:
-        """What the continuous lander does not offer (yet): learning in play, the dial."""
-        if self.learn or self.updates_per_step is not None:
-            raise ConfigError(
-                "learn: learning during play is Double DQN only; a continuous-action (SAC) "
-                "copilot cannot learn online yet (leave out --learn and --updates-per-step)"
-            )
+        """What the continuous lander does not offer: the assistance dial (SAC copilots are
+        not conditioned on lambda). Learning during play it does (``learn``)."""
         for name, value in (("penalty", self.penalty), ("target-rate", self.target_rate)):
             if value is not None:
                 raise ConfigError(
@@ -523,7 +519,7 @@ class PlayApp:
         if learning:
             self.learner.record(
                 observations,
-                int(infos["copilot_action"][0]),
+                infos["copilot_action"][0],
                 float(infos["raw_reward"][0]),
                 bool(infos["charged"][0]),
                 bool(terminated[0]),

@@ -67,7 +67,7 @@ def play(
     ] = False,
     updates_per_step: Annotated[
         float | None,
-        typer.Option(help="With --learn: Double DQN updates per step (default: as trained)."),
+        typer.Option(help="With --learn: updates per step (default: as trained)."),
     ] = None,
 ) -> None:
     """Fly the lander yourself (W/Up main engine, A/Left D/Right side engines), recorded."""
