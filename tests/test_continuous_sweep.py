@@ -169,6 +169,8 @@ def test_balance_units_cuts_lopsided_populations_and_keeps_even_ones() -> None:
     populations: dict[tuple, list] = {}
     for run in runs:
         populations.setdefault(run.population_key(), []).append(run)
+    for members in populations.values():  # each pilot's members together, as plan_units does
+        members.sort(key=lambda run: (run.pilot, run.pad))
     whole = sorted(populations.values(), key=len, reverse=True)  # kept whole: 64 and 16
     assert [len(u) for u in whole] == [64, 16]
     cut = balance_units(whole, workers=2)

@@ -362,7 +362,8 @@ def test_copilots_of_several_methods_share_a_population_and_train_like_solo(
 ) -> None:
     runs = [replace(run, eval_every=400, eval_episodes=2) for run in runs]
     assert len({run.population_key() for run in runs}) == 1
-    assert plan_units(runs, workers=1) == [runs]
+    (unit,) = plan_units(runs, workers=1)
+    assert sorted(r.name for r in unit) == sorted(r.name for r in runs)
     for run, member in zip(runs, train_population(runs), strict=True):
         solo = train(run)
         assert_same_training(member, solo)
@@ -378,6 +379,13 @@ def test_copilots_that_observe_different_inputs_are_not_mixed() -> None:
     assert len(plan_units([budget, tolerance], workers=1)) == 2
     with pytest.raises(ConfigError, match="inputs of one size"):
         CopilotBatch(2, "noop", [budget.intervention, tolerance.intervention])
+
+
+def test_plan_units_puts_the_members_of_one_pilot_next_to_each_other() -> None:
+    pilots = ["sensor", "laggy", "noop"]
+    runs = [copilot("penalty", s, pilot=p, penalty=0.1) for s in range(3) for p in pilots]
+    (unit,) = plan_units(runs, workers=1)  # seed by seed -> pilot by pilot, seeds in order
+    assert [(r.pilot, r.seed) for r in unit] == [(p, s) for p in sorted(pilots) for s in range(3)]
 
 
 def test_plan_units_splits_a_population_only_to_feed_every_worker() -> None:

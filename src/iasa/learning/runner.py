@@ -55,10 +55,17 @@ def plan_units(
 
     A population is split only to give every worker a unit: a bigger
     population costs less per copilot, so splitting beyond that is a loss.
+    Each population's runs are ordered by pilot and pad (otherwise as given), so
+    that the members one pilot flies for are neighbours: the batch runs one pilot
+    per block of neighbours (:func:`~iasa.pilots.group_pilots`), one network
+    forward for each block of laggy or noisy members (the quick preset's second
+    unit: 7 blocks instead of 11). Members train as alone, so no number changes.
     """
     populations: dict[tuple, list[RunConfig]] = {}
     for run in runs:
         populations.setdefault(run.population_key(), []).append(run)
+    for members in populations.values():
+        members.sort(key=lambda run: (str(run.pilot), run.pad))
     units = [
         members[i : i + max_members]
         for members in populations.values()
