@@ -60,7 +60,8 @@ def save_random_copilot(
 
 def save_sac_copilot(folder: str | Path, method: str = "penalty", seed: int = 0, **params) -> Path:
     """A SAC copilot with untrained (seeded random) weights and tiny settings (two hidden
-    layers of 16, batches of 32, a replay of 1000), saved as a real model folder."""
+    layers of 16, batches of 32, a replay of 1000), saved as a real model folder
+    (``penalty_range=(LOW, HIGH)``: conditioned on the penalty)."""
     from iasa.interventions import InterventionConfig, InterventionRule
     from iasa.learning.config import RunConfig
     from iasa.learning.sac import PopulationSAC, SACConfig
@@ -72,9 +73,16 @@ def save_sac_copilot(folder: str | Path, method: str = "penalty", seed: int = 0,
         "laggy", InterventionConfig(method, **params), seed=seed, steps=300,
         actions="continuous", sac=tiny,
     )  # fmt: skip
-    inputs = len(observation_layout("center", method, actions="continuous"))
+    inputs = len(observation_layout("center", method, run.conditioned, "continuous"))
     state = PopulationSAC(inputs, 3, [seed], tiny).member_state(0)
     return save_model(folder, run, state, InterventionRule.initial_penalty(run.intervention))
+
+
+def app_episode(app, flight):
+    """The first planned episode of a play app, flown by ``flight`` (to ask for its HUD)."""
+    from iasa.play.app import _Episode
+
+    return _Episode(0, app.plan[0], flight)
 
 
 def weights_equal(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:

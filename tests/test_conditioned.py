@@ -126,6 +126,25 @@ def test_the_network_uses_its_lambda_input(monkeypatch: pytest.MonkeyPatch) -> N
     assert result.curve["penalty"].nunique() == len(result.curve)
 
 
+def test_periodic_evaluations_fly_a_conditioned_copilot_over_its_range_not_at_the_draw() -> None:
+    plain = InterventionConfig("penalty", penalty=0.5)
+    conditioned = InterventionConfig("penalty", penalty_range=(0.01, 100.0))
+    values = population.evaluation_penalties([plain, conditioned, None], np.array([0.5, 7, 0]), 4)
+    np.testing.assert_allclose(values[4:8], [10**-1.5, 10**-0.5, 10**0.5, 10**1.5])
+    assert values[:4].tolist() == [0.5] * 4 and values[8:].tolist() == [0.0] * 4
+    # what an evaluation of a conditioned copilot says does not depend on the lambda its
+    # training episode happens to have drawn: the checkpoint compares like with like
+    loop = population.TrainingLoop([conditioned_run(steps=200), conditioned_run(1, 200)])
+    loop.run([])
+    tables = []
+    for drawn in (0.02, 9.0):
+        loop.batch.rule.penalty[:] = drawn
+        tables.append(loop.evaluate(episodes=4, seed=5))
+    assert tables[0].equals(tables[1])
+    charged = tables[0]["return"] - tables[0]["penalised_return"]
+    assert charged.ge(0).all() and charged.gt(0).any()  # it intervened, and paid for it
+
+
 def test_relabelling_learns_each_transition_at_a_fresh_lambda_from_its_own_stream() -> None:
     from iasa.learning.population import _Relabel
     from iasa.learning.replay import Batch

@@ -281,8 +281,8 @@ def test_a_continuous_sweep_refuses_what_sac_refuses_naming_the_field(
         ({"ddqn": DDQNConfig(batch_size=64)}, "ddqn: not used with actions 'continuous'"),
         ({"actions": "vector"}, "actions: 'vector' is not allowed; choose one of 'discrete'"),
         (
-            {"conditioned": ConditionedConfig(penalties=(1.0,))},
-            "conditioned: 'penalty-0.01to10' is not trained by SAC",
+            {"conditioned": ConditionedConfig(penalties=(1.0,), relabel=True)},
+            "conditioned: 'penalty-0.01to10-relabel' is not trained by SAC",
         ),
         ({"actions": "discrete"}, "sac: only used with actions 'continuous'; leave it out"),
     ],
@@ -291,6 +291,56 @@ def test_bad_continuous_sweeps_are_refused_in_one_line(changes: dict, message: s
     with pytest.raises(ConfigError) as error:
         replace(continuous_tiny(), **changes)
     assert str(error.value).startswith(message) and "\n" not in str(error.value)
+
+
+CONDITIONED_FILE = """
+pilots = ["sensor"]
+seeds = [0]
+steps = 300
+eval_episodes = 2
+actions = "continuous"
+
+[settings]
+budget = [5]
+
+[conditioned]
+penalty_range = [0.1, 10.0]
+penalties = [0.5]
+target_rates = [0.2]
+calibration_episodes = 1
+
+[sac]
+hidden = [16, 16]
+batch_size = 16
+buffer_size = 1000
+learning_starts = 100
+"""
+
+
+def test_a_continuous_sweep_trains_conditioned_sac_copilots_and_flies_them_at_lambdas_and_rates(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "dial.toml"
+    path.write_text(CONDITIONED_FILE)
+    config = SweepConfig.from_toml(path)
+    assert SweepConfig.from_dict(config.to_dict()) == config
+    labels = {run.label for run in config.runs()}
+    assert labels == {"sensor__budget-5__center__continuous__s0",
+                      "sensor__penalty-0.1to10__center__continuous__s0"}  # fmt: skip
+    assert len(plan_units(config.runs(), workers=1)) == 1  # one number more each: one population
+    tables = run_sweep(config, tmp_path / "s", workers=1, log=quiet)
+    copilots = tables["copilots"]
+    conditioned = copilots[copilots["method"] == "conditioned"]
+    settings = set(zip(conditioned["parameter"], conditioned["value"], strict=True))
+    assert settings == {("penalty", 0.5), ("target_rate", 0.2)}
+    assert set(conditioned["actions"]) == {"continuous"}
+    calibrated = conditioned[conditioned["parameter"] == "target_rate"]
+    assert calibrated["saved_penalty"].between(0.1, 10).all()  # the lambda calibrated to
+    (run,) = [run for run in config.runs() if run.conditioned]
+    model = load_model(run_folder(tmp_path / "s", run))
+    assert model.actions == "continuous" and model.meta["penalty_range"] == [0.1, 10.0]
+    calibration = pd.read_parquet(run_folder(tmp_path / "s", run) / "calibration.parquet")
+    assert set(calibration["target_rate"]) == {0.2} and len(calibration) >= 9
 
 
 def test_a_continuous_sweep_file_round_trips_and_names_itself_in_errors(tmp_path: Path) -> None:

@@ -22,6 +22,7 @@ import pygame
 import pytest
 import typer
 from play_helpers import (
+    app_episode,
     count_colour,
     kill_mid_episode,
     read_xvfb_screen,
@@ -537,12 +538,6 @@ def test_a_resumed_session_keeps_the_dial_where_it_was_left(tmp_path: Path) -> N
     assert app.flights["assisted"].dial.level == app.flights["assisted"].dial.values.tolist().index(
         left
     )
-
-
-def app_episode(app: PlayApp, flight):
-    from iasa.play.app import _Episode
-
-    return _Episode(0, app.plan[0], flight)
 
 
 def test_dial_options_are_checked(tmp_path: Path, budget_copilot) -> None:

@@ -16,7 +16,7 @@ import pandas as pd
 import pygame
 import pytest
 import typer
-from play_helpers import count_colour, save_random_copilot, save_sac_copilot
+from play_helpers import app_episode, count_colour, save_random_copilot, save_sac_copilot
 from typer.testing import CliRunner
 
 from iasa.errors import ConfigError
@@ -25,6 +25,7 @@ from iasa.learning.continuous_policy import DeterministicActorPolicy
 from iasa.models import STATE_NAMES, load_model
 from iasa.play.app import PlayApp, PlayConfig
 from iasa.play.commands import register
+from iasa.play.dial import LEVELS
 from iasa.play.hud import (
     HUD_COLOUR,
     OVERRIDE_COLOUR,
@@ -290,6 +291,37 @@ def test_a_continuous_protocol_session_is_summarised(tmp_path: Path, sac_copilot
     assert report.figures[0].png is not None and report.figures[0].png.is_file()
 
 
+def test_the_dial_turns_a_conditioned_sac_copilots_lambda_live(tmp_path: Path) -> None:
+    copilot = save_sac_copilot(tmp_path / "c", "penalty", seed=1, penalty_range=(0.01, 10.0))
+    turns = {2: "assist_more", 3: "assist_more", 8: "assist_less"}  # before steps 2, 3, 8
+
+    def script(frame) -> set:
+        return person(frame) | ({turns[frame.step]} if frame.step in turns else set())
+
+    _, steps, app = fly(tmp_path / "s", script, copilot=str(copilot), episodes=1, penalty=1.0)
+    flight = app.flights["assisted"]
+    values = flight.dial.values
+    one = int(np.argmin(abs(np.log(values))))  # the level nearest lambda 1
+    lambdas = steps["penalty"].to_numpy()
+    assert len(lambdas) > 9 and (lambdas[:2] == 1.0).all()  # as asked, until the dial turns
+    assert lambdas[2] == values[one - 1] and (lambdas[3:8] == values[one - 2]).all()
+    assert (lambdas[8:] == values[one - 1]).all()
+    gate_open = steps["copilot_gate"] > 0
+    assert (steps["charged"] == gate_open).all() and gate_open.any()
+    np.testing.assert_allclose(steps["reward"], steps["raw_reward"] - lambdas * gate_open)
+    # the copilot observes the lambda in force: what it proposes follows the dial
+    observations = np.concatenate(
+        [steps[list(STATE_NAMES)], steps[PILOT], np.log10(lambdas)[:, None]], axis=1
+    )
+    proposed = DeterministicActorPolicy.from_models([load_model(copilot)])
+    np.testing.assert_allclose(
+        steps[[*COPILOT, "copilot_gate"]], proposed(observations, steps[PILOT]), atol=1e-6
+    )
+    assert flight.title.startswith("COPILOT SAC penalty conditioned, lambda 0.01-10")
+    state = app._hud_state(app_episode(app, flight))
+    assert state.assistance.startswith(f"assistance {LEVELS - (one - 1)}/{LEVELS}")
+
+
 # -- the HUD ---------------------------------------------------------------------------------
 def test_hud_words_for_commands() -> None:
     assert [engine_power("main", v) for v in (-0.3, 0.0, 0.5, 1.0)] == ["off", "off", "75%", "100%"]
@@ -349,12 +381,14 @@ def test_a_copilot_of_the_other_kind_is_refused_in_one_line(tmp_path: Path, sac_
     assert PlayConfig(copilot=str(discrete)).actions == "discrete"  # its own kind by default
 
 
-def test_the_dial_is_refused_on_the_continuous_lander(tmp_path: Path, sac_copilot) -> None:
+def test_the_dial_is_refused_for_a_sac_copilot_not_conditioned(tmp_path: Path, sac_copilot) -> None:
     out = ["--out", str(tmp_path / "s")]
     refused = one_line_error("play", "--copilot", str(sac_copilot), "--penalty", "0.5", *out)
-    assert "penalty: 0.5 is not allowed on the continuous lander" in refused
+    assert f"--penalty: model {sac_copilot} is not conditioned on the penalty" in refused
+    refused = one_line_error("play", "--copilot", str(sac_copilot), "--target-rate", "0.2", *out)
+    assert "--target-rate: model" in refused and "is not conditioned" in refused
     refused = one_line_error("play", "--actions", "continuous", "--target-rate", "0.2", *out)
-    assert "target-rate: 0.2 is not allowed on the continuous lander" in refused
+    assert "need a conditioned copilot" in refused
     assert not (tmp_path / "s").exists()
 
 

@@ -6,7 +6,9 @@ which its greedy intervention rate is a target: it evaluates a log-spaced grid
 of lambdas at once (one batched population of copies of the model) on
 held-out episodes seeded ``CALIBRATION_SEED + k``, disjoint from the
 evaluation episodes, keeps the bracket where the rate crosses the target,
-refines the grid inside it, and interpolates in ``log lambda``.
+refines the grid inside it, and interpolates in ``log lambda``. A conditioned SAC
+copilot is calibrated alike on the continuous lander (each model flies its own kind
+of lander: :func:`~iasa.evaluation.evaluate_models`).
 """
 
 from __future__ import annotations

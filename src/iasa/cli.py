@@ -262,9 +262,9 @@ def train(
     """Train copilots: every seed x every value of the method's parameter, at once.
 
     Runs already trained in OUT are kept (run the same command again to resume).
-    With --actions continuous they are SAC copilots on the continuous lander (any method
-    but the conditioned copilot); --batch-size, --buffer-size, --learning-starts, --learning-rate
-    and --hidden then set SAC's settings, whose defaults are SAC's own.
+    With --actions continuous they are SAC copilots on the continuous lander (any method,
+    --penalty-range too, but not --relabel); --batch-size, --buffer-size, --learning-starts,
+    --learning-rate and --hidden then set SAC's settings, whose defaults are SAC's own.
     """
     from iasa.learning.config import ACTION_KINDS, DDQNConfig, RunConfig
     from iasa.learning.runner import train_runs

@@ -46,6 +46,7 @@ from iasa.errors import (
     check_whole,
     refuse,
 )
+from iasa.seeding import member_rng
 
 METHODS = ("tolerance", "budget", "penalty", "adaptive")
 CHARGING_METHODS = ("penalty", "adaptive")  # the methods that pay lambda per intervention
@@ -444,6 +445,18 @@ class InterventionRule:
         ):
             raise ConfigError("intervention: only a conditioned copilot draws its penalty")
         self._penalty_rngs = rngs
+
+    def sample_penalties_by_seed(self, seeds: list[int]) -> None:
+        """:meth:`sample_penalties` from each conditioned environment's own ``"penalty"``
+        stream of its seed (one seed per environment): how training draws lambda."""
+        if len(seeds) != self.num_envs:
+            raise ConfigError(f"intervention: {len(seeds)} seeds for {self.num_envs} envs")
+        self.sample_penalties(
+            [
+                member_rng(seed, "penalty") if conditioned else None
+                for seed, conditioned in zip(seeds, self.is_conditioned, strict=True)
+            ]
+        )
 
     def set_penalty(self, values: float | np.ndarray) -> None:
         """Set lambda (all environments, or one value each) and restart seeded resets from it."""

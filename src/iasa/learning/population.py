@@ -144,6 +144,27 @@ class _Exploration:
         return step[:, 0], (step[:, 1] * NUM_ACTIONS).astype(np.int64)
 
 
+def evaluation_penalties(
+    interventions: list[InterventionConfig | None], penalty: np.ndarray, envs_per_member: int
+) -> np.ndarray:
+    """Each evaluation lander's lambda, member by member ``[P * envs_per_member]``: a
+    member's ``penalty`` now, but a conditioned member's the geometric middles of
+    ``envs_per_member`` equal parts of its range on a log scale (0.01-100, 4 landers:
+    0.03, 0.32, 3.2, 32), whatever lambda its training episode drew. So its evaluations
+    are comparable with each other and stand for what it is trained on, every lambda
+    of the range (at the lambda of the moment they would be a lottery: penalised
+    returns at lambda 0.01 and 100 differ by hundreds)."""
+    parts = (np.arange(envs_per_member) + 0.5) / envs_per_member
+    rows = []
+    for intervention, now in zip(interventions, penalty, strict=True):
+        if intervention is not None and intervention.conditioned:  # None: a pilot alone
+            low, high = intervention.penalty_range
+            rows.append(low * (high / low) ** parts)
+        else:
+            rows.append(np.full(envs_per_member, now, dtype=float))
+    return np.concatenate(rows)
+
+
 def evaluate_members(
     network: torch.nn.Module,
     runs: list[RunConfig],
@@ -152,10 +173,12 @@ def evaluate_members(
     seed: int,
     envs_per_member: int = 4,
 ) -> pd.DataFrame:
-    """Greedy episodes of every member (lambda frozen at ``penalty``); rows carry ``member``."""
+    """Greedy episodes of every member (lambda frozen at ``penalty``; a conditioned member
+    at :func:`evaluation_penalties`); rows carry ``member``."""
     envs_per_member = max(1, min(envs_per_member, episodes))
     batch = make_batch(runs, envs_per_member, adapt=False)
-    batch.rule.set_penalty(np.repeat(penalty, envs_per_member))
+    interventions = [run.intervention for run in runs]
+    batch.rule.set_penalty(evaluation_penalties(interventions, penalty, envs_per_member))
     policy = PopulationPolicy.of_runs(network, runs, envs_per_member)
     return run_episodes(batch, policy, episodes, seed, groups=len(runs)).episodes
 
@@ -265,12 +288,7 @@ class TrainingLoop:
         self.conditioned = self.batch.rule.is_conditioned  # per member
         self.relabel = None
         if self.conditioned.any():
-            self.batch.rule.sample_penalties(
-                [
-                    member_rng(seed, "penalty") if conditioned else None
-                    for seed, conditioned in zip(seeds, self.conditioned, strict=True)
-                ]
-            )
+            self.batch.rule.sample_penalties_by_seed(seeds)
             if any(run.intervention.relabel for run in runs):
                 self.relabel = _Relabel(runs)
         obs_size = self.batch.observation_space.shape[0]

@@ -9,7 +9,8 @@ from functools import partial
 from iasa.errors import ConfigError, check_choice, check_list, check_number, check_whole
 from iasa.interventions import InterventionConfig
 
-#: The intervention methods the SAC trainer supports (not conditioned on lambda).
+#: The intervention methods the SAC trainer supports (penalty also conditioned on lambda,
+#: ``penalty_range``, but not relabelled).
 SAC_METHODS = ("penalty", "budget", "adaptive", "tolerance")
 #: Which weights a SAC copilot keeps (``SACConfig.checkpoint``): the Double DQN
 #: trainer's ``evaluation`` rule (:mod:`iasa.learning.checkpoint`) or the final weights.
@@ -18,10 +19,11 @@ SAC_CHECKPOINTS = ("evaluation", "final")
 
 def check_sac_method(intervention: InterventionConfig) -> None:
     """Raise unless the SAC trainer supports this copilot's method."""
-    if intervention.method not in SAC_METHODS or intervention.conditioned:
+    if intervention.method not in SAC_METHODS or intervention.relabel:
         raise ConfigError(
             f"intervention: {intervention.label!r} is not trained by SAC, so not trained with "
-            f"continuous actions yet; allowed methods: {', '.join(SAC_METHODS)} (not conditioned)"
+            f"continuous actions yet; allowed methods: {', '.join(SAC_METHODS)} (conditioned "
+            "penalty copilots too, but not relabelled)"
         )
 
 

@@ -41,8 +41,18 @@ nothing is charged):
   command, against the same sampled commands; deployed, the candidates are a
   fixed grid (:data:`~iasa.learning.continuous_policy.EVALUATION_CANDIDATES`).
 
+A *conditioned* penalty copilot (``penalty_range``) is trained as the Double
+DQN one is: each episode draws its lambda log-uniformly from the range (its
+seed's ``"penalty"`` stream:
+:meth:`~iasa.interventions.InterventionRule.sample_penalties_by_seed`), the
+copilot observes ``log10 lambda`` last, and each sampled transition is learned
+with the lambda it was flown at, read back from its observation
+(:func:`~iasa.learning.population.learning_penalty`); relabelling is Double DQN
+only.
+
 Members of several methods whose inputs have one size share a population
-(tolerance, penalty and adaptive copilots observe as much).
+(tolerance, penalty and adaptive copilots observe as much; budget and
+conditioned ones one number more, as random-pad ones do).
 
 With ``eval_every`` each member is evaluated greedily on held-out episodes
 and keeps its best evaluation's weights (the Double DQN trainer's
@@ -91,6 +101,8 @@ from iasa.learning.population import (
     check_population,
     end_member_episode,
     env_seed,
+    evaluation_penalties,
+    learning_penalty,
     non_finite_lambda,
 )
 from iasa.learning.sac import MemberDraws, PopulationSAC
@@ -116,7 +128,7 @@ class SACResult:
     seed: int
     intervention: InterventionConfig
     state: dict[str, np.ndarray]  # the kept weights (:meth:`PopulationSAC.member_state`)
-    penalty: float  # lambda when they were kept (budget: the exhausted penalty)
+    penalty: float  # lambda when kept (budget: the exhausted penalty; conditioned: the episode's)
     curve: pd.DataFrame  # one row per training episode (:data:`SAC_CURVE_COLUMNS`)
     seconds: float  # the whole population's training time
     evaluations: pd.DataFrame = field(default_factory=pd.DataFrame)  # periodic evaluations
@@ -159,7 +171,8 @@ def evaluate_sac_members(
 ) -> pd.DataFrame:
     """Greedy episodes of every member (deterministic actor; tolerance members' gates by the
     rule, as deployed: :class:`~iasa.learning.continuous_policy.DeterministicActorPolicy`),
-    lambda frozen at ``penalty`` ``[P]``; rows carry ``member`` (as
+    lambda frozen at ``penalty`` ``[P]`` (a conditioned member at
+    :func:`~iasa.learning.population.evaluation_penalties`); rows carry ``member`` (as
     :func:`~iasa.learning.population.evaluate_members`)."""
     members = learner.members
     k = max(1, min(envs_per_member, episodes))
@@ -171,7 +184,7 @@ def evaluate_sac_members(
         pilot_params=pilot_params,
         adapt_penalty=False,
     )
-    batch.rule.set_penalty(np.repeat(penalty, k))
+    batch.rule.set_penalty(evaluation_penalties(interventions, penalty, k))
     alpha = intervention_alphas(interventions)
     critic = None if alpha is None else learner.critic
     policy = DeterministicActorPolicy(learner.actor, critic, alpha)
@@ -220,6 +233,8 @@ class SACTrainingLoop:
         self.batch = ContinuousCopilotBatch(
             members, pilot, interventions, pad=pad, pilot_params=pilot_params, adapt_penalty=False
         )
+        self.conditioned = self.batch.rule.is_conditioned  # per member
+        self.batch.rule.sample_penalties_by_seed(seeds)  # conditioned: lambda per episode
         obs_size = self.batch.observation_space.shape[0]
         self.action_size = self.batch.action_space.shape[0]
         self.learner = PopulationSAC(obs_size, self.action_size, seeds, config)
@@ -245,8 +260,9 @@ class SACTrainingLoop:
             settled = step >= config.learning_starts
             info, greedy = self._collect(step, settled, callbacks)
             if settled and step % config.train_freq == 0:
-                penalty = torch.from_numpy(rule.penalty.astype(np.float32))
-                losses = self.learner.update(self.replay.sample(), penalty)
+                sample = self.replay.sample()
+                penalty = learning_penalty(sample.obs, rule.penalty, self.conditioned)
+                losses = self.learner.update(sample, penalty)
                 self._stop_if(self.learner.non_finite(losses), step)
             if rule.dual is not None:  # after the policy update, as for Double DQN copilots
                 rule.adapt(info["intervened"], greedy, settled)

@@ -13,7 +13,8 @@ On the continuous lander (``actions="continuous"``) the batch is a
 :class:`~iasa.play.keyboard.HumanCommandPilot` (``[main, lateral]`` commands), a
 SAC copilot acts with its deterministic policy
 (:func:`~iasa.learning.continuous_policy.copilot_policy`, as evaluation does), and
-solo flight keeps the gate closed (:func:`~iasa.rollout.gate_closed`).
+solo flight keeps the gate closed (:func:`~iasa.rollout.gate_closed`). A conditioned
+copilot of either kind has the assistance dial (:mod:`iasa.play.dial`).
 
 Each frame: read the controls (pygame events, a gamepad, and an optional
 *control script* for tests), let the human pilot act on them
@@ -116,8 +117,6 @@ class PlayConfig:
         if self.actions is not None:
             check_choice("actions", self.actions, ACTION_KINDS)
         self.actions = self._lander_flown()
-        if self.actions == "continuous":
-            self._check_continuous()
         if self.pad is not None:
             check_choice("pad", self.pad, PAD_MODES)
         if self.episodes is not None:
@@ -149,17 +148,6 @@ class PlayConfig:
         if self.actions is not None:
             model.check_actions(self.actions)
         return model.actions
-
-    def _check_continuous(self) -> None:
-        """What the continuous lander does not offer: the assistance dial (SAC copilots are
-        not conditioned on lambda). Learning during play it does (``learn``)."""
-        for name, value in (("penalty", self.penalty), ("target-rate", self.target_rate)):
-            if value is not None:
-                raise ConfigError(
-                    f"{name}: {value!r} is not allowed on the continuous lander; the assistance "
-                    "dial turns penalty-conditioned Double DQN copilots and SAC copilots are "
-                    f"not conditioned (leave out --{name})"
-                )
 
     def _check_learning(self) -> None:
         if not self.learn:
