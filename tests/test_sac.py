@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
 
 import gymnasium as gym
 import numpy as np
@@ -33,12 +32,7 @@ OBS, ACTIONS = 4, 3
 SMALL = SACConfig(hidden=(16, 16), learning_rate=1e-2, batch_size=8)
 
 
-@pytest.fixture(autouse=True)
-def one_thread() -> Iterator[None]:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 # -- critic targets ------------------------------------------------------------------

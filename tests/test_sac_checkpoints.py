@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-import torch
 
 import iasa.learning.callbacks as callbacks
 from iasa.errors import ConfigError
@@ -30,12 +28,7 @@ ADAPTIVE = InterventionConfig("adaptive", target_rate=0.3, dual="paper", dual_lr
 EVAL = {"eval_every": 100, "eval_episodes": 2}
 
 
-@pytest.fixture(autouse=True)
-def one_thread() -> Iterator[None]:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def continuous_run(intervention: InterventionConfig, seed: int = 0) -> RunConfig:

@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import gymnasium as gym
 import pytest
-import torch
 from fake_lander import PaysForOneAction
 from stable_baselines3 import DQN
 
@@ -16,15 +13,6 @@ EPISODE_LENGTH = 20
 PENALTY = 0.1
 BEST_RETURN = EPISODE_LENGTH * (1.0 - PENALTY)  # take over with the paying action every step
 REWARDED = (0, 4)  # two settings: a preference that follows the reward, not the initialisation
-
-
-@pytest.fixture
-def one_thread() -> Iterator[None]:
-    # tiny networks: intra-op threads only add synchronisation (several times slower on 2 cores)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def copilot_env_paying_for(rewarded: int, monkeypatch: pytest.MonkeyPatch) -> gym.Env:
