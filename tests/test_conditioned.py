@@ -227,6 +227,28 @@ def test_calibration_finds_the_lambda_of_a_known_rate(
     assert calibrate(model, 0.0, episodes=1).penalty == RANGE[1]
 
 
+def test_calibrating_several_targets_flies_each_grid_once_and_finds_the_same(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    import iasa.calibration as calibration
+
+    on_landers(monkeypatch, evaluation, lambda: FakeLander(episode_length=100))
+    model = threshold_model(tmp_path)
+    targets = [0.3, 0.31, 0.7, 1.0]  # 0.3 and 0.31 share a bracket; 1.0 is out of reach
+    alone = [calibrate(model, target, episodes=2) for target in targets]
+    flown = []
+    rates = calibration._rates
+    monkeypatch.setattr(
+        calibration, "_rates", lambda m, p, *a, **k: flown.append(p) or rates(m, p, *a, **k)
+    )
+    together = calibration.calibrate_all(model, targets, episodes=2)
+    for one, other in zip(alone, together, strict=True):
+        assert (one.penalty, one.rate) == (other.penalty, other.rate)
+        assert one.tried.equals(other.tried)
+    assert len(flown) == 3  # the whole range once, then two brackets (not 1 + 2 + 2 + 1 = 7)
+    assert len({tuple(p) for p in flown}) == 3
+
+
 def test_calibration_episodes_are_disjoint_from_evaluation_episodes() -> None:
     assert CALIBRATION_SEED >= EVAL_SEED + 1_000_000
 

@@ -87,12 +87,15 @@ def calibrate(
     pilot_params: dict[str, Any] | None = None,
     grid: int = GRID,
     rounds: int = ROUNDS,
+    measured: dict[tuple[float, ...], np.ndarray] | None = None,
 ) -> Calibration:
     """The lambda at which ``model``'s greedy intervention rate is ``target_rate``.
 
     The rate is taken to fall as lambda grows (a running minimum makes the
     measured grid so). A target above the rate at the range's low end gets
     the low end, one below the rate at its high end the high end.
+    ``measured``: rates of grids already flown with these settings, by grid, and
+    where the grids flown here are added (:func:`calibrate_all`).
     """
     check_range("target_rate", target_rate, 0.0, 1.0)
     low, high = check_conditioned(model, "--target-rate")
@@ -101,7 +104,12 @@ def calibrate(
     for round_ in range(rounds):
         logs = np.linspace(lo, hi, grid)
         penalties = np.clip(np.exp(logs), low, high)  # exp(log(x)) may round past x
-        rates = _rates(model, penalties, episodes, seed, pilot, pilot_params=pilot_params)
+        key = tuple(penalties.tolist())
+        if measured is None or key not in measured:
+            rates = _rates(model, penalties, episodes, seed, pilot, pilot_params=pilot_params)
+            if measured is not None:
+                measured[key] = rates
+        rates = rates if measured is None else measured[key]
         tried += [
             {"round": round_, "penalty": float(p), "intervention_rate": float(r)}
             for p, r in zip(penalties, rates, strict=True)
@@ -119,3 +127,14 @@ def calibrate(
     rate = r0 + share * (r1 - r0)
     penalty = float(min(high, max(low, math.exp(lo + share * (hi - lo)))))
     return Calibration(float(target_rate), penalty, float(rate), pd.DataFrame(tried))
+
+
+def calibrate_all(
+    model: Model, target_rates: list[float], episodes: int = 30, **kwargs: Any
+) -> list[Calibration]:
+    """:func:`calibrate` for each target, each grid flown once: every target's first
+    round is the same grid over the whole range, and targets in one bracket share the
+    second (five targets: at most 6 grids flown instead of 10). The same result as
+    calibrating each target alone."""
+    measured: dict[tuple[float, ...], np.ndarray] = {}
+    return [calibrate(model, t, episodes, measured=measured, **kwargs) for t in target_rates]
