@@ -44,10 +44,10 @@ import torch
 from iasa.interventions import InterventionConfig
 from iasa.io import write_atomic
 from iasa.learning.callbacks import Callback, Kept
-from iasa.learning.checkpoint import BAND
+from iasa.learning.checkpoint import BAND, CHECKPOINT_EVAL_EVERY
 from iasa.learning.config import RunConfig
 from iasa.learning.network import StackedMLP
-from iasa.learning.population import CHECKPOINT_EVAL_EVERY, evaluate_members, train_population
+from iasa.learning.population import evaluate_members, train_population
 from iasa.seeding import EVAL_SEED
 from iasa.stats import bootstrap_ci
 

@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+import iasa.learning.checkpoint as checkpoint
 import iasa.learning.population as population
 from iasa.dual import PENALTY_CAP, PID_DELAY, PID_EMA, PID_KD, PID_KP, WINDOW, DualState
 from iasa.errors import ConfigError
@@ -167,8 +168,8 @@ def test_greedy_rate_counts_what_the_greedy_choice_would_do(
 def test_adaptive_kept_by_evaluation_has_the_best_return_among_evaluations_near_the_target(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    monkeypatch.setattr(population, "CHECKPOINT_EVAL_EVERY", 500)
-    monkeypatch.setattr(population, "CHECKPOINT_EVAL_EPISODES", 2)
+    monkeypatch.setattr(checkpoint, "CHECKPOINT_EVAL_EVERY", 500)
+    monkeypatch.setattr(checkpoint, "CHECKPOINT_EVAL_EPISODES", 2)
     ddqn = DDQNConfig(learning_starts=100, buffer_size=1000, adaptive_checkpoint="evaluation")
     runs = [
         RunConfig(

@@ -119,10 +119,10 @@ def test_without_evaluation_or_before_the_first_the_final_weights_are_kept() -> 
 def test_by_default_a_run_is_evaluated_as_a_double_dqn_one_and_final_keeps_the_last(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    import iasa.learning.sac_training as sac_training
+    import iasa.learning.checkpoint as checkpoint
 
-    monkeypatch.setattr(sac_training, "CHECKPOINT_EVAL_EVERY", 100)
-    monkeypatch.setattr(sac_training, "CHECKPOINT_EVAL_EPISODES", 2)
+    monkeypatch.setattr(checkpoint, "CHECKPOINT_EVAL_EVERY", 100)
+    monkeypatch.setattr(checkpoint, "CHECKPOINT_EVAL_EPISODES", 2)
     default = RunConfig("noop", ADAPTIVE, steps=300, sac=TINY, actions="continuous")
     final = RunConfig(
         "noop", ADAPTIVE, steps=300, sac=replace(TINY, checkpoint="final"), actions="continuous"

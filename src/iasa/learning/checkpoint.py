@@ -62,6 +62,16 @@ CANDIDATES = 4  # ``evaluation``: candidates kept for the second look
 RECHECK_EPISODES = 50  # ``evaluation``: episodes of the second look
 
 
+def evaluation_schedule(rule: str, eval_every: int, eval_episodes: int) -> tuple[int, int]:
+    """How often and on how many episodes a run's weights are evaluated: the run's own
+    ``eval_every`` if set, else, under the ``evaluation`` rule, every
+    :data:`CHECKPOINT_EVAL_EVERY` steps on :data:`CHECKPOINT_EVAL_EPISODES` episodes
+    (``eval_every`` 0: no evaluation). Both trainers ask here."""
+    if rule == "evaluation" and not eval_every:
+        return CHECKPOINT_EVAL_EVERY, CHECKPOINT_EVAL_EPISODES
+    return eval_every, eval_episodes
+
+
 def pick_near_target(returns: np.ndarray, rates: np.ndarray, target: float) -> int:
     """The index of the best return within :data:`BAND` of ``target`` (the first among
     equals), or of the rate closest to it if none is: :func:`keep_near_target` over

@@ -41,9 +41,8 @@ from iasa.learning.callbacks import (
 )
 from iasa.learning.checkpoint import (
     ADAPTIVE_CHECKPOINTS,
-    CHECKPOINT_EVAL_EPISODES,
-    CHECKPOINT_EVAL_EVERY,
     BestTrainingMean,
+    evaluation_schedule,
 )
 from iasa.learning.config import RunConfig
 from iasa.learning.ddqn import PopulationLearner
@@ -429,11 +428,9 @@ def checkpoint_rules(
         )
         if alternative_checkpoints and np.isnan(targets).any():
             raise ConfigError("alternative_checkpoints: only for a population of adaptive runs")
-    eval_every, eval_episodes = first.eval_every, first.eval_episodes
     # one rule for every member: the population's key makes it the same for all
     rule = config.adaptive_checkpoint if first.method == "adaptive" else config.checkpoint
-    if rule == "evaluation" and not eval_every:
-        eval_every, eval_episodes = CHECKPOINT_EVAL_EVERY, CHECKPOINT_EVAL_EPISODES
+    eval_every, eval_episodes = evaluation_schedule(rule, first.eval_every, first.eval_episodes)
     rules: list[CheckpointRule] = []
     if eval_every:  # periodic evaluations decide; training windows are not used
         rules.append(EvaluationCheckpoint(eval_every, eval_episodes, members, targets))

@@ -87,7 +87,7 @@ from iasa.learning.callbacks import (
     Kept,
     ProgressReport,
 )
-from iasa.learning.checkpoint import CHECKPOINT_EVAL_EPISODES, CHECKPOINT_EVAL_EVERY
+from iasa.learning.checkpoint import evaluation_schedule
 from iasa.learning.config import RunConfig
 from iasa.learning.continuous_policy import (
     DeterministicActorPolicy,
@@ -443,15 +443,15 @@ def train_continuous_population(
     one :class:`TrainResult` per run, in order, as the Double DQN trainer's: by default
     (``sac.checkpoint`` ``"evaluation"``) or with the runs' ``eval_every`` the weights of
     the best periodic evaluation (checkpoint ``"evaluation"``, the evaluations in
-    ``evaluations``; every :data:`CHECKPOINT_EVAL_EVERY` steps unless ``eval_every``
+    ``evaluations``; as often as :func:`~iasa.learning.checkpoint.evaluation_schedule`
     says), else, or in a run too short for one, the final weights (``"final"``)."""
     check_population(runs)
     first = runs[0]
     if first.actions != "continuous":
         raise ConfigError(f"actions: {first.actions!r} runs are trained by train_population")
-    eval_every, eval_episodes = first.eval_every, first.eval_episodes
-    if first.sac.checkpoint == "evaluation" and not eval_every:
-        eval_every, eval_episodes = CHECKPOINT_EVAL_EVERY, CHECKPOINT_EVAL_EPISODES
+    eval_every, eval_episodes = evaluation_schedule(
+        first.sac.checkpoint, first.eval_every, first.eval_episodes
+    )
     trained = train_sac_population(
         first.sac,
         [run.intervention for run in runs],
