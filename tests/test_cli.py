@@ -302,6 +302,10 @@ BAD_INPUTS: dict[str, tuple[list[str], str]] = {
     "penalty range backwards": ([*TRAIN_SMALL, "--penalty-range", "5,1"], "'5,1'"),
     "penalty range with zero": ([*TRAIN_SMALL, "--penalty-range", "0,1"], "0 < LOW < HIGH"),
     "penalty range not numbers": ([*TRAIN_SMALL, "--penalty-range", "a,b"], "'a,b'"),
+    "normalise without a range": (
+        [*TRAIN_SMALL, "--penalty", "1", "--normalise"],
+        "normalise: True belongs to a conditioned copilot",
+    ),
     "unknown dual rule": (
         [*TRAIN_SMALL, "--method", "adaptive", "--target-rate", "0.1", "--dual", "fast"],
         "dual: 'fast'",

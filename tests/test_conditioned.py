@@ -17,9 +17,11 @@ from iasa.calibration import at_penalty, calibrate
 from iasa.copilot_env import CopilotBatch, penalty_feature
 from iasa.errors import ConfigError
 from iasa.evaluation import CONDITIONED, evaluate_models
-from iasa.interventions import InterventionConfig, InterventionRule
+from iasa.interventions import CONDITIONED_FLAGS, InterventionConfig, InterventionRule
 from iasa.learning.config import DDQNConfig, RunConfig
+from iasa.learning.learning_terms import LearningTerms, Relabel
 from iasa.learning.network import StackedMLP
+from iasa.learning.replay import Batch
 from iasa.models import Model, load_model, model_meta, observation_layout, save_model
 from iasa.seeding import CALIBRATION_SEED, EVAL_SEED
 
@@ -109,18 +111,23 @@ def test_training_draws_lambda_per_episode_log_uniformly_from_its_own_stream() -
     assert len(np.unique(draws[:, 0])) == 400
 
 
+def greedy_at(state: dict[str, np.ndarray], penalties: list[float]) -> list[int]:
+    """The greedy actions on the fake lander's zero state with the pilot playing 1, at
+    each lambda."""
+    net = StackedMLP.from_states([state])
+    obs = np.zeros((len(penalties), 15), dtype=np.float32)
+    obs[:, 8 + 1] = 1.0  # the pilot plays 1
+    obs[:, -1] = penalty_feature(np.array(penalties))
+    with torch.no_grad():
+        return net(torch.from_numpy(obs)[None])[0].argmax(dim=1).tolist()
+
+
 def test_the_network_uses_its_lambda_input(monkeypatch: pytest.MonkeyPatch) -> None:
     """Trained where intervening (action 0) pays 1 a step: at lambda 0.01 it intervenes,
     at lambda 10 it leaves the noop pilot's action."""
     on_landers(monkeypatch, population, lambda: PaysForActionZero(episode_length=20))
     result = population.train(conditioned_run(steps=3000))
-    net = StackedMLP.from_states([result.state])
-    obs = np.zeros((2, 15), dtype=np.float32)
-    obs[:, 8 + 1] = 1.0  # the pilot plays 1
-    obs[:, -1] = penalty_feature(np.array([0.01, 10.0]))
-    with torch.no_grad():
-        greedy = net(torch.from_numpy(obs)[None])[0].argmax(dim=1).numpy()
-    assert greedy.tolist() == [0, 1]
+    assert greedy_at(result.state, [0.01, 10.0]) == [0, 1]
     # every lambda it trained with was observed and learned with
     assert result.curve["penalty"].between(*RANGE).all()
     assert result.curve["penalty"].nunique() == len(result.curve)
@@ -146,15 +153,14 @@ def test_periodic_evaluations_fly_a_conditioned_copilot_over_its_range_not_at_th
 
 
 def test_relabelling_learns_each_transition_at_a_fresh_lambda_from_its_own_stream() -> None:
-    from iasa.learning.population import _Relabel
-    from iasa.learning.replay import Batch
 
     obs = torch.zeros(2, 64, 15)
     obs[:, :, -1] = 0.5  # flown at lambda 10 ** 0.5
     sample = Batch(obs, obs[..., 0].long(), obs[..., 0], obs[..., 0], obs.clone(), obs[..., 0])
     intervention = InterventionConfig("penalty", penalty_range=RANGE, relabel=True)
     run = {s: replace(conditioned_run(s), intervention=intervention) for s in (3, 4)}
-    pair, alone = _Relabel([run[3], run[4]]), _Relabel([run[4]])
+    pair = Relabel([run[3].intervention, run[4].intervention], [3, 4])
+    alone = Relabel([run[4].intervention], [4])
     relabelled = pair(sample)
     features = relabelled.obs[:, :, -1]
     torch.testing.assert_close(relabelled.next_obs[:, :, -1], features)  # s and s' alike
@@ -166,29 +172,67 @@ def test_relabelling_learns_each_transition_at_a_fresh_lambda_from_its_own_strea
     torch.testing.assert_close(relabelled.obs[:, :, :-1], sample.obs[:, :, :-1])
 
 
-def test_a_relabelled_copilot_trains_in_a_population_as_alone(
-    monkeypatch: pytest.MonkeyPatch,
+@pytest.mark.parametrize("flag", CONDITIONED_FLAGS)
+def test_a_relabelled_or_normalised_copilot_trains_in_a_population_as_alone(
+    flag: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     on_landers(monkeypatch, population, lambda: PaysForActionZero(episode_length=20))
-    intervention = InterventionConfig("penalty", penalty_range=RANGE, relabel=True)
+    intervention = InterventionConfig("penalty", penalty_range=RANGE, **{flag: True})
     runs = [replace(conditioned_run(seed, steps=400), intervention=intervention) for seed in (0, 1)]
+    runs.append(conditioned_run(2, steps=400))  # a plain conditioned member beside them
     together = population.train_population(runs)
     alone = population.train(runs[1])
     for name, value in alone.state.items():
         np.testing.assert_array_equal(together[1].state[name], value)
     plain = population.train(conditioned_run(1, steps=400))
     assert any(not np.array_equal(plain.state[k], v) for k, v in alone.state.items())
+    for name, value in population.train(runs[2]).state.items():
+        np.testing.assert_array_equal(together[2].state[name], value)
 
 
-def test_relabel_belongs_to_a_conditioned_copilot_and_off_is_the_old_name() -> None:
-    with pytest.raises(ConfigError, match="relabel: True belongs to a conditioned copilot"):
-        InterventionConfig("penalty", penalty=0.5, relabel=True)
-    with pytest.raises(ConfigError, match="relabel: 'yes' is not allowed"):
-        InterventionConfig("penalty", penalty_range=RANGE, relabel="yes")
-    off = InterventionConfig("penalty", penalty_range=RANGE, relabel=False)
+@pytest.mark.parametrize("flag", CONDITIONED_FLAGS)
+def test_a_flag_belongs_to_a_conditioned_copilot_and_off_is_the_old_name(flag: str) -> None:
+    with pytest.raises(ConfigError, match=f"{flag}: True belongs to a conditioned copilot"):
+        InterventionConfig("penalty", penalty=0.5, **{flag: True})
+    with pytest.raises(ConfigError, match=f"{flag}: 'yes' is not allowed"):
+        InterventionConfig("penalty", penalty_range=RANGE, **{flag: "yes"})
+    off = InterventionConfig("penalty", penalty_range=RANGE, **{flag: False})
     assert off == InterventionConfig("penalty", penalty_range=RANGE)  # same run, same folder
-    on = InterventionConfig("penalty", penalty_range=RANGE, relabel=True)
-    assert on.label.endswith("-relabel") and InterventionConfig.from_dict(on.to_dict()) == on
+    on = InterventionConfig("penalty", penalty_range=RANGE, **{flag: True})
+    assert on.label.endswith(f"-{flag}") and InterventionConfig.from_dict(on.to_dict()) == on
+    both = InterventionConfig("penalty", penalty_range=RANGE, relabel=True, normalise=True)
+    assert both.label == "penalty-0.01to10-relabel-normalise"
+
+
+def test_a_normalised_member_learns_its_reward_divided_by_one_plus_lambda() -> None:
+    """Rewards and lambda of a normalised member are divided by ``1 + lambda`` (the lambda
+    it observed, or the relabelled one); a plain member's are left as they are."""
+    obs = torch.zeros(3, 4, 15)
+    obs[:, :, -1] = torch.tensor([-2.0, 0.0, 1.0, 2.0])  # flown at 0.01, 1, 10, 100
+    raw, charged = torch.full((3, 4), 5.0), torch.tensor([[1.0, 1.0, 0.0, 1.0]] * 3)
+    sample = Batch(obs, raw.long(), raw, charged, obs.clone(), torch.zeros(3, 4))
+    plain = InterventionConfig("penalty", penalty_range=(0.01, 100.0))
+    normalised = replace(plain, normalise=True)
+    both = replace(normalised, relabel=True)
+    terms = LearningTerms([plain, normalised, both], [0, 1, 2])
+    learned, penalty = terms(sample, np.zeros(3))
+    flown = torch.tensor([0.01, 1.0, 10.0, 100.0])
+    rewards = learned.raw_rewards - penalty * learned.charged
+    torch.testing.assert_close(rewards[0], 5.0 - flown * charged[0])
+    torch.testing.assert_close(rewards[1], (5.0 - flown * charged[1]) / (1.0 + flown))
+    relabelled = torch.pow(10.0, learned.obs[2, :, -1])
+    assert not torch.allclose(relabelled, flown)
+    expected = (5.0 - relabelled * charged[2]) / (1.0 + relabelled)
+    torch.testing.assert_close(rewards[2], expected)
+    assert (sample.raw_rewards == 5.0).all()  # the replay's copy is left as flown
+
+
+def test_a_normalised_network_uses_its_lambda_input(monkeypatch: pytest.MonkeyPatch) -> None:
+    """As the plain one: dividing a level's rewards by ``1 + lambda`` keeps its best policy."""
+    on_landers(monkeypatch, population, lambda: PaysForActionZero(episode_length=20))
+    intervention = InterventionConfig("penalty", penalty_range=RANGE, normalise=True)
+    result = population.train(replace(conditioned_run(steps=3000), intervention=intervention))
+    assert greedy_at(result.state, [0.01, 10.0]) == [0, 1]
 
 
 def threshold_model(path: Path) -> Model:

@@ -10,8 +10,6 @@ import pandas as pd
 import pytest
 from cli_helpers import run_iasa
 
-import iasa.experiments.sweep_config as sweep_config_module
-import iasa.learning.config as run_config_module
 from iasa.errors import ConfigError
 from iasa.evaluation import evaluate_pilot_alone
 from iasa.experiments.presets import (
@@ -20,10 +18,9 @@ from iasa.experiments.presets import (
     continuous_quick,
     continuous_tiny,
     preset,
-    sac_trains,
 )
 from iasa.experiments.sweep import pilot_baselines, run_folder, run_sweep
-from iasa.experiments.sweep_config import ConditionedConfig, CrossEvalConfig, SweepConfig
+from iasa.experiments.sweep_config import CrossEvalConfig, SweepConfig
 from iasa.learning.config import DDQNConfig
 from iasa.learning.runner import balance_units, plan_units
 from iasa.learning.sac_config import SACConfig
@@ -231,48 +228,19 @@ def test_results_written_before_the_actions_column_are_read_as_the_sweep_config_
 # -- presets and the config ----------------------------------------------------------------
 
 
-def test_continuous_quick_holds_every_method_sac_trains_at_350k_steps() -> None:
+def test_continuous_quick_holds_every_method_at_350k_steps() -> None:
     config = preset("continuous-quick")
     assert config == continuous_quick() and config.actions == "continuous"
     assert config.pilots == SIMULATED_PILOTS and len(config.seeds) == 2
     assert (config.steps, config.eval_episodes, config.sac) == (350_000, 50, SACConfig())
-    expected = {
-        m: tuple(map(float, v)) for m, v in CONTINUOUS_QUICK_SETTINGS.items() if sac_trains(m, v[0])
+    expected = {m: tuple(map(float, v)) for m, v in CONTINUOUS_QUICK_SETTINGS.items()}
+    assert config.settings == expected and set(expected) == {
+        "tolerance",
+        "penalty",
+        "budget",
+        "adaptive",
     }
-    assert config.settings == expected and {"penalty", "budget", "adaptive"} <= set(expected)
     assert all(run.actions == "continuous" for run in config.runs())
-
-
-def test_continuous_quick_leaves_out_a_method_sac_does_not_train(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    def refuse_tolerance(intervention) -> None:
-        """A SAC trainer without the tolerance method."""
-        if intervention.method == "tolerance":
-            raise ConfigError(f"intervention: {intervention.label!r} is not trained by SAC")
-
-    for module in (sweep_config_module, run_config_module):
-        monkeypatch.setattr(module, "check_sac_method", refuse_tolerance)
-    monkeypatch.setattr("iasa.experiments.presets.check_sac_method", refuse_tolerance)
-    settings = continuous_quick().settings
-    assert set(settings) == set(CONTINUOUS_QUICK_SETTINGS) - {"tolerance"}
-    assert settings["penalty"] == (0.05, 0.5, 5.0)
-
-
-def test_a_continuous_sweep_refuses_what_sac_refuses_naming_the_field(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    def refuse_budget(intervention) -> None:
-        if intervention.method == "budget":
-            raise ConfigError(f"intervention: {intervention.label!r} is not trained by SAC")
-
-    tiny_penalty = replace(continuous_tiny(), settings={"penalty": (0.5,)})
-    monkeypatch.setattr(sweep_config_module, "check_sac_method", refuse_budget)
-    with pytest.raises(ConfigError, match=r"^settings\.budget: 'budget-50' is not trained by SAC"):
-        continuous_tiny()
-    cross = CrossEvalConfig(pilots=("sensor",), method="budget", value=20, seeds=(9,))
-    with pytest.raises(ConfigError, match=r"^cross_eval\.method: 'budget-20' is not trained"):
-        replace(tiny_penalty, cross_eval=cross)
 
 
 @pytest.mark.parametrize(
@@ -280,10 +248,6 @@ def test_a_continuous_sweep_refuses_what_sac_refuses_naming_the_field(
     [
         ({"ddqn": DDQNConfig(batch_size=64)}, "ddqn: not used with actions 'continuous'"),
         ({"actions": "vector"}, "actions: 'vector' is not allowed; choose one of 'discrete'"),
-        (
-            {"conditioned": ConditionedConfig(penalties=(1.0,), relabel=True)},
-            "conditioned: 'penalty-0.01to10-relabel' is not trained by SAC",
-        ),
         ({"actions": "discrete"}, "sac: only used with actions 'continuous'; leave it out"),
     ],
 )

@@ -280,13 +280,6 @@ def test_short_training_on_the_lander_gives_finite_weights_and_a_curve() -> None
     assert solo.curve.equals(results[1].curve)
 
 
-def test_methods_without_a_sac_trainer_are_refused() -> None:
-    config = SACConfig(learning_starts=0)
-    relabel = InterventionConfig("penalty", penalty_range=(0.1, 1.0), relabel=True)
-    with pytest.raises(ConfigError, match="not trained by SAC"):
-        train_sac_population(config, [relabel], [0], 10)
-
-
 def test_adaptive_sac_moves_lambda_on_greedy_gates_and_trains_beside_a_penalty_copilot() -> None:
     config = SACConfig(hidden=(16, 16), batch_size=16, learning_starts=150, buffer_size=1000)
     adaptive = InterventionConfig("adaptive", target_rate=0.1, dual="paper", dual_lr=0.01)

@@ -170,10 +170,22 @@ def test_a_saved_conditioned_sac_model_says_so_and_is_flown_at_a_lambda(tmp_path
     assert (table["penalty"] == 0.5).all() and (table["method"] == CONDITIONED).all()
 
 
-def test_relabelling_is_refused_for_sac() -> None:
-    relabel = InterventionConfig("penalty", penalty_range=RANGE, relabel=True)
-    with pytest.raises(ConfigError, match="-relabel' is not trained by SAC"):
-        continuous_run(relabel, 0)
+def test_relabelled_and_normalised_sac_copilots_train_beside_a_plain_one_as_alone() -> None:
+    """Both ways of learning a conditioned copilot work for SAC as for Double DQN
+    (:mod:`iasa.learning.learning_terms`): each member trains as it would alone, and
+    each learns differently from the plain conditioned copilot of the same seed."""
+    flags = ({"relabel": True}, {"normalise": True}, {})
+    runs = [
+        continuous_run(InterventionConfig("penalty", penalty_range=RANGE, **flag), 0)
+        for flag in flags
+    ]
+    together = train_continuous_population(runs)
+    for index in (0, 1):
+        alone = train_continuous_population([runs[index]])[0]
+        for name, value in alone.state.items():
+            np.testing.assert_array_equal(together[index].state[name], value, err_msg=name)
+        plain = together[2].state
+        assert any(not np.array_equal(v, plain[n]) for n, v in together[index].state.items())
 
 
 # -- the command line ----------------------------------------------------------------------
@@ -260,9 +272,9 @@ def test_evaluate_refuses_what_it_refuses_for_double_dqn_models(
     [
         (["--penalty-range", "5,1"], "penalty_range: '5,1' is not allowed"),
         (["--penalty-range", "0,1"], "0 < LOW < HIGH"),
-        (["--penalty-range", "0.1,1", "--relabel"], "is not trained by SAC"),
+        (["--relabel"], "relabel: True belongs to a conditioned copilot"),
     ],
-    ids=["backwards", "zero", "relabel"],
+    ids=["backwards", "zero", "relabel-alone"],
 )
 def test_bad_ranges_are_refused_for_sac_copilots_in_one_line(
     tmp_path: Path,

@@ -84,14 +84,6 @@ def test_a_continuous_run_round_trips_and_has_its_own_name_and_population() -> N
         ({"actions": "vector"}, "actions: 'vector' is not allowed; choose one of 'discrete'"),
         ({"pilot": "optimal"}, "no continuous optimal pilot"),
         ({"pilot": "noisy:base=optimal"}, "no continuous optimal pilot"),
-        (
-            {"intervention": InterventionConfig("penalty", penalty_range=(0.1, 1), relabel=True)},
-            "'penalty-0.1to1-relabel' is not trained by SAC, so not trained with conti",
-        ),
-        (
-            {"intervention": InterventionConfig("penalty", penalty_range=(0.1, 1), relabel=True)},
-            "(conditioned penalty copilots too, but not relabelled)",
-        ),
         ({"ddqn": DDQNConfig(hidden=(8,))}, "ddqn: not used with actions 'continuous'"),
         ({"eval_every": -1}, "eval_every: -1 is not allowed"),
         ({"pilot": None, "intervention": None}, "trains copilots only"),

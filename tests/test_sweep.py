@@ -342,3 +342,22 @@ def test_a_sweep_of_conditioned_copilots_alone_needs_no_settings(tmp_path: Path)
     path.write_text('pilots = ["sensor"]\nseeds = [0]\nsteps = 10\n')
     with pytest.raises(ConfigError, match="missing sweep setting"):
         SweepConfig.from_toml(path)
+
+
+def test_a_sweeps_conditioned_copilots_may_be_normalised_and_off_keeps_the_old_sweep(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "normalised.toml"
+    base = 'pilots = ["sensor"]\nseeds = [0]\nsteps = 10\n[conditioned]\ntarget_rates = [0.2]\n'
+    path.write_text(base + "normalise = true\n")
+    config = SweepConfig.from_toml(path)
+    assert [run.label for run in config.runs()] == [
+        "sensor__penalty-0.01to10-normalise__center__s0"
+    ]
+    assert SweepConfig.from_dict(config.to_dict()) == config
+    path.write_text(base + "normalise = false\n")
+    off = SweepConfig.from_toml(path)
+    assert "normalise" not in off.to_dict()["conditioned"]  # an older sweep's folder resumes
+    path.write_text(base + 'normalise = "yes"\n')
+    with pytest.raises(ConfigError, match="normalise: 'yes' is not allowed"):
+        SweepConfig.from_toml(path)

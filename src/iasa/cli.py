@@ -77,6 +77,7 @@ def intervention_config(
     dual: str | None = None,
     penalty_range: tuple[float, float] | None = None,
     relabel: bool | None = None,
+    normalise: bool | None = None,
 ) -> InterventionConfig:
     """The validated method configuration from command-line options."""
     return InterventionConfig(
@@ -91,6 +92,7 @@ def intervention_config(
         dual=dual,
         penalty_range=penalty_range,
         relabel=relabel,
+        normalise=normalise,
     )
 
 
@@ -206,6 +208,14 @@ def train(
             "afresh from the range, not only the one it was flown at.",
         ),
     ] = False,
+    normalise: Annotated[
+        bool,
+        typer.Option(
+            "--normalise",
+            help="With --penalty-range: learn the reward divided by 1 + lambda, so that the "
+            "values of every level are of one size.",
+        ),
+    ] = False,
     target_rate: Annotated[str | None, typer.Option(help="Target rate(s), e.g. 0.1,0.3.")] = None,
     dual: DualOpt = None,
     dual_lr: DualLrOpt = None,
@@ -263,7 +273,7 @@ def train(
 
     Runs already trained in OUT are kept (run the same command again to resume).
     With --actions continuous they are SAC copilots on the continuous lander (any method,
-    --penalty-range too, but not --relabel); --batch-size, --buffer-size, --learning-starts,
+    --penalty-range too); --batch-size, --buffer-size, --learning-starts,
     --learning-rate and --hidden then set SAC's settings, whose defaults are SAC's own.
     """
     from iasa.learning.config import ACTION_KINDS, DDQNConfig, RunConfig
@@ -333,6 +343,7 @@ def train(
             dual=dual,
             penalty_range=conditioned,
             relabel=relabel or None,
+            normalise=normalise or None,
         )
         runs += [
             RunConfig(

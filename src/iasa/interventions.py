@@ -99,6 +99,9 @@ class InterventionConfig:
     # conditioned: learn each sampled transition at a lambda drawn afresh from the range
     # (its reward recomputed), not only at the one it was flown at; False is stored as None
     relabel: bool | None = None
+    # conditioned: learn the reward divided by 1 + lambda (iasa.learning.learning_terms);
+    # False is stored as None
+    normalise: bool | None = None
 
     def __post_init__(self) -> None:
         check_choice("method", self.method, METHODS)
@@ -135,16 +138,19 @@ class InterventionConfig:
         check_choice("dual", self.dual, DUAL_RULES)
 
     def _check_penalty_range(self) -> bool:
-        """Validate ``penalty_range`` (and ``relabel``); whether this is a conditioned copilot."""
-        if self.relabel is not None:
-            check_flag("relabel", self.relabel)
+        """Validate ``penalty_range`` (and its flags, ``relabel`` and ``normalise``);
+        whether this is a conditioned copilot."""
+        for flag in CONDITIONED_FLAGS:
+            value = getattr(self, flag)
+            if value is None:
+                continue
+            check_flag(flag, value)
             if self.penalty_range is None:
                 raise ConfigError(
-                    f"relabel: {self.relabel!r} belongs to a conditioned copilot; give "
-                    "penalty_range too"
+                    f"{flag}: {value!r} belongs to a conditioned copilot; give penalty_range too"
                 )
-            if not self.relabel:
-                object.__setattr__(self, "relabel", None)  # one spelling of "off"
+            if not value:
+                object.__setattr__(self, flag, None)  # one spelling of "off"
         if self.penalty_range is None:
             return False
         if self.method != "penalty":
@@ -193,7 +199,8 @@ class InterventionConfig:
         """The setting in a run's name: ``{method}-{value}`` (adaptive: ``-{dual rule}`` too)."""
         if self.conditioned:
             low, high = self.penalty_range
-            return f"penalty-{low:g}to{high:g}" + ("-relabel" if self.relabel else "")
+            flags = "".join(f"-{flag}" for flag in CONDITIONED_FLAGS if getattr(self, flag))
+            return f"penalty-{low:g}to{high:g}{flags}"
         label = f"{self.method}-{self.parameter:g}"
         return label if self.dual is None else f"{label}-{self.dual}"
 
@@ -211,6 +218,10 @@ class InterventionConfig:
             data["dual"] = "paper"  # recorded before there was a choice of rule
         return cls(**data)
 
+
+#: How a conditioned copilot may learn, besides at the lambda each transition was flown at
+#: (switches of :class:`InterventionConfig`; see :mod:`iasa.learning.learning_terms`).
+CONDITIONED_FLAGS = ("relabel", "normalise")
 
 #: What each parameter allows: ``(low, high)``, ``None`` for no bound.
 PARAMETER_BOUNDS: dict[str, tuple[float, float | None]] = {

@@ -4,15 +4,14 @@ actions (SAC copilots), ``continuous-quick`` and ``continuous-tiny``."""
 
 from __future__ import annotations
 
-from iasa.errors import ConfigError, check_choice
+from iasa.errors import check_choice
 from iasa.experiments.sweep_config import (
     ConditionedConfig,
     CrossEvalConfig,
     SweepConfig,
-    setting_intervention,
 )
 from iasa.learning.config import DDQNConfig
-from iasa.learning.sac_config import SACConfig, check_sac_method
+from iasa.learning.sac_config import SACConfig
 
 SIMULATED_PILOTS = ("noop", "laggy", "noisy", "sensor")
 
@@ -103,15 +102,6 @@ CONTINUOUS_QUICK_SETTINGS = {
 }
 
 
-def sac_trains(method: str, value: float) -> bool:
-    """Whether the SAC trainer supports ``method`` (as it says itself, at call time)."""
-    try:
-        check_sac_method(setting_intervention(method, value))
-    except ConfigError:
-        return False
-    return True
-
-
 def continuous_quick() -> SweepConfig:
     """Continuous actions: SAC copilots for the four simulated pilots, 350k steps (as the
     authors trained SAC), 2 seeds, 50 evaluation episodes, on the centre pad.
@@ -131,11 +121,7 @@ def continuous_quick() -> SweepConfig:
     would take 7 h 35 min with the other core idle after 1 h 54 min. Without
     tolerance: 64 copilots, about 3 h 48 min.
     """
-    settings = {
-        method: values
-        for method, values in CONTINUOUS_QUICK_SETTINGS.items()
-        if sac_trains(method, values[0])
-    }
+    settings = dict(CONTINUOUS_QUICK_SETTINGS)
     return SweepConfig(
         name="continuous-quick",
         pilots=SIMULATED_PILOTS,

@@ -30,10 +30,16 @@ from iasa.errors import (
     renamed,
     within,
 )
-from iasa.interventions import MAIN_PARAMETER, METHODS, InterventionConfig, check_penalty_range
+from iasa.interventions import (
+    CONDITIONED_FLAGS,
+    MAIN_PARAMETER,
+    METHODS,
+    InterventionConfig,
+    check_penalty_range,
+)
 from iasa.lander import PAD_MODES
 from iasa.learning.config import ACTION_KINDS, DDQNConfig, RunConfig
-from iasa.learning.sac_config import SACConfig, check_sac_method
+from iasa.learning.sac_config import SACConfig
 from iasa.pilots import canonical_pilot
 
 
@@ -63,6 +69,7 @@ class ConditionedConfig:
     target_rates: tuple[float, ...] = ()
     calibration_episodes: int = 30
     relabel: bool = False  # learn each transition at a lambda drawn afresh (see iasa.learning)
+    normalise: bool = False  # learn the reward divided by 1 + lambda (learning_terms)
 
     def __post_init__(self) -> None:
         low, high = check_penalty_range(self.penalty_range)
@@ -75,14 +82,14 @@ class ConditionedConfig:
                 "penalties and target_rates: both empty; give penalties, target_rates or both "
                 "to evaluate at"
             )
-        check_flag("relabel", self.relabel)
+        for flag in CONDITIONED_FLAGS:
+            check_flag(flag, getattr(self, flag))
         episodes = check_whole("calibration_episodes", self.calibration_episodes, 1)
         object.__setattr__(self, "calibration_episodes", episodes)
 
     def intervention(self) -> InterventionConfig:
-        return InterventionConfig(
-            "penalty", penalty_range=self.penalty_range, relabel=self.relabel or None
-        )
+        flags = {flag: getattr(self, flag) or None for flag in CONDITIONED_FLAGS}
+        return InterventionConfig("penalty", penalty_range=self.penalty_range, **flags)
 
 
 def _pilot(name: str, value: Any) -> str:
@@ -150,24 +157,12 @@ class SweepConfig:
         return self.actions == "continuous"
 
     def _check_continuous(self) -> None:
-        """Everything a continuous sweep trains is a method SAC trains (as SAC says,
-        :func:`~iasa.learning.sac_config.check_sac_method`); no Double DQN settings.
-        (Each pilot is checked for a continuous version by its runs' ``RunConfig``.)"""
+        """A continuous sweep has no Double DQN settings (SAC trains every method; each
+        pilot is checked for a continuous version by its runs' ``RunConfig``)."""
         if self.ddqn != DDQNConfig():
             raise ConfigError(
                 "ddqn: not used with actions 'continuous' (SAC copilots); set sac instead"
             )
-        for method, values in self.settings.items():
-            with renamed(f"settings.{method}"):
-                check_sac_method(setting_intervention(method, values[0], self.dual))
-        if self.conditioned is not None:
-            with renamed("conditioned"):
-                check_sac_method(self.conditioned.intervention())
-        if self.cross_eval is not None:
-            with renamed("cross_eval.method"):
-                check_sac_method(
-                    setting_intervention(self.cross_eval.method, self.cross_eval.value)
-                )
 
     def _checked_settings(self) -> dict[str, tuple[float, ...]]:
         if not isinstance(self.settings, Mapping):
@@ -255,8 +250,9 @@ class SweepConfig:
         for key in ("dual", "conditioned"):  # absent when unset: older sweeps still resume
             if data[key] is None:
                 del data[key]
-        if "conditioned" in data and not data["conditioned"]["relabel"]:
-            del data["conditioned"]["relabel"]  # likewise
+        for flag in CONDITIONED_FLAGS if "conditioned" in data else ():
+            if not data["conditioned"][flag]:
+                del data["conditioned"][flag]  # likewise
         if self.continuous:  # SAC copilots have no Double DQN settings (they are the defaults)
             del data["ddqn"]
             data["sac"] = {**asdict(self.sac), "hidden": list(self.sac.hidden)}

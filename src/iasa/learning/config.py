@@ -24,7 +24,7 @@ from iasa.errors import (
 from iasa.interventions import DEFAULT_DUAL, InterventionConfig
 from iasa.lander import PAD_MODES, observation_size
 from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS, CHECKPOINTS
-from iasa.learning.sac_config import SACConfig, check_sac_method
+from iasa.learning.sac_config import SACConfig
 from iasa.pilots import canonical_pilot, pilot_label
 
 
@@ -110,7 +110,7 @@ class RunConfig:
 
     ``actions="continuous"`` trains a SAC copilot (settings ``sac``) on the continuous
     lander (:mod:`iasa.continuous_env`) instead of a Double DQN one (``ddqn``): it
-    needs a continuous pilot and a method of :data:`SAC_METHODS`. A discrete run's
+    needs a continuous pilot (SAC trains every method). A discrete run's
     dict (so its name and folder) holds neither ``actions`` nor ``sac``.
     """
 
@@ -152,14 +152,13 @@ class RunConfig:
             check_continuous_pilot(self.pilot, self.pad, dict(self.pilot_params))
 
     def _check_continuous(self) -> None:
-        """A SAC copilot: a method SAC trains, no Double DQN settings. It keeps the weights
+        """A SAC copilot: no Double DQN settings. It keeps the weights
         ``sac.checkpoint`` says (by default of its best periodic evaluation, as a Double
         DQN copilot; the ``ddqn`` checkpoint settings are not used)."""
         if self.intervention is None:
             raise ConfigError(
                 "actions: 'continuous' trains copilots only; give a pilot and an intervention"
             )
-        check_sac_method(self.intervention)
         if self.ddqn != DDQNConfig():
             raise ConfigError(
                 "ddqn: not used with actions 'continuous' (a SAC copilot); set sac instead"

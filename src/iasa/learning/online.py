@@ -5,8 +5,9 @@ kind of copilot (``OnlineLearner(model, ...)`` is the learner of the model's
 kind): the transitions the copilot is flown in go into the replay training
 uses, and training's update learns from samples of it, with the lambda of the
 flight's :class:`~iasa.interventions.InterventionRule` as
-:func:`~iasa.learning.population.learning_penalty` gives it (a conditioned
-copilot: the lambda each transition observed).
+:class:`~iasa.learning.learning_terms.LearningTerms` gives it (a conditioned
+copilot: the lambda each transition observed, relabelled or normalised as it
+was trained).
 
 - A Double DQN copilot (:class:`DDQNOnlineLearner`): a :class:`PopulationReplay`
   and :class:`PopulationLearner`'s update, the target network copied every
@@ -92,8 +93,9 @@ from iasa.learning.config import DDQNConfig, RunConfig
 from iasa.learning.continuous_policy import DeterministicActorPolicy, intervention_alphas
 from iasa.learning.continuous_replay import ContinuousReplay
 from iasa.learning.ddqn import FlatAdam, PopulationLearner
+from iasa.learning.learning_terms import LearningTerms
 from iasa.learning.policy import PopulationPolicy
-from iasa.learning.population import learning_penalty, make_batch
+from iasa.learning.population import make_batch
 from iasa.learning.replay import MemberRows, PopulationReplay
 from iasa.learning.sac import MemberDraws, PopulationSAC
 from iasa.learning.sac_config import SACConfig
@@ -185,6 +187,7 @@ class OnlineLearner:
         torch.set_num_threads(1)  # play sets it too; benchmarks and tests may not
         self.learner = self._new_learner(model.state)
         self.replay = self._new_replay(transitions=0)
+        self.terms = self._new_terms()
         self.row_episodes = np.full(self.settings.buffer_size, -1, dtype=np.int64)
         self.greedy = self._greedy_policy()
         self._explore_rng: np.random.Generator | None = None
@@ -260,6 +263,12 @@ class OnlineLearner:
         started = time.perf_counter()
         scratch.update(batch, penalty)
         return 2.0 * (time.perf_counter() - started)
+
+    def _new_terms(self) -> LearningTerms:
+        """How sampled transitions are learned, as in training (a relabelling stream that
+        derives from the seed and the updates so far, as the replay's does)."""
+        stream = f"online-relabel-{self.updates}"
+        return LearningTerms([self.model.run.intervention], [self.seed], stream)
 
     def _new_replay(self, transitions: int) -> MemberRows:
         """A replay whose sampling stream derives from the seed and the transitions so far."""
@@ -355,8 +364,7 @@ class OnlineLearner:
 
     def _update(self) -> None:
         """One update as in training (then :meth:`_after_update`)."""
-        sample = self.replay.sample()
-        penalty = learning_penalty(sample.obs, self.rule.penalty, self.rule.is_conditioned)
+        sample, penalty = self.terms(self.replay.sample(), self.rule.penalty)
         losses = self.learner.update(sample, penalty)
         found = self.learner.non_finite(losses) or self.learner.non_finite_weights()
         if found is not None:
@@ -434,6 +442,7 @@ class OnlineLearner:
         """Continue from a saved learner state: its replay, Adam moments, counters, ..."""
         self.transitions, self.updates = (int(v) for v in arrays["counters"])
         self.replay = replay = self._new_replay(self.transitions)
+        self.terms = self._new_terms()
         rows = len(arrays["episodes"])
         for name, columns in replay.columns.items():
             width = columns.stop - columns.start

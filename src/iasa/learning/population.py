@@ -46,8 +46,9 @@ from iasa.learning.checkpoint import (
 )
 from iasa.learning.config import RunConfig
 from iasa.learning.ddqn import PopulationLearner
+from iasa.learning.learning_terms import LearningTerms
 from iasa.learning.policy import PopulationPolicy, greedy_actions, tolerance_alphas
-from iasa.learning.replay import Batch, PopulationReplay
+from iasa.learning.replay import PopulationReplay
 from iasa.rollout import episode_metrics, run_episodes
 from iasa.schema import EPISODE_METRICS
 from iasa.seeding import member_rng, member_seed
@@ -182,55 +183,6 @@ def evaluate_members(
     return run_episodes(batch, policy, episodes, seed, groups=len(runs)).episodes
 
 
-def learning_penalty(
-    batch_obs: torch.Tensor, penalty: np.ndarray, conditioned: np.ndarray
-) -> torch.Tensor:
-    """The lambda each sampled transition is learned with, broadcastable to ``[P, B]``.
-
-    A conditioned copilot (``conditioned[i]``) learns each transition with the
-    lambda it observed then (its last input); the others with their lambda in force now.
-    """
-    now = torch.from_numpy(penalty.astype(np.float32))[:, None]
-    if not conditioned.any():
-        return now
-    observed = torch.pow(10.0, batch_obs[:, :, -1])  # the inverse of penalty_feature
-    if conditioned.all():
-        return observed
-    return torch.where(torch.from_numpy(conditioned)[:, None], observed, now)
-
-
-class _Relabel:
-    """Hindsight lambda for a conditioned copilot: each sampled transition is learned at a
-    lambda drawn log-uniformly from the range, from each member's own stream.
-
-    The reward is ``raw - lambda * charged`` and the dynamics do not depend on
-    lambda, so a transition flown at one lambda is as good a sample for any
-    other (as goals are relabelled in universal value functions): every
-    transition then trains every level, not just the one it was flown at.
-    Both ``s`` and ``s'`` get the new ``log10 lambda`` input.
-    """
-
-    def __init__(self, runs: list[RunConfig]) -> None:
-        """Relabel the members whose run asks for it (``relabel``), each within its range."""
-        self.members = np.array([bool(run.intervention.relabel) for run in runs])
-        relabelled = [run for run in runs if run.intervention.relabel]
-        self.rngs = [member_rng(run.seed, "relabel") for run in relabelled]
-        bounds = np.array(
-            [[float(np.log10(b)) for b in run.intervention.penalty_range] for run in relabelled]
-        )
-        self.low, self.high = bounds[:, :1], bounds[:, 1:]
-
-    def __call__(self, sample: Batch) -> Batch:
-        size = sample.obs.shape[1]
-        draws = np.stack([rng.random(size) for rng in self.rngs])
-        feature = torch.from_numpy((self.low + draws * (self.high - self.low)).astype(np.float32))
-        obs, next_obs = sample.obs.clone(), sample.next_obs.clone()
-        rows = slice(None) if self.members.all() else torch.from_numpy(self.members)
-        obs[rows, :, -1] = feature
-        next_obs[rows, :, -1] = feature
-        return sample._replace(obs=obs, next_obs=next_obs)
-
-
 def non_finite_lambda(penalty: np.ndarray) -> tuple[str, int] | None:
     """``("lambda", member)`` of the first member whose lambda is NaN or infinite, or ``None``."""
     finite = np.isfinite(penalty)
@@ -285,11 +237,9 @@ class TrainingLoop:
         seeds = [run.seed for run in runs]
         self.batch = make_batch(runs)
         self.conditioned = self.batch.rule.is_conditioned  # per member
-        self.relabel = None
         if self.conditioned.any():
             self.batch.rule.sample_penalties_by_seed(seeds)
-            if any(run.intervention.relabel for run in runs):
-                self.relabel = _Relabel(runs)
+        self.terms = LearningTerms([run.intervention for run in runs], seeds)
         obs_size = self.batch.observation_space.shape[0]
         self.learner = PopulationLearner(
             [obs_size, *self.config.hidden, NUM_ACTIONS], seeds, self.config
@@ -370,10 +320,7 @@ class TrainingLoop:
         """
         config, rule = self.config, self.batch.rule
         if step >= config.learning_starts and step % config.train_freq == 0:
-            sample = self.replay.sample()
-            if self.relabel is not None:
-                sample = self.relabel(sample)
-            penalty = learning_penalty(sample.obs, rule.penalty, self.conditioned)
+            sample, penalty = self.terms(self.replay.sample(), rule.penalty)
             losses = self.learner.update(sample, penalty)
             self._stop_if(self.learner.non_finite(losses), step)
         if rule.dual is not None:  # only the adaptive method moves lambda

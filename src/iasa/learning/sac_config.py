@@ -1,30 +1,17 @@
-"""SAC's settings and the methods it trains, apart from the learner (no PyTorch needed),
-so that :class:`~iasa.learning.config.RunConfig` can hold them."""
+"""SAC's settings, apart from the learner (no PyTorch needed), so that
+:class:`~iasa.learning.config.RunConfig` can hold them. SAC trains every method
+(penalty also conditioned on lambda, ``penalty_range``)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import partial
 
-from iasa.errors import ConfigError, check_choice, check_list, check_number, check_whole
-from iasa.interventions import InterventionConfig
+from iasa.errors import check_choice, check_list, check_number, check_whole
 
-#: The intervention methods the SAC trainer supports (penalty also conditioned on lambda,
-#: ``penalty_range``, but not relabelled).
-SAC_METHODS = ("penalty", "budget", "adaptive", "tolerance")
 #: Which weights a SAC copilot keeps (``SACConfig.checkpoint``): the Double DQN
 #: trainer's ``evaluation`` rule (:mod:`iasa.learning.checkpoint`) or the final weights.
 SAC_CHECKPOINTS = ("evaluation", "final")
-
-
-def check_sac_method(intervention: InterventionConfig) -> None:
-    """Raise unless the SAC trainer supports this copilot's method."""
-    if intervention.method not in SAC_METHODS or intervention.relabel:
-        raise ConfigError(
-            f"intervention: {intervention.label!r} is not trained by SAC, so not trained with "
-            f"continuous actions yet; allowed methods: {', '.join(SAC_METHODS)} (conditioned "
-            "penalty copilots too, but not relabelled)"
-        )
 
 
 @dataclass(frozen=True)

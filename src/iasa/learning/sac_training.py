@@ -46,9 +46,8 @@ DQN one is: each episode draws its lambda log-uniformly from the range (its
 seed's ``"penalty"`` stream:
 :meth:`~iasa.interventions.InterventionRule.sample_penalties_by_seed`), the
 copilot observes ``log10 lambda`` last, and each sampled transition is learned
-with the lambda it was flown at, read back from its observation
-(:func:`~iasa.learning.population.learning_penalty`); relabelling is Double DQN
-only.
+with the lambda it was flown at, read back from its observation, or relabelled,
+or with its reward normalised (:mod:`iasa.learning.learning_terms`).
 
 Members of several methods whose inputs have one size share a population
 (tolerance, penalty and adaptive copilots observe as much; budget and
@@ -96,17 +95,17 @@ from iasa.learning.continuous_policy import (
     with_tolerance_gates,
 )
 from iasa.learning.continuous_replay import ContinuousReplay
+from iasa.learning.learning_terms import LearningTerms
 from iasa.learning.population import (
     TrainResult,
     check_population,
     end_member_episode,
     env_seed,
     evaluation_penalties,
-    learning_penalty,
     non_finite_lambda,
 )
 from iasa.learning.sac import MemberDraws, PopulationSAC
-from iasa.learning.sac_config import SACConfig, check_sac_method
+from iasa.learning.sac_config import SACConfig
 from iasa.rollout import run_episodes
 from iasa.schema import EPISODE_METRICS
 
@@ -144,8 +143,6 @@ def check_sac_population(interventions: list[InterventionConfig], seeds: list[in
         raise ConfigError(f"interventions: {len(interventions)} for {len(seeds)} seeds")
     for seed in seeds:
         check_whole("seed", seed, 0)
-    for intervention in interventions:
-        check_sac_method(intervention)
 
 
 def per_env(value: Any, members: int, envs_per_member: int) -> Any:
@@ -235,6 +232,7 @@ class SACTrainingLoop:
         )
         self.conditioned = self.batch.rule.is_conditioned  # per member
         self.batch.rule.sample_penalties_by_seed(seeds)  # conditioned: lambda per episode
+        self.terms = LearningTerms(self.interventions, seeds)
         obs_size = self.batch.observation_space.shape[0]
         self.action_size = self.batch.action_space.shape[0]
         self.learner = PopulationSAC(obs_size, self.action_size, seeds, config)
@@ -260,8 +258,7 @@ class SACTrainingLoop:
             settled = step >= config.learning_starts
             info, greedy = self._collect(step, settled, callbacks)
             if settled and step % config.train_freq == 0:
-                sample = self.replay.sample()
-                penalty = learning_penalty(sample.obs, rule.penalty, self.conditioned)
+                sample, penalty = self.terms(self.replay.sample(), rule.penalty)
                 losses = self.learner.update(sample, penalty)
                 self._stop_if(self.learner.non_finite(losses), step)
             if rule.dual is not None:  # after the policy update, as for Double DQN copilots

@@ -1,0 +1,115 @@
+"""What a sampled batch of transitions is learned with: each one's lambda and reward scale.
+
+One place for every trainer (Double DQN and SAC populations, learning during play):
+
+- a plain copilot learns each transition with the lambda in force now (an
+  adaptive copilot's moves; learning time, not collection time);
+- a conditioned copilot (``penalty_range``) with the lambda the transition
+  observed (its last input, ``log10 lambda``), or, with ``relabel``, with a
+  lambda drawn afresh from the range (:class:`Relabel`);
+- a conditioned copilot with ``normalise`` learns the reward divided by
+  ``1 + lambda``: ``(raw - lambda * charged) / (1 + lambda)``. For one lambda
+  this is a positive constant times the reward, so the best policy at every
+  lambda is unchanged; what changes is that the values of every level are of
+  one size (at lambda 100 a step's penalised reward is as low as -100 and a
+  return reaches -10,000; normalised, a step costs at most 1 and landing still
+  pays a little), so one network is not fitted mostly to the highest levels.
+  It is the convex scalarisation ``(1 - w) raw - w charged`` with
+  ``w = lambda / (1 + lambda)`` of multi-objective RL.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from iasa.interventions import InterventionConfig
+from iasa.learning.replay import Batch
+from iasa.seeding import member_rng
+
+
+def learning_penalty(
+    batch_obs: torch.Tensor, penalty: np.ndarray, conditioned: np.ndarray
+) -> torch.Tensor:
+    """The lambda each sampled transition is learned with, broadcastable to ``[P, B]``.
+
+    A conditioned copilot (``conditioned[i]``) learns each transition with the
+    lambda it observed then (its last input); the others with their lambda in force now.
+    """
+    now = torch.from_numpy(penalty.astype(np.float32))[:, None]
+    if not conditioned.any():
+        return now
+    observed = torch.pow(10.0, batch_obs[:, :, -1])  # the inverse of penalty_feature
+    if conditioned.all():
+        return observed
+    return torch.where(torch.from_numpy(conditioned)[:, None], observed, now)
+
+
+class Relabel:
+    """Hindsight lambda for a conditioned copilot: each sampled transition is learned at a
+    lambda drawn log-uniformly from the range, from each member's own stream.
+
+    The reward is ``raw - lambda * charged`` and the dynamics do not depend on
+    lambda, so a transition flown at one lambda is as good a sample for any
+    other (as goals are relabelled in universal value functions): every
+    transition then trains every level, not just the one it was flown at.
+    Both ``s`` and ``s'`` get the new ``log10 lambda`` input.
+    """
+
+    def __init__(
+        self,
+        interventions: list[InterventionConfig | None],
+        seeds: list[int],
+        stream: str = "relabel",
+    ) -> None:
+        """Relabel the members whose intervention asks for it, each within its range."""
+        self.members = np.array([bool(i is not None and i.relabel) for i in interventions])
+        chosen = [(i, s) for i, s in zip(interventions, seeds, strict=True) if i and i.relabel]
+        self.rngs = [member_rng(seed, stream) for _, seed in chosen]
+        bounds = np.array([[float(np.log10(b)) for b in i.penalty_range] for i, _ in chosen])
+        self.low, self.high = bounds[:, :1], bounds[:, 1:]
+
+    def __call__(self, sample: Batch) -> Batch:
+        size = sample.obs.shape[1]
+        draws = np.stack([rng.random(size) for rng in self.rngs])
+        feature = torch.from_numpy((self.low + draws * (self.high - self.low)).astype(np.float32))
+        obs, next_obs = sample.obs.clone(), sample.next_obs.clone()
+        rows = slice(None) if self.members.all() else torch.from_numpy(self.members)
+        obs[rows, :, -1] = feature
+        next_obs[rows, :, -1] = feature
+        return sample._replace(obs=obs, next_obs=next_obs)
+
+
+def normalised(
+    sample: Batch, penalty: torch.Tensor, members: np.ndarray
+) -> tuple[Batch, torch.Tensor]:
+    """``sample`` and ``penalty`` with the chosen ``members``' rewards divided by
+    ``1 + lambda``: raw rewards scaled by ``1 / (1 + lambda)``, lambda by the same."""
+    scale = 1.0 / (1.0 + penalty)
+    if not members.all():
+        scale = torch.where(torch.from_numpy(members)[:, None], scale, torch.ones(()))
+    return sample._replace(raw_rewards=sample.raw_rewards * scale), penalty * scale
+
+
+class LearningTerms:
+    """Each member's way of learning a sampled batch (see the module docstring)."""
+
+    def __init__(
+        self,
+        interventions: list[InterventionConfig | None],
+        seeds: list[int],
+        relabel_stream: str = "relabel",
+    ) -> None:
+        self.conditioned = np.array([bool(i is not None and i.conditioned) for i in interventions])
+        self.normalise = np.array([bool(i is not None and i.normalise) for i in interventions])
+        wanted = any(i is not None and i.relabel for i in interventions)
+        self.relabel = Relabel(interventions, seeds, relabel_stream) if wanted else None
+
+    def __call__(self, sample: Batch, penalty_now: np.ndarray) -> tuple[Batch, torch.Tensor]:
+        """The batch to learn from and each transition's lambda (``[P, 1]`` or ``[P, B]``)."""
+        if self.relabel is not None:
+            sample = self.relabel(sample)
+        penalty = learning_penalty(sample.obs, penalty_now, self.conditioned)
+        if self.normalise.any():
+            sample, penalty = normalised(sample, penalty, self.normalise)
+        return sample, penalty
