@@ -318,6 +318,8 @@ def test_deploying_checks_the_model_and_the_lambda(tmp_path: Path) -> None:
 
 def test_a_saved_conditioned_model_says_so(tmp_path: Path) -> None:
     model = threshold_model(tmp_path)
-    loaded = load_model(save_model(tmp_path / "m", model.run, model.state, 1.0))
+    drawn = 7.3  # the lambda the last training episode drew
+    loaded = load_model(save_model(tmp_path / "m", model.run, model.state, drawn))
     assert loaded.conditioned and loaded.meta["penalty_range"] == [0.01, 10.0]
+    assert loaded.penalty == pytest.approx(0.1**0.5)  # the range's middle, not the draw
     assert loaded.layout[-1] == "log10_penalty"
