@@ -23,6 +23,7 @@ from play_helpers import (
     kill_mid_episode,
     learning_person,
     save_random_copilot,
+    save_sac_copilot,
     weights_equal,
     xvfb_server,
 )
@@ -332,9 +333,18 @@ def fly_in_window(display: str, out: Path, copilot: Path, episodes: int, slow_fr
     return subprocess.Popen(command, env=window_env(display), stderr=subprocess.PIPE, text=True)
 
 
+@pytest.fixture(params=["discrete", "continuous"])
+def any_copilot(request: pytest.FixtureRequest, copilot: Path, tmp_path: Path) -> Path:
+    """The untrained Double DQN copilot, or an untrained SAC one (the continuous lander)."""
+    if request.param == "discrete":
+        return copilot
+    return save_sac_copilot(tmp_path / "sac-copilot")
+
+
 def test_a_killed_learning_session_keeps_its_model_and_resumes_from_it(
-    display: str, copilot: Path, tmp_path: Path
+    display: str, any_copilot: Path, tmp_path: Path
 ) -> None:
+    copilot = any_copilot
     out = tmp_path / "session"
     game = fly_in_window(display, out, copilot, episodes=4, slow_from=2)
     kill_mid_episode(game, out / "episode-0002.partial.csv", timeout=150)
