@@ -6,11 +6,14 @@ model's own ratio), at the environment's 50 frames per second and uncapped.
 Frame times come from the session's own step times. Printed: frames per
 second both ways and their ratio, and the longest time one frame spent on
 updates as a share of the frame's time (issue 13: no frame may wait on an
-update for more than one frame's time). Ratios, not a timed test: the
-machine may be shared.
+update for more than one frame's time), and the longest pause at an
+episode's end paying the updates the frames had no time for. Ratios, not a
+timed test: the machine may be shared.
 
     python benchmarks/play_learning.py                       # a random copilot
     python benchmarks/play_learning.py --copilot runs/X --episodes 5
+    python benchmarks/play_learning.py --actions continuous  # a random SAC copilot (SAC's
+                                                             # default sizes), one update a step
 
 Without ``DISPLAY`` it starts its own Xvfb server.
 """
@@ -76,6 +79,21 @@ def random_copilot(folder: Path) -> Path:
     return save_model(folder, run, network.member_state(0), 0.5)
 
 
+def random_sac_copilot(folder: Path) -> Path:
+    """An untrained SAC copilot of SAC's default sizes (what an update costs in play)."""
+    from iasa.interventions import InterventionConfig
+    from iasa.learning.config import RunConfig
+    from iasa.learning.sac import PopulationSAC, SACConfig
+    from iasa.models import observation_layout, save_model
+
+    run = RunConfig(
+        pilot="noop", intervention=InterventionConfig("penalty", penalty=0.5), steps=1,
+        actions="continuous", sac=SACConfig(),
+    )  # fmt: skip
+    inputs = len(observation_layout("center", "penalty", False, "continuous"))
+    return save_model(folder, run, PopulationSAC(inputs, 3, [0], SACConfig()).member_state(0), 0.5)
+
+
 def fly(copilot: Path, out: Path, learn: bool, fps: float, episodes: int) -> dict[str, float]:
     """One session; frame statistics from its step times."""
     from iasa.play.app import PlayApp, PlayConfig
@@ -99,6 +117,7 @@ def fly(copilot: Path, out: Path, learn: bool, fps: float, episodes: int) -> dic
         "updates": 0 if learner is None else learner.updates,
         "transitions": 0 if learner is None else learner.transitions,
         "worst_update_wait": 0.0 if learner is None else learner.worst_frame_seconds,
+        "worst_catch_up": 0.0 if learner is None else learner.worst_catch_up_seconds,
     }
 
 
@@ -106,11 +125,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--copilot", help="a saved copilot (default: a random one)")
     parser.add_argument("--episodes", type=int, default=3)
+    parser.add_argument(
+        "--actions", default="discrete", choices=("discrete", "continuous"),
+        help="the random copilot's kind: Double DQN, or SAC on the continuous lander",
+    )  # fmt: skip
     args = parser.parse_args()
     os.environ.pop("SDL_VIDEODRIVER", None)
     with tempfile.TemporaryDirectory() as tmp, display() as shown:
         root = Path(tmp)
-        copilot = Path(args.copilot) if args.copilot else random_copilot(root / "copilot")
+        make = random_sac_copilot if args.actions == "continuous" else random_copilot
+        copilot = Path(args.copilot) if args.copilot else make(root / "copilot")
         print(f"display {shown}, copilot {copilot}, {args.episodes} episodes per run")
         for fps in (50.0, 0.0):
             results = {
@@ -131,9 +155,9 @@ def main() -> None:
             if fps:
                 wait = learning["worst_update_wait"] * fps
                 print(f"  worst time one frame spent on updates: {wait:.3f} of a frame")
-            else:
-                per_update = learning["worst_update_wait"] * 1e3
-                print(f"  worst time one frame spent on updates: {per_update:.2f} ms")
+            catch_up = learning["worst_catch_up"] * 1e3
+            what = "an episode's end paying updates still owed" if fps else "a frame on updates"
+            print(f"  longest time {what} (no deadline): {catch_up:.1f} ms")
 
 
 if __name__ == "__main__":

@@ -142,7 +142,10 @@ def test_a_deadline_defers_updates_without_dropping_them(copilot: Path) -> None:
         learner.record(obs, int(action[0]), 0.5, False, False)
     assert learner.work(deadline=time.perf_counter() - 1.0) == 0  # no time left this frame
     assert learner.owed == 4.0  # the fifth transition waits for its successor
+    assert learner.worst_frame_seconds == learner.worst_catch_up_seconds == 0.0
     assert learner.work(None) == 4 and learner.updates == 4 and learner.owed == 0.0
+    # paid without a deadline (an episode's end): a catch-up, not a frame's time
+    assert learner.worst_frame_seconds == 0.0 and learner.worst_catch_up_seconds > 0.0
 
 
 def test_a_saved_model_has_the_usual_sidecar_and_resumes_where_it_was(

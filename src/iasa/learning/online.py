@@ -198,7 +198,8 @@ class OnlineLearner:
         self._pending: tuple[np.ndarray, np.ndarray, float, float, bool] | None = None
         self._episode_transitions = 0
         self._update_seconds = self._warm_up()  # the slowest recent update (decays slowly)
-        self.worst_frame_seconds = 0.0  # the most time one work() call spent updating
+        self.worst_frame_seconds = 0.0  # the most time one frame (a deadline) spent updating
+        self.worst_catch_up_seconds = 0.0  # the most one episode's end spent on owed updates
         if rehearse and self.config.rehearsal:
             self._rehearse(self.config.rehearsal)
 
@@ -358,8 +359,10 @@ class OnlineLearner:
             now = after
             self.owed -= 1.0
             made += 1
-        if made:
+        if made and deadline is not None:
             self.worst_frame_seconds = max(self.worst_frame_seconds, now - started)
+        elif made:
+            self.worst_catch_up_seconds = max(self.worst_catch_up_seconds, now - started)
         return made
 
     def _update(self) -> None:
