@@ -252,3 +252,32 @@ def test_play_refuses_a_session_folder_it_cannot_write_before_any_window(tmp_pat
     (tmp_path / "afile").write_text("")
     with pytest.raises(ConfigError, match="cannot write into"):
         PlayApp(PlayConfig(out=str(tmp_path / "afile" / "session")))
+
+
+def _sigint_disposition(answers) -> None:
+    """In a spawned process, before anything of ours runs: how SIGINT is handled."""
+    answers.put(signal.getsignal(signal.SIGINT) == signal.SIG_IGN)
+
+
+def test_workers_are_started_with_ctrl_c_ignored_from_their_first_instruction() -> None:
+    """A worker's initializer runs only after its start-up (imports, unpickling); a Ctrl-C
+    to the process group in that window printed the worker's traceback. Started inside
+    ``_spawning_without_interrupts`` a process ignores it from the start, and the main
+    process gets its own handler back."""
+    import multiprocessing as mp
+
+    from iasa.learning.runner import _spawning_without_interrupts
+
+    context = mp.get_context("spawn")
+    answers = context.Queue()
+    before = signal.getsignal(signal.SIGINT)
+    with _spawning_without_interrupts():
+        guarded = context.Process(target=_sigint_disposition, args=(answers,))
+        guarded.start()
+    plain = context.Process(target=_sigint_disposition, args=(answers,))
+    plain.start()
+    results = {answers.get(timeout=60), answers.get(timeout=60)}
+    guarded.join(10)
+    plain.join(10)
+    assert results == {True, False}  # the guarded one ignores it, the plain one does not
+    assert signal.getsignal(signal.SIGINT) is before

@@ -24,8 +24,10 @@ import queue
 import shutil
 import signal
 import tempfile
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing.managers import SyncManager
 from pathlib import Path
@@ -418,6 +420,23 @@ def _ignore_interrupts() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+@contextmanager
+def _spawning_without_interrupts() -> Iterator[None]:
+    """Start processes with Ctrl-C ignored from their first instruction: an ignored signal
+    stays ignored across ``exec`` and Python keeps it so, whereas a worker's initializer
+    runs only after its start-up (imports, unpickling), during which a Ctrl-C sent to the
+    whole process group printed the worker's traceback. The main process ignores it only
+    while it starts them (in the main thread; elsewhere nothing changes)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _run_pool(
     units: list[list[RunConfig]],
     function: Callable[..., Any],
@@ -433,13 +452,16 @@ def _run_pool(
     """
     context = mp.get_context("spawn")
     manager = SyncManager(ctx=context)
-    manager.start(_ignore_interrupts)
+    with _spawning_without_interrupts():
+        manager.start(_ignore_interrupts)
     pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_ignore_interrupts)
     try:
         messages = manager.Queue()
-        pending = {
-            pool.submit(function, unit, *args, messages, index) for index, unit in enumerate(units)
-        }
+        with _spawning_without_interrupts():  # a spawn-context pool starts workers on submit
+            pending = {
+                pool.submit(function, unit, *args, messages, index)
+                for index, unit in enumerate(units)
+            }
         while pending:
             finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
             _drain(messages, progress)
