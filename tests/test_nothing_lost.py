@@ -270,8 +270,20 @@ def test_workers_are_started_with_ctrl_c_ignored_from_their_first_instruction() 
 
     context = mp.get_context("spawn")
     answers = context.Queue()
+    # as in a terminal (a shell's background job, as CI may run us, starts with it ignored)
+    outer = signal.signal(signal.SIGINT, signal.default_int_handler)
     before = signal.getsignal(signal.SIGINT)
-    with _spawning_without_interrupts():
+    try:
+        _spawn_both(context, answers, _spawning_without_interrupts)
+    finally:
+        after = signal.getsignal(signal.SIGINT)
+        signal.signal(signal.SIGINT, outer)
+    assert after is before
+
+
+def _spawn_both(context, answers, guard) -> None:
+    """One process started inside ``guard``, one outside: the first ignores Ctrl-C."""
+    with guard():
         guarded = context.Process(target=_sigint_disposition, args=(answers,))
         guarded.start()
     plain = context.Process(target=_sigint_disposition, args=(answers,))
@@ -280,4 +292,3 @@ def test_workers_are_started_with_ctrl_c_ignored_from_their_first_instruction() 
     guarded.join(10)
     plain.join(10)
     assert results == {True, False}  # the guarded one ignores it, the plain one does not
-    assert signal.getsignal(signal.SIGINT) is before
