@@ -18,10 +18,12 @@ from iasa.copilot_env import CopilotBatch, penalty_feature
 from iasa.errors import ConfigError
 from iasa.evaluation import CONDITIONED, evaluate_models
 from iasa.interventions import CONDITIONED_FLAGS, InterventionConfig, InterventionRule
+from iasa.io import write_files
 from iasa.learning.config import DDQNConfig, RunConfig
 from iasa.learning.learning_terms import LearningTerms, Relabel
 from iasa.learning.network import StackedMLP
 from iasa.learning.replay import Batch
+from iasa.learning.runner import result_files
 from iasa.models import Model, load_model, model_meta, observation_layout, save_model
 from iasa.seeding import CALIBRATION_SEED, EVAL_SEED
 
@@ -318,8 +320,19 @@ def test_deploying_checks_the_model_and_the_lambda(tmp_path: Path) -> None:
 
 def test_a_saved_conditioned_model_says_so(tmp_path: Path) -> None:
     model = threshold_model(tmp_path)
-    drawn = 7.3  # the lambda the last training episode drew
-    loaded = load_model(save_model(tmp_path / "m", model.run, model.state, drawn))
+    loaded = load_model(save_model(tmp_path / "m", model.run, model.state, 1.0))
     assert loaded.conditioned and loaded.meta["penalty_range"] == [0.01, 10.0]
-    assert loaded.penalty == pytest.approx(0.1**0.5)  # the range's middle, not the draw
     assert loaded.layout[-1] == "log10_penalty"
+
+
+def test_a_trained_conditioned_copilot_is_saved_at_its_ranges_middle_not_a_draw(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """Its training episodes draw lambda; its result, and so its sidecar (where the play
+    dial starts), says the range's geometric middle."""
+    on_landers(monkeypatch, population, lambda: PaysForActionZero(episode_length=20))
+    result = population.train(conditioned_run(steps=300))
+    assert result.curve["penalty"].nunique() > 1  # drawn per episode
+    assert result.penalty == pytest.approx(0.1**0.5)
+    write_files(tmp_path / "run", result_files(result))
+    assert load_model(tmp_path / "run").penalty == pytest.approx(0.1**0.5)

@@ -134,11 +134,7 @@ def model_meta(
     score: dict[str, Any] | None = None,
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The sidecar of a model with these weights. A conditioned copilot's ``penalty`` is
-    its range's geometric middle (where the play dial starts; it is flown at the lambda
-    it is given), not the lambda its last training episode happened to draw."""
-    if run.conditioned:
-        penalty = run.intervention.parameter
+    """The sidecar of a model with these weights."""
     continuous = run.actions == "continuous"
     kind: dict[str, Any] = {}
     if continuous:

@@ -45,6 +45,11 @@ def learning_penalty(
     return torch.where(torch.from_numpy(conditioned)[:, None], observed, now)
 
 
+def members_with(interventions: list[InterventionConfig | None], flag: str) -> np.ndarray:
+    """Which members' intervention sets ``flag`` (``conditioned``, ``relabel``, ...)."""
+    return np.array([bool(i is not None and getattr(i, flag)) for i in interventions])
+
+
 class Relabel:
     """Hindsight lambda for a conditioned copilot: each sampled transition is learned at a
     lambda drawn log-uniformly from the range, from each member's own stream.
@@ -63,36 +68,38 @@ class Relabel:
         stream: str = "relabel",
     ) -> None:
         """Relabel the members whose intervention asks for it, each within its range."""
-        self.members = np.array([bool(i is not None and i.relabel) for i in interventions])
-        chosen = [(i, s) for i, s in zip(interventions, seeds, strict=True) if i and i.relabel]
-        self.rngs = [member_rng(seed, stream) for _, seed in chosen]
-        bounds = np.array([[float(np.log10(b)) for b in i.penalty_range] for i, _ in chosen])
+        self.members = members_with(interventions, "relabel")
+        chosen = np.flatnonzero(self.members)
+        self.rngs = [member_rng(seeds[m], stream) for m in chosen]
+        bounds = np.log10([interventions[m].penalty_range for m in chosen])
         self.low, self.high = bounds[:, :1], bounds[:, 1:]
+        self.rows = slice(None) if self.members.all() else torch.from_numpy(self.members)
 
     def __call__(self, sample: Batch) -> Batch:
         size = sample.obs.shape[1]
         draws = np.stack([rng.random(size) for rng in self.rngs])
         feature = torch.from_numpy((self.low + draws * (self.high - self.low)).astype(np.float32))
         obs, next_obs = sample.obs.clone(), sample.next_obs.clone()
-        rows = slice(None) if self.members.all() else torch.from_numpy(self.members)
-        obs[rows, :, -1] = feature
-        next_obs[rows, :, -1] = feature
+        obs[self.rows, :, -1] = feature
+        next_obs[self.rows, :, -1] = feature
         return sample._replace(obs=obs, next_obs=next_obs)
 
 
 def normalised(
-    sample: Batch, penalty: torch.Tensor, members: np.ndarray
+    sample: Batch, penalty: torch.Tensor, members: torch.Tensor | None = None
 ) -> tuple[Batch, torch.Tensor]:
-    """``sample`` and ``penalty`` with the chosen ``members``' rewards divided by
-    ``1 + lambda``: raw rewards scaled by ``1 / (1 + lambda)``, lambda by the same."""
+    """``sample`` and ``penalty`` with the rewards of ``members`` (a ``[P]`` bool mask;
+    ``None``: every member) divided by ``1 + lambda``: raw rewards and lambda both scaled
+    by ``1 / (1 + lambda)``."""
     scale = 1.0 / (1.0 + penalty)
-    if not members.all():
-        scale = torch.where(torch.from_numpy(members)[:, None], scale, torch.ones(()))
+    if members is not None:
+        scale = torch.where(members[:, None], scale, torch.ones(()))
     return sample._replace(raw_rewards=sample.raw_rewards * scale), penalty * scale
 
 
 class LearningTerms:
-    """Each member's way of learning a sampled batch (see the module docstring)."""
+    """Each member's way of learning a sampled batch (see the module docstring); what
+    can be is decided once here, not at every update."""
 
     def __init__(
         self,
@@ -100,16 +107,19 @@ class LearningTerms:
         seeds: list[int],
         relabel_stream: str = "relabel",
     ) -> None:
-        self.conditioned = np.array([bool(i is not None and i.conditioned) for i in interventions])
-        self.normalise = np.array([bool(i is not None and i.normalise) for i in interventions])
-        wanted = any(i is not None and i.relabel for i in interventions)
-        self.relabel = Relabel(interventions, seeds, relabel_stream) if wanted else None
+        self.conditioned = members_with(interventions, "conditioned")
+        normalise = members_with(interventions, "normalise")
+        self.normalise = normalise.any()
+        #: the normalised members' mask, ``None`` when every member is
+        self.normalised_members = None if normalise.all() else torch.from_numpy(normalise)
+        relabel = members_with(interventions, "relabel").any()
+        self.relabel = Relabel(interventions, seeds, relabel_stream) if relabel else None
 
     def __call__(self, sample: Batch, penalty_now: np.ndarray) -> tuple[Batch, torch.Tensor]:
         """The batch to learn from and each transition's lambda (``[P, 1]`` or ``[P, B]``)."""
         if self.relabel is not None:
             sample = self.relabel(sample)
         penalty = learning_penalty(sample.obs, penalty_now, self.conditioned)
-        if self.normalise.any():
-            sample, penalty = normalised(sample, penalty, self.normalise)
+        if self.normalise:
+            sample, penalty = normalised(sample, penalty, self.normalised_members)
         return sample, penalty

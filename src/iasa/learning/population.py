@@ -77,6 +77,13 @@ class TrainResult:
     alternatives: dict[str, Kept] = field(default_factory=dict)
     reloaded: bool = False  # read back from a finished run's folder, not trained now
 
+    def __post_init__(self) -> None:
+        """A conditioned copilot learns no lambda: its ``penalty`` is its range's geometric
+        middle (where the play dial starts; it is flown at the lambda it is given), not
+        the one its training episode happened to draw when the weights were kept."""
+        if self.run.conditioned:
+            self.penalty = self.run.intervention.parameter
+
     @property
     def best_eval_penalised_return(self) -> float | None:
         """The mean return after penalties of the kept weights' evaluation: their second
@@ -236,8 +243,7 @@ class TrainingLoop:
         self.members = len(runs)
         seeds = [run.seed for run in runs]
         self.batch = make_batch(runs)
-        self.conditioned = self.batch.rule.is_conditioned  # per member
-        if self.conditioned.any():
+        if self.batch.rule.is_conditioned.any():
             self.batch.rule.sample_penalties_by_seed(seeds)
         self.terms = LearningTerms([run.intervention for run in runs], seeds)
         obs_size = self.batch.observation_space.shape[0]

@@ -230,7 +230,6 @@ class SACTrainingLoop:
         self.batch = ContinuousCopilotBatch(
             members, pilot, interventions, pad=pad, pilot_params=pilot_params, adapt_penalty=False
         )
-        self.conditioned = self.batch.rule.is_conditioned  # per member
         self.batch.rule.sample_penalties_by_seed(seeds)  # conditioned: lambda per episode
         self.terms = LearningTerms(self.interventions, seeds)
         obs_size = self.batch.observation_space.shape[0]
