@@ -118,8 +118,7 @@ def continuous_quick() -> SweepConfig:
     64, the budget copilots (one input more) one of 16; the sweep cuts them into units
     of 40, 24 and 16 (:func:`~iasa.learning.runner.balance_units`), so each process
     trains 40 copilots: 40 x 350k / 820 = 17,100 s. Kept whole, the population of 64
-    would take 7 h 35 min with the other core idle after 1 h 54 min. Without
-    tolerance: 64 copilots, about 3 h 48 min.
+    would take 7 h 35 min with the other core idle after 1 h 54 min.
     """
     settings = dict(CONTINUOUS_QUICK_SETTINGS)
     return SweepConfig(
