@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from cli_helpers import run_iasa
@@ -87,7 +88,8 @@ def test_train_pilot_continuous_saves_each_seed_and_the_best_as_a_continuous_pil
     tmp_path: Path,
 ) -> None:
     args = ["train-pilot", "--actions", "continuous", "--seeds", "0,1", "--steps", "300"]
-    done = run_iasa(*args, "--eval-episodes", "2", "--out", "pilots", cwd=tmp_path)
+    args += ["--eval-every", "100", "--eval-episodes", "2"]
+    done = run_iasa(*args, "--out", "pilots", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     best = load_continuous_pilot(tmp_path / "pilots" / "best", "center")
     meta = best.meta
@@ -111,6 +113,19 @@ def test_train_pilot_continuous_saves_each_seed_and_the_best_as_a_continuous_pil
         np.testing.assert_array_equal(value, kept.state[name])
     for seed in (0, 1):
         assert (tmp_path / "pilots" / f"s{seed}" / "curve.csv").is_file()
+        # each seed kept its best periodic evaluation, as the discrete pilots do
+        evaluations = pd.read_csv(tmp_path / "pilots" / f"s{seed}" / "evaluations.csv")
+        assert evaluations["step"].tolist() == [100, 200, 300]
+        seed_score = load_continuous_pilot(tmp_path / "pilots" / f"s{seed}").meta["score"]
+        best_row = evaluations.loc[evaluations["penalised_return"].idxmax()]
+        assert seed_score["checkpoint"] == "evaluation"
+        assert seed_score["checkpoint_step"] == best_row["step"]
+    assert (score["checkpoint"], score["checkpoint_step"]) == (
+        "evaluation",
+        load_continuous_pilot(tmp_path / "pilots" / f"s{selected}").meta["score"][
+            "checkpoint_step"
+        ],
+    )
     assert f"best pilot: seed {selected}" in done.stdout
 
 
@@ -118,7 +133,6 @@ def test_train_pilot_continuous_saves_each_seed_and_the_best_as_a_continuous_pil
     ("args", "fragment"),
     [
         (["--pad", "moon"], "pad: 'moon' is not allowed"),
-        (["--eval-every", "100"], "--eval-every: not used with --actions continuous"),
         (["--workers", "1"], "--workers: not used with --actions continuous"),
         (["--from-sessions", "s"], "--from-sessions: not used with --actions continuous"),
         (["--seeds", "0,0"], "0 is repeated"),

@@ -622,7 +622,7 @@ def train_pilot(
         str,
         typer.Option(
             help="discrete (Double DQN, six actions) or continuous (SAC, [main, lateral] "
-            "commands: the continuous optimal pilot; seeds train at once, final weights kept)."
+            "commands: the continuous optimal pilot; seeds train at once in one process)."
         ),
     ] = "discrete",
 ) -> None:
@@ -637,7 +637,9 @@ def train_pilot(
     check_choice("--actions", actions, ACTION_KINDS)
     if actions == "continuous":
         out = out or "runs/pilot"
-        train_continuous_pilot(pad, seed_list, steps, out, eval_episodes, given, command)
+        train_continuous_pilot(
+            pad, seed_list, steps, out, eval_every, eval_episodes, given, command
+        )
         return
     dqn_only = {"pad", "steps", "eval_every", "eval_episodes", "workers"} & given
     if from_sessions and dqn_only:
@@ -674,17 +676,18 @@ def train_continuous_pilot(
     seeds: list[int],
     steps: int,
     out: str,
+    eval_every: int,
     select_episodes: int,
     given: set[str],
     command: str,
 ) -> None:
     """``train-pilot --actions continuous``: SAC pilots flying alone, the best saved."""
-    unused = {"eval_every", "workers", "from_sessions", "max_epochs"} & given
+    unused = {"workers", "from_sessions", "max_epochs"} & given
     if unused:
         names = ", ".join(f"--{n.replace('_', '-')}" for n in sorted(unused))
         raise ConfigError(
             f"{names}: not used with --actions continuous (the SAC seeds train at once in "
-            "one process and keep their final weights); leave them out"
+            "one process); leave them out"
         )
     from iasa.lander import PAD_MODES
     from iasa.learning.pilot_training import train_continuous_pilots
@@ -700,9 +703,11 @@ def train_continuous_pilot(
             select_episodes,
             progress=lambda info: bar.update(0, info),
             command=command,
+            eval_every=eval_every,
         )
+    kept = f"step {score['checkpoint_step']}" if score["checkpoint"] != "final" else "final"
     console.print(
-        f"best pilot: seed {seed} (final weights): mean return {score['mean_return']:.1f}, "
+        f"best pilot: seed {seed} ({kept} weights): mean return {score['mean_return']:.1f}, "
         f"success {score['success_rate']:.0%}, crash {score['crash_rate']:.0%} over "
         f"{score['episodes']} fresh episodes -> {out}/best"
     )

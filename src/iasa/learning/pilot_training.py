@@ -3,8 +3,9 @@
 :func:`train_pilots`: Double DQN (six discrete actions), best checkpoint kept.
 :func:`train_continuous_pilots`: SAC (``[main, lateral]`` commands) on the continuous
 lander, the seeds trained at once as one population
-(:func:`~iasa.learning.sac_training.train_sac_population` with ``pilot=None``), final
-weights kept, the best seed picked on held-out episodes; its model is what the
+(:func:`~iasa.learning.sac_training.train_sac_population` with ``pilot=None``), each
+seed's best periodic greedy evaluation kept (as the Double DQN pilots'), the best seed
+picked on held-out episodes; its model is what the
 continuous ``optimal`` pilot flies (:func:`iasa.pilot_factory.load_continuous_pilot`).
 """
 
@@ -216,16 +217,22 @@ def train_continuous_pilots(
     sac: SACConfig | None = None,
     progress: SACProgressFn | None = None,
     command: str = "",
+    eval_every: int = 25_000,
 ) -> tuple[int, dict[str, Any]]:
-    """Train one SAC pilot per seed flying alone (all at once), keep each one's final
-    weights in ``out/s{seed}`` (with its training curve), and save the best to ``out/best``.
+    """Train one SAC pilot per seed flying alone (all at once), keep each one's weights
+    in ``out/s{seed}`` (with its training curve and evaluations), and save the best to
+    ``out/best``.
 
-    The best is picked by mean return on ``select_episodes`` held-out episodes (the
-    checkpoint-evaluation seeds), then scored on 100 fresh ones (``iasa evaluate``'s);
-    returns its seed and that score."""
+    Every ``eval_every`` steps each pilot flies ``select_episodes`` greedy episodes on
+    the held-out checkpoint-evaluation seeds and keeps the weights of its best
+    evaluation, as the Double DQN pilots do (``eval_every=0``, or a run shorter than
+    that: the final weights). The best seed is picked by mean return on those same
+    episodes, then scored on 100 fresh ones (``iasa evaluate``'s); returns its seed and
+    that score."""
     check_choice("pad", pad, PAD_MODES)
     check_whole("steps", steps, 1)
     check_whole("select_episodes", select_episodes, 1)
+    check_whole("eval_every", eval_every, 0)
     if not seeds:
         raise ConfigError("seeds: give at least one seed")
     check_writable(out)
@@ -238,21 +245,28 @@ def train_continuous_pilots(
         pilot=None,
         pad=pad,
         progress=progress,
+        eval_every=eval_every,
+        eval_episodes=select_episodes,
     )
     states = [result.state for result in trained]
     selection = score_continuous_pilots(states, pad, select_episodes, TRAINING_EVAL_SEED)
     for result, score in zip(trained, selection, strict=True):
         folder = Path(out) / f"s{result.seed}"
+        score.update(checkpoint=result.checkpoint, checkpoint_step=result.checkpoint_step)
         meta = continuous_pilot_meta(pad, result.seed, steps, sac, result.state, score, command)
         save_continuous_pilot(folder, meta, result.state)
         # a pilot has no gate: the trainer's greedy_rate (its last output > 0) means nothing
         curve = result.curve.drop(columns="greedy_rate")
         write_text_atomic(folder / "curve.csv", curve.to_csv(index=False))
+        if not result.evaluations.empty:
+            write_text_atomic(folder / "evaluations.csv", result.evaluations.to_csv(index=False))
     best = max(range(len(seeds)), key=lambda m: selection[m]["mean_return"])
     score = score_continuous_pilots([states[best]], pad)[0]
     score["selected_from_seeds"] = list(seeds)
     score["selected_seed"] = seeds[best]
     score["selection_mean_returns"] = [round(s["mean_return"], 1) for s in selection]
+    score["checkpoint"] = trained[best].checkpoint
+    score["checkpoint_step"] = trained[best].checkpoint_step
     score["training_seconds"] = round(trained[best].seconds, 1)
     meta = continuous_pilot_meta(pad, seeds[best], steps, sac, states[best], score, command)
     save_continuous_pilot(Path(out) / "best", meta, states[best])
