@@ -268,9 +268,47 @@ def test_calibration_finds_the_lambda_of_a_known_rate(
     assert (table["method"] == CONDITIONED).all()
     assert (table["parameter"] == "target_rate").all() and (table["value"] == 0.3).all()
     assert (table["penalty"] == found.penalty).all()  # the calibrated lambda is recorded
-    # out of reach: the range's end, with the rate reached there
+    # out of reach above: the range's low end, with the rate reached there
     assert calibrate(model, 1.0, episodes=1).penalty == RANGE[0]
-    assert calibrate(model, 0.0, episodes=1).penalty == RANGE[1]
+    # never intervening: the least lambda at which it stops (not the range's high end)
+    never = calibrate(model, 0.0, episodes=1)
+    assert np.log10(never.penalty) == pytest.approx(-1.0, abs=0.05) and never.rate == 0.0
+
+
+def dipping_model(path: Path) -> Model:
+    """:func:`threshold_model` with a floor and a rise: it also takes over at every step
+    with t < 20 and at every step once log10(lambda) > 0.5: its rate falls as
+    threshold_model's plus 0.2 to a floor of 0.2 at lambda 0.1, then jumps to 1."""
+    model = threshold_model(path)
+    state = {name: value.copy() for name, value in model.state.items()}
+    w0 = np.zeros((15, 3), dtype=np.float32)
+    w0[:, :1] = state["layers.0.weight"]
+    w0[14, 1] = 1000.0  # log10 lambda > 0.5
+    w0[0, 2] = -1000.0  # t / 100 < 0.2
+    b0 = np.array([state["layers.0.bias"][0], -500.0, 200.0], dtype=np.float32)
+    w1 = np.zeros((3, 6), dtype=np.float32)
+    w1[:, 0] = 1.0
+    state.update({"layers.0.weight": w0, "layers.0.bias": b0, "layers.1.weight": w1})
+    return Model(path, model_meta(conditioned_run(), state, penalty=1.0), state)
+
+
+def test_calibration_out_of_reach_takes_the_nearest_rate_not_the_range_end(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """A rate that bottoms out and rises again at the top of the range (as conditioned
+    copilots at 500k steps do): a target below its floor gets the lambda of the floor,
+    refined between its grid neighbours, not the range's high end (rate 1)."""
+    on_landers(monkeypatch, evaluation, lambda: FakeLander(episode_length=100))
+    model = dipping_model(tmp_path)
+    rates = evaluate_models([at_penalty(model, p) for p in (0.01, 0.1, 1.0, 10.0)], 1).episodes
+    assert rates.groupby("penalty")["intervention_rate"].mean().tolist() == [1.0, 0.2, 0.2, 1.0]
+    found = calibrate(model, 0.1, episodes=1)
+    assert found.rate == 0.2 and found.tried["round"].max() == 1  # refined around the floor
+    assert -1.0 <= np.log10(found.penalty) < -0.9  # the floor starts at log10 lambda -1
+    deployed = evaluate_models([at_penalty(model, found.penalty, 0.1)], 2).episodes
+    assert deployed["intervention_rate"].mean() == pytest.approx(0.2)
+    # a reachable target is still interpolated in the first bracket where the rate falls to it
+    assert np.log10(calibrate(model, 0.4, episodes=1).penalty) == pytest.approx(-1.2, abs=0.02)
 
 
 def test_calibrating_several_targets_flies_each_grid_once_and_finds_the_same(

@@ -91,19 +91,26 @@ def calibrate(
 ) -> Calibration:
     """The lambda at which ``model``'s greedy intervention rate is ``target_rate``.
 
-    The rate is taken to fall as lambda grows (a running minimum makes the
-    measured grid so). A target above the rate at the range's low end gets
-    the low end, one below the rate at its high end the high end.
-    ``measured``: rates of grids already flown with these settings, by grid, and
-    where the grids flown here are added (:func:`calibrate_all`).
+    Each round flies a log-spaced grid; where the measured rate first falls to the
+    target (from above, as lambda grows) the next round refines that bracket, and
+    the last one is interpolated in ``log lambda``. A target no lambda of the grid
+    reaches (every rate above it, or every rate below it) gets the lambda whose
+    rate is nearest (the smallest such lambda): the range's end for a rate that
+    falls with lambda, the lowest point of a curve that rises again at the top of
+    the range (seen at 500k steps). A nearest lambda inside the range is refined
+    like a bracket, between its two neighbours. ``measured``: rates of grids already
+    flown with these settings, by grid, and where the grids flown here are added
+    (:func:`calibrate_all`).
     """
     check_range("target_rate", target_rate, 0.0, 1.0)
     low, high = check_conditioned(model, "--target-rate")
     lo, hi = math.log(low), math.log(high)
-    tried = []
+    tried: list[dict[str, float]] = []
     for round_ in range(rounds):
         logs = np.linspace(lo, hi, grid)
         penalties = np.clip(np.exp(logs), low, high)  # exp(log(x)) may round past x
+        if round_ == 0:  # the range's ends exactly, as given
+            penalties[0], penalties[-1] = low, high
         key = tuple(penalties.tolist())
         if measured is None or key not in measured:
             rates = _rates(model, penalties, episodes, seed, pilot, pilot_params=pilot_params)
@@ -114,19 +121,27 @@ def calibrate(
             {"round": round_, "penalty": float(p), "intervention_rate": float(r)}
             for p, r in zip(penalties, rates, strict=True)
         ]
-        falling = np.minimum.accumulate(rates)
-        if round_ == 0 and target_rate >= falling[0]:  # out of reach: the low end
-            return Calibration(float(target_rate), low, float(falling[0]), pd.DataFrame(tried))
-        if round_ == 0 and target_rate <= falling[-1]:  # the high end
-            return Calibration(float(target_rate), high, float(falling[-1]), pd.DataFrame(tried))
-        if not falling[0] > target_rate >= falling[-1]:  # re-measured ends disagree: stop
-            break
-        i = int(np.flatnonzero(falling <= target_rate)[0])  # falling[i - 1] > target >= falling[i]
-        lo, hi, r0, r1 = logs[i - 1], logs[i], falling[i - 1], falling[i]
+        crossed = np.flatnonzero(rates <= target_rate)
+        if len(crossed) and crossed[0] > 0:  # rates[i - 1] > target >= rates[i]
+            i = int(crossed[0])
+            lo, hi, r0, r1 = logs[i - 1], logs[i], rates[i - 1], rates[i]
+            continue
+        # out of this grid's reach: the nearest rate (the first lambda of the ties)
+        i = int(np.argmin(np.abs(rates - target_rate)))
+        if round_ == rounds - 1 or i in (0, grid - 1):
+            return _found(target_rate, penalties[i], rates[i], low, high, tried)
+        lo, hi = logs[i - 1], logs[i + 1]
+        r0 = r1 = float("nan")
     share = min(1.0, max(0.0, (r0 - target_rate) / (r0 - r1)))  # r0 > target >= r1
     rate = r0 + share * (r1 - r0)
-    penalty = float(min(high, max(low, math.exp(lo + share * (hi - lo)))))
-    return Calibration(float(target_rate), penalty, float(rate), pd.DataFrame(tried))
+    return _found(target_rate, math.exp(lo + share * (hi - lo)), rate, low, high, tried)
+
+
+def _found(
+    target: float, penalty: float, rate: float, low: float, high: float, tried: list[dict]
+) -> Calibration:
+    penalty = float(min(high, max(low, penalty)))
+    return Calibration(float(target), penalty, float(rate), pd.DataFrame(tried))
 
 
 def calibrate_all(
