@@ -41,6 +41,12 @@ STYLES = {
     "conditioned, relabelled": {"color": "tab:blue", "marker": "o", "linestyle": "-."},
     "penalty": {"color": "tab:green", "marker": "^", "linestyle": "none"},
 }
+#: styles of the conditioned variants named with --variant, in order
+VARIANT_STYLES = (
+    {"color": "tab:purple", "marker": "v", "linestyle": "-."},
+    {"color": "tab:brown", "marker": "P", "linestyle": ":"},
+    {"color": "tab:cyan", "marker": "X", "linestyle": "--"},
+)
 
 
 def _mean_ci(group: pd.DataFrame, column: str) -> tuple[float, float, float]:
@@ -93,12 +99,16 @@ def load(
 
 
 def load_sweeps(
-    sweeps: list[Path], relabel: Path | None, paper: Path | None
+    sweeps: list[Path],
+    relabel: Path | None,
+    paper: Path | None,
+    variants: dict[str, Path] | None = None,
 ) -> dict[str, pd.DataFrame]:
     """The same tables from sweeps' ``copilots.parquet`` holding adaptive, fixed-penalty
     and conditioned copilots (``experiments/assistance-500k.toml`` and
-    ``penalty-500k.toml``), the relabelled conditioned copilots of another sweep, and
-    optionally the paper rule's evaluations."""
+    ``penalty-500k.toml``), the relabelled conditioned copilots of another sweep, the
+    conditioned copilots of other sweeps by name (``variants``), and optionally the
+    paper rule's evaluations."""
     tables = {}
     if paper is not None and paper.is_file():
         table = pd.read_parquet(paper)
@@ -116,6 +126,10 @@ def load_sweeps(
         other = pd.read_parquet(relabel)
         mine = (other["method"] == "conditioned") & (other["pilot"] == other["trained_pilot"])
         tables["conditioned, relabelled"] = other[mine].rename(columns={"value": "target"})
+    for name, path in (variants or {}).items():
+        other = pd.read_parquet(path)
+        mine = (other["method"] == "conditioned") & (other["pilot"] == other["trained_pilot"])
+        tables[name] = other[mine].rename(columns={"value": "target"})
     return {name: table for name, table in tables.items() if len(table)}
 
 
@@ -151,12 +165,23 @@ def main() -> None:
     parser.add_argument(
         "--relabel", default=None, help="with --sweep: copilots.parquet of relabelled ones"
     )
+    parser.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        help="with --sweep: NAME=copilots.parquet of other conditioned copilots, drawn as NAME",
+    )
     parser.add_argument("--out", default="docs/images/assistance.png")
     args = parser.parse_args()
+    variants = {}
+    for item in args.variant:
+        name, _, path = item.partition("=")
+        variants[name] = Path(path)
+        STYLES[name] = VARIANT_STYLES[(len(variants) - 1) % len(VARIANT_STYLES)]
     if args.sweep is not None:
         relabel = None if args.relabel is None else Path(args.relabel)
         sweeps = [Path(p) for p in args.sweep.split(",")]
-        tables = load_sweeps(sweeps, relabel, Path(args.paper))
+        tables = load_sweeps(sweeps, relabel, Path(args.paper), variants)
     else:
         wide = None if args.wide is None else Path(args.wide)
         tables = load(Path(args.paper), Path(args.default), Path(args.copilots), wide)
@@ -166,7 +191,7 @@ def main() -> None:
         if name in tables:
             dialled[name] = settings(tables[name], ["pilot", "target"])
     curves = {}
-    for name in ("conditioned", "conditioned, lambda to 100", "conditioned, relabelled"):
+    for name in ("conditioned", "conditioned, lambda to 100", "conditioned, relabelled", *variants):
         if name in tables:
             calibrated = tables[name][tables[name]["parameter"] == "target_rate"]
             if len(calibrated):
