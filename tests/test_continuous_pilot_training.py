@@ -133,6 +133,7 @@ def test_train_pilot_continuous_saves_each_seed_and_the_best_as_a_continuous_pil
     ("args", "fragment"),
     [
         (["--pad", "moon"], "pad: 'moon' is not allowed"),
+        (["--eval-every", "-5"], "--eval-every: -5 is not allowed"),
         (["--workers", "1"], "--workers: not used with --actions continuous"),
         (["--from-sessions", "s"], "--from-sessions: not used with --actions continuous"),
         (["--seeds", "0,0"], "0 is repeated"),

@@ -689,10 +689,12 @@ def train_continuous_pilot(
             f"{names}: not used with --actions continuous (the SAC seeds train at once in "
             "one process); leave them out"
         )
+    from iasa.errors import check_whole
     from iasa.lander import PAD_MODES
     from iasa.learning.pilot_training import train_continuous_pilots
 
     check_choice("pad", pad, PAD_MODES)
+    check_whole("--eval-every", eval_every, 0)
     console.print(f"training {len(seeds)} SAC pilot(s), pad={pad}, {steps} steps -> {out}")
     with TrainingProgress(len(seeds) * steps, f"pilot/{pad}/continuous") as bar:
         seed, score = train_continuous_pilots(
