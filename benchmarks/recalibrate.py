@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import pandas as pd
+import torch
 from assistance_figure import settings
 
 from iasa.calibration import at_penalty, calibrate_all
@@ -72,6 +73,7 @@ def main() -> None:
     parser.add_argument("--tolerance", type=float, default=0.03)
     parser.add_argument("--out", required=True, help="per-copilot table (.parquet)")
     args = parser.parse_args()
+    torch.set_num_threads(1)  # small products: more threads only contend with other jobs
     sweep = Path(args.sweep)
     targets = sorted(float(t) for t in args.targets.split(","))
     models = conditioned_models(sweep)
