@@ -82,8 +82,8 @@ def test_a_continuous_run_round_trips_and_has_its_own_name_and_population() -> N
     ("changes", "fragment"),
     [
         ({"actions": "vector"}, "actions: 'vector' is not allowed; choose one of 'discrete'"),
-        ({"pilot": "optimal"}, "no continuous optimal pilot"),
-        ({"pilot": "noisy:base=optimal"}, "no continuous optimal pilot"),
+        ({"pilot": "optimal", "pad": "random"}, "no continuous optimal pilot"),
+        ({"pilot": "noisy:base=optimal", "pad": "random"}, "no continuous optimal pilot"),
         ({"ddqn": DDQNConfig(hidden=(8,))}, "ddqn: not used with actions 'continuous'"),
         ({"eval_every": -1}, "eval_every: -1 is not allowed"),
         ({"pilot": None, "intervention": None}, "trains copilots only"),
