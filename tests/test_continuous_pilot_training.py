@@ -210,3 +210,19 @@ def test_a_missing_continuous_optimal_pilot_is_a_one_line_error(pilot_models: Pa
         message = str(error.value)
         assert "no continuous optimal pilot is shipped for the random pad" in message
         assert "\n" not in message
+
+
+# -- the shipped pilot -------------------------------------------------------------
+def test_the_shipped_continuous_optimal_pilot_reproduces_its_recorded_score() -> None:
+    """The package's centre-pad SAC pilot flies as ``optimal`` and scores, over the
+    100 evaluation episodes, exactly what its sidecar (and PROVENANCE.md) records, which
+    meets the bar of the continuous-control issue (mean return 200, 90% success)."""
+    from iasa.evaluation import evaluate_pilot_alone
+
+    shipped = load_continuous_pilot(continuous_pilots.shipped_continuous_pilot("center"))
+    score = shipped.meta["score"]
+    assert score["episodes"] == 100 and score["first_episode_seed"] == 1_000_000
+    assert score["mean_return"] >= 200 and score["success_rate"] >= 0.9
+    table = evaluate_pilot_alone("optimal", "center", 100, actions="continuous").episodes
+    assert table["return"].mean() == pytest.approx(score["mean_return"], abs=1e-9)
+    assert (table["outcome"] == "success").mean() == score["success_rate"]
