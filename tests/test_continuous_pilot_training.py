@@ -24,6 +24,7 @@ from iasa.learning.pilot_training import (
     actor_weights,
     continuous_pilot_meta,
     save_continuous_pilot,
+    train_continuous_pilots,
 )
 from iasa.learning.sac import PopulationSAC
 from iasa.learning.sac_config import SACConfig
@@ -127,6 +128,24 @@ def test_train_pilot_continuous_saves_each_seed_and_the_best_as_a_continuous_pil
         ],
     )
     assert f"best pilot: seed {selected}" in done.stdout
+
+
+def test_each_continuous_pilot_keeps_the_weights_of_its_best_evaluation(tmp_path: Path) -> None:
+    """With learning between evaluations (tiny SAC), the evaluations differ; each seed's
+    saved weights are those of its best one: re-scored on the same held-out episodes they
+    return exactly that evaluation's mean, and the recorded step is its step."""
+    sac = SACConfig(hidden=(16, 16), batch_size=32, buffer_size=1000, learning_starts=100)
+    train_continuous_pilots("center", [0, 1], 600, tmp_path, 2, sac=sac, eval_every=200)
+    informative = False
+    for seed in (0, 1):
+        evaluations = pd.read_csv(tmp_path / f"s{seed}" / "evaluations.csv")
+        assert evaluations["step"].tolist() == [200, 400, 600]
+        informative |= evaluations["return"].nunique() > 1
+        best_row = evaluations.loc[evaluations["penalised_return"].idxmax()]
+        score = load_continuous_pilot(tmp_path / f"s{seed}").meta["score"]
+        assert score["checkpoint_step"] == best_row["step"]
+        assert score["mean_return"] == pytest.approx(best_row["return"], abs=1e-9)
+    assert informative  # the weights changed between evaluations
 
 
 @pytest.mark.parametrize(

@@ -130,8 +130,7 @@ def calibrate(
         i = int(np.argmin(np.abs(rates - target_rate)))
         if round_ == rounds - 1 or i in (0, grid - 1):
             return _found(target_rate, penalties[i], rates[i], low, high, tried)
-        lo, hi = logs[i - 1], logs[i + 1]
-        r0 = r1 = float("nan")
+        lo, hi = logs[i - 1], logs[i + 1]  # the next round brackets or returns
     share = min(1.0, max(0.0, (r0 - target_rate) / (r0 - r1)))  # r0 > target >= r1
     rate = r0 + share * (r1 - r0)
     return _found(target_rate, math.exp(lo + share * (hi - lo)), rate, low, high, tried)
