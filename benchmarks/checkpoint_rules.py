@@ -7,7 +7,9 @@ weights side by side (callbacks of :class:`iasa.learning.population.TrainingLoop
 - ``training-mean``: the best mean (penalised) return over a window of 100
   training episodes (the anchors' rule, today's default without evaluations);
 - ``evaluation``: every ``--eval-every`` steps the greedy copilot flies
-  ``--eval-episodes`` held-out episodes (seeds 2,000,000 + k); the best mean is kept.
+  ``--eval-episodes`` held-out episodes (seeds 2,000,000 + k); the best mean is kept;
+- ``evaluation-EVERYxEPISODES`` (each ``--schedule``): the same rule on another
+  schedule, with its own evaluations (so each schedule's cost is timed alone).
 
 Each rule's weights are then evaluated on the usual evaluation episodes
 (seeds 1,000,000 + k, disjoint from the held-out ones), and the cost of the
@@ -16,6 +18,8 @@ One process per population, two at a time.
 
     python benchmarks/checkpoint_rules.py --out results/checkpoint-rules
     python benchmarks/checkpoint_rules.py --steps 20000 --seeds 0 --out /tmp/c   # smoke run
+    python benchmarks/checkpoint_rules.py --steps 300000 --settings penalty=0.5 tolerance=0.7 \
+        --schedule 20000x20 --schedule 10000x10 --out results/checkpoint-schedules
 
 Writes ``evaluations.parquet`` (one row per copilot and rule) and prints the
 return, success and intervention rate per rule (mean over copilots with a 95%
@@ -82,14 +86,19 @@ def _train_and_score(runs: list[RunConfig], args: argparse.Namespace) -> pd.Data
     loop = TrainingLoop(runs)
     members = len(runs)
     mean = TrainingMeanCheckpoint(BestTrainingMean(100, members))
-    evaluation = _TimedEvaluation(args.eval_every, args.eval_episodes, members)
-    loop.run([mean, evaluation])
+    evaluations = {"evaluation": _TimedEvaluation(args.eval_every, args.eval_episodes, members)}
+    for every, episodes in args.schedule:
+        evaluations[_schedule_name(every, episodes)] = _TimedEvaluation(every, episodes, members)
+    loop.run([mean, *evaluations.values()])
     seconds = time.perf_counter() - started
     kept: dict[str, list[Kept]] = {
         "final": [loop.final(i) for i in range(members)],
         "training-mean": [mean.kept(i) or loop.final(i) for i in range(members)],
-        "evaluation": [evaluation.kept(i) or loop.final(i) for i in range(members)],
     }
+    for name, evaluation in evaluations.items():
+        kept[name] = [evaluation.kept(i) or loop.final(i) for i in range(members)]
+    # training time without any periodic evaluation (each schedule's cost is its own share)
+    bare_seconds = seconds - sum(e.seconds for e in evaluations.values())
     rows = []
     for rule, weights in kept.items():
         network = StackedMLP.from_states([k.state for k in weights])
@@ -108,11 +117,27 @@ def _train_and_score(runs: list[RunConfig], args: argparse.Namespace) -> pd.Data
                     "return": group["return"].mean(),
                     "success": (group["outcome"] == "success").mean(),
                     "intervention_rate": group["intervention_rate"].mean(),
-                    "train_seconds": seconds,
-                    "evaluation_seconds": evaluation.seconds,
+                    "train_seconds": bare_seconds,
+                    "evaluation_seconds": evaluations[rule].seconds if rule in evaluations else 0.0,
                 }
             )
     return pd.DataFrame(rows)
+
+
+def _schedule_name(every: int, episodes: int) -> str:
+    return f"evaluation-{every}x{episodes}"
+
+
+def _schedule(text: str) -> tuple[int, int]:
+    """``EVERYxEPISODES`` (``20000x20``) -> ``(20000, 20)``."""
+    try:
+        every, episodes = (int(part) for part in text.split("x"))
+    except ValueError:
+        message = f"{text!r}: expected EVERYxEPISODES, e.g. 20000x20"
+        raise argparse.ArgumentTypeError(message) from None
+    if every < 1 or episodes < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: both numbers must be >= 1")
+    return every, episodes
 
 
 def main() -> None:
@@ -129,6 +154,13 @@ def main() -> None:
     )
     parser.add_argument("--eval-every", type=int, default=10_000)
     parser.add_argument("--eval-episodes", type=int, default=20)
+    parser.add_argument(
+        "--schedule",
+        type=_schedule,
+        action="append",
+        default=[],
+        help="another evaluation schedule to compare, EVERYxEPISODES (repeatable)",
+    )
     parser.add_argument("--episodes", type=int, default=100, help="final evaluation episodes")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
@@ -140,11 +172,12 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     write_atomic(args.out / "evaluations.parquet", lambda tmp: table.to_parquet(tmp, index=False))
     print(
-        f"# {len(table) // len(RULES)} copilots, {args.steps} steps, "
+        f"# {len(table) // (len(RULES) + len(args.schedule))} copilots, {args.steps} steps, "
         f"{time.perf_counter() - started:.0f} s wall"
     )
+    rules = list(dict.fromkeys(table["rule"]))
     best = table.loc[table.groupby(["pilot", "method", "seed"])["return"].idxmax(), "rule"]
-    for rule in RULES:
+    for rule in rules:
         rows = table[table["rule"] == rule]
         low, high = bootstrap_ci(rows["return"].to_numpy())
         print(
@@ -152,12 +185,13 @@ def main() -> None:
             f"success {rows['success'].mean():5.0%}  interventions "
             f"{rows['intervention_rate'].mean():5.1%}  best for {(best == rule).sum()} copilots"
         )
-    cost = table.drop_duplicates(["method"])
-    share = (cost["evaluation_seconds"] / cost["train_seconds"]).mean()
-    print(f"periodic evaluations took {share:.1%} of training wall time")
+    for rule in (r for r in rules if r.startswith("evaluation")):
+        cost = table[table["rule"] == rule].drop_duplicates(["method"])
+        share = (cost["evaluation_seconds"] / cost["train_seconds"]).mean()
+        print(f"{rule}'s periodic evaluations cost {share:.1%} of training wall time")
     for method, rows in table.groupby("method"):
-        means = rows.groupby("rule")["return"].mean().reindex(RULES)
-        print(f"  {method:10s} " + "  ".join(f"{r} {means[r]:7.1f}" for r in RULES))
+        means = rows.groupby("rule")["return"].mean().reindex(rules)
+        print(f"  {method:10s} " + "  ".join(f"{r} {means[r]:7.1f}" for r in rules))
 
 
 if __name__ == "__main__":

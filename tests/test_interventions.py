@@ -16,6 +16,7 @@ from iasa.interventions import (
     InterventionRule,
     decide,
     penalised_reward,
+    settle_attempts,
     tolerance_action,
 )
 
@@ -152,6 +153,19 @@ def test_decide_budget_executes_the_pilot_once_the_budget_is_spent() -> None:
     # Spending the last unit (budget_left 1) is free; an attempt at 0 is charged;
     # agreeing with the pilot at 0 is not.
     np.testing.assert_array_equal(decision.charged, [False, False, True, False])
+
+
+@pytest.mark.parametrize("method", ["tolerance", "budget", "penalty", "adaptive"])
+def test_one_method_name_settles_as_one_name_per_environment(method: str) -> None:
+    rng = np.random.default_rng(0)
+    attempted = rng.random(200) < 0.5
+    budget_left = rng.integers(-1, 3, 200)
+    intervened, charged = settle_attempts(attempted, budget_left, method)
+    each_intervened, each_charged = settle_attempts(attempted, budget_left, np.full(200, method))
+    np.testing.assert_array_equal(intervened, each_intervened)
+    np.testing.assert_array_equal(charged, each_charged)
+    charged[:] = ~charged  # two arrays, not one seen twice
+    np.testing.assert_array_equal(intervened, each_intervened)
 
 
 def test_penalised_reward_subtracts_the_penalty_where_charged() -> None:

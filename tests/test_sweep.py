@@ -194,6 +194,19 @@ def test_sweep_config_round_trips_through_its_dict() -> None:
     assert SweepConfig.from_dict(config.to_dict()) == config
 
 
+def test_a_sweep_sets_how_often_its_copilots_are_evaluated_for_their_weights() -> None:
+    default = tiny()
+    assert "eval_every" not in default.to_dict()  # older sweep folders still resume
+    assert {run.eval_every for run in default.runs()} == {0}  # the default schedule
+    config = replace(default, eval_every=150)
+    assert config.to_dict()["eval_every"] == 150
+    assert SweepConfig.from_dict(config.to_dict()) == config
+    assert {run.eval_every for run in config.runs()} == {150}
+    for bad in (-1, 2.5, "often", True):
+        with pytest.raises(ConfigError, match="eval_every"):
+            replace(default, eval_every=bad)
+
+
 def test_positions_are_recorded_for_figure3_settings_even_in_mixed_pilot_populations(
     tmp_path: Path,
 ) -> None:

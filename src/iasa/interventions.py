@@ -356,6 +356,11 @@ def settle_attempts(
     environment (a population of copilots of several methods).
     """
     attempted = np.asarray(attempted, dtype=bool)
+    if isinstance(method, str):  # one method for all: no string arrays to compare (per step)
+        if method == "budget":
+            exhausted = np.asarray(budget_left) <= 0
+            return attempted & ~exhausted, attempted & exhausted
+        return attempted, attempted.copy() if method in CHARGING_METHODS else attempted & False
     method = np.asarray(method)
     is_budget = method == "budget"
     exhausted = is_budget & (np.asarray(budget_left) <= 0) if is_budget.any() else np.False_

@@ -1,5 +1,5 @@
 """Named sweeps: ``paper`` (the seed's Table 1 grid), ``quick`` (the main job; its goal
-is 45 min on 2 cores; measured 46 min 1 s on an AMD EPYC) and ``tiny`` (for tests); with continuous
+is 45 min on 2 cores; measured 36 min 39 s on an AMD EPYC) and ``tiny`` (for tests); with continuous
 actions (SAC copilots), ``continuous-quick`` and ``continuous-tiny``."""
 
 from __future__ import annotations
@@ -14,6 +14,10 @@ from iasa.learning.config import DDQNConfig
 from iasa.learning.sac_config import SACConfig
 
 SIMULATED_PILOTS = ("noop", "laggy", "noisy", "sensor")
+#: quick's copilots keep their weights by evaluations every 20k steps, not every 10k (the
+#: default): measured on 16 copilots at 300k (README, "Which weights to keep"), half the
+#: cost for 4.2 less return on average, inside the noise (paired CI -18.6 to 5.7)
+QUICK_EVAL_EVERY = 20_000
 
 
 def _tenths() -> tuple[float, ...]:
@@ -45,12 +49,12 @@ def paper() -> SweepConfig:
 
 
 def quick() -> SweepConfig:
-    """The main job: every pilot and method at 300k steps, 2 seeds (about 46 min on 2 cores).
+    """The main job: every pilot and method at 300k steps, 2 seeds (about 37 min on 2 cores).
 
     300k steps is the least the "main job" issue allows (the README says what the
     copilots reach by then, and what longer runs add). The penalty curve
     comes from one penalty-conditioned copilot per pilot and seed (lambda 0.01-100, flown
-    at seven lambdas) instead of a separately trained copilot per lambda; the adaptive
+    at eight lambdas) instead of a separately trained copilot per lambda; the adaptive
     copilots use the default dual rule. Settings include Figure 3's (alpha 0.7, budget
     50, lambda 5, target 0.7); tolerance alpha 1 and budget 0, which are the pilot alone,
     are not trained. The cross-evaluation trains on the random pad with Reddy et al.'s
@@ -73,8 +77,9 @@ def quick() -> SweepConfig:
             pilots=("sensor", "laggy", "noisy"), method="penalty", value=0.5, seeds=seeds
         ),
         conditioned=ConditionedConfig(
-            penalty_range=(0.01, 100.0), penalties=(0.01, 0.1, 0.5, 2.0, 5.0, 30.0, 100.0)
+            penalty_range=(0.01, 100.0), penalties=(0.01, 0.1, 0.3, 1.0, 2.0, 5.0, 10.0, 100.0)
         ),
+        eval_every=QUICK_EVAL_EVERY,
     )
 
 

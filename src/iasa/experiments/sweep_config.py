@@ -128,6 +128,9 @@ class SweepConfig:
     conditioned: ConditionedConfig | None = None
     actions: str = "discrete"  # discrete (Double DQN copilots) or continuous (SAC copilots)
     sac: SACConfig = field(default_factory=SACConfig)  # SAC settings (continuous only)
+    #: steps between the periodic evaluations that keep each copilot's weights (0: the
+    #: default schedule, :data:`~iasa.learning.checkpoint.CHECKPOINT_EVAL_EVERY`)
+    eval_every: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -138,6 +141,7 @@ class SweepConfig:
         object.__setattr__(self, "positions_for", positions)
         for name in ("steps", "eval_episodes"):
             object.__setattr__(self, name, check_whole(name, getattr(self, name), 1))
+        object.__setattr__(self, "eval_every", check_whole("eval_every", self.eval_every, 0))
         check_choice("pad", self.pad, PAD_MODES)
         check_instance("ddqn", self.ddqn, DDQNConfig)
         check_instance("cross_eval", self.cross_eval, CrossEvalConfig, optional=True)
@@ -231,6 +235,7 @@ class SweepConfig:
             steps=self.steps,
             pad=pad or self.pad,
             ddqn=self.ddqn,
+            eval_every=self.eval_every,
             **learner,
         )
 
@@ -250,6 +255,8 @@ class SweepConfig:
         for key in ("dual", "conditioned"):  # absent when unset: older sweeps still resume
             if data[key] is None:
                 del data[key]
+        if not self.eval_every:  # likewise
+            del data["eval_every"]
         for flag in CONDITIONED_FLAGS if "conditioned" in data else ():
             if not data["conditioned"][flag]:
                 del data["conditioned"][flag]  # likewise
