@@ -15,6 +15,7 @@ from iasa.learning.network import StackedMLP
 from iasa.models import observation_layout, save_model
 
 TRAIN = ["train", "--steps", "50", "--out", "runs"]
+ADAPTIVE = [*TRAIN, "--method", "adaptive", "--target-rate", "0.3"]
 
 ROWS: list[tuple[list[str], str]] = [
     ([*TRAIN, "--penalty", "0.5", "--seeds", "0.7"], "--seeds: '0.7' is not allowed"),
@@ -35,6 +36,14 @@ ROWS: list[tuple[list[str], str]] = [
     ([*TRAIN, "--method", "magic"], "method: 'magic' is not allowed"),
     ([*TRAIN, "--penalty", "0.5", "--alpha", "0.3"], "alpha: '0.3' does not belong"),
     ([*TRAIN, "--method", "penalty"], "penalty: missing"),
+    (
+        [*TRAIN, "--penalty", "0.5", "--eval-every", "100", "--checkpoint", "final"],
+        "--eval-every: 100 sets when the evaluation rule evaluates, but --checkpoint is 'final'",
+    ),
+    (
+        [*ADAPTIVE, "--eval-every", "100", "--adaptive-checkpoint", "within"],
+        "--adaptive-checkpoint is 'within'",
+    ),
     (["evaluate", "no-such-model"], "model no-such-model: no such file or folder"),
     (["evaluate", "none"], "pilot: missing; 'none' (the pilot alone) needs --pilot"),
     (["evaluate", "model", "--pad", "bogus"], "pad: 'bogus' is not allowed"),

@@ -119,6 +119,18 @@ def test_train_writes_one_model_per_seed_and_value(
         assert not (folder / "tensorboard").exists()
 
 
+def test_train_evaluates_for_the_kept_weights_as_often_as_asked(tmp_path: Path) -> None:
+    args = ["train", "--pilot", "sensor", "--penalty", "0.5", "--seeds", "0", "--steps", "600"]
+    args += ["--learning-starts", "100", "--eval-every", "200", "--no-tensorboard"]
+    result = run_iasa(*args, "--score-episodes", "0", "--out", str(tmp_path / "runs"), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    (folder,) = (tmp_path / "runs").iterdir()
+    model = load_model(folder)
+    assert model.run.eval_every == 200 and model.meta["score"]["checkpoint"] == "evaluation"
+    assert pd.read_csv(folder / "evaluations.csv")["step"].tolist() == [200, 400, 600]
+    assert model.meta["score"]["checkpoint_step"] in (200, 400, 600)
+
+
 def test_evaluate_writes_a_parquet_episode_table(
     trained: tuple[Path, subprocess.CompletedProcess],
 ) -> None:

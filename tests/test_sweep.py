@@ -205,6 +205,11 @@ def test_a_sweep_sets_how_often_its_copilots_are_evaluated_for_their_weights() -
     for bad in (-1, 2.5, "often", True):
         with pytest.raises(ConfigError, match="eval_every"):
             replace(default, eval_every=bad)
+    with pytest.raises(ConfigError, match=r"eval_every: 150 .* ddqn\.checkpoint is 'final'"):
+        replace(config, ddqn=DDQNConfig(checkpoint="final"))
+    adaptive = replace(config, settings={"adaptive": (0.3,)})
+    with pytest.raises(ConfigError, match=r"ddqn\.adaptive_checkpoint is 'within'"):
+        replace(adaptive, ddqn=DDQNConfig(adaptive_checkpoint="within"))
 
 
 def test_positions_are_recorded_for_figure3_settings_even_in_mixed_pilot_populations(

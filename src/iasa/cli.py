@@ -254,6 +254,14 @@ def train(
             "(see docs/adaptive.md)."
         ),
     ] = "evaluation",
+    eval_every: Annotated[
+        int,
+        typer.Option(
+            help="Steps between the greedy held-out evaluations that keep the weights under "
+            "the evaluation rule (0: every 10k).",
+            min=0,
+        ),
+    ] = 0,
     tensorboard: Annotated[bool, typer.Option(help="Write TensorBoard scalars.")] = True,
     overwrite: Annotated[
         bool, typer.Option(help="Retrain runs already trained in OUT and replace them.")
@@ -304,6 +312,13 @@ def train(
                 f"{name}: {text!r} does not belong to method {method!r}; "
                 f"its parameter is {main_name}"
             )
+    kept_by = adaptive_checkpoint if method == "adaptive" else checkpoint
+    if eval_every and actions == "discrete" and kept_by != "evaluation":
+        flag = "--adaptive-checkpoint" if method == "adaptive" else "--checkpoint"
+        raise ConfigError(
+            f"--eval-every: {eval_every} sets when the evaluation rule evaluates, but "
+            f"{flag} is {kept_by!r}; use {flag} evaluation or leave --eval-every out"
+        )
     widths = {} if hidden is None else {"hidden": parse_widths("--hidden", hidden)}
     learner = {"ddqn": DDQNConfig(), "sac": SACConfig()}
     if actions == "continuous":
@@ -353,6 +368,7 @@ def train(
                 steps=steps,
                 pad=pad,
                 actions=actions,
+                eval_every=eval_every,
                 **learner,
             )
             for seed in seed_list

@@ -149,11 +149,29 @@ class SweepConfig:
         check_choice("actions", self.actions, ACTION_KINDS)
         check_instance("sac", self.sac, SACConfig)
         object.__setattr__(self, "settings", self._checked_settings())
+        self._check_eval_every()
         if self.continuous:
             self._check_continuous()
         elif self.sac != SACConfig():
             raise ConfigError("sac: only used with actions 'continuous'; leave it out")
         self._check_runs_differ()
+
+    def _check_eval_every(self) -> None:
+        """``eval_every`` times the evaluation rule: every rule in force must be it."""
+        if not self.eval_every:
+            return
+        if self.continuous:
+            rules = {"sac.checkpoint": self.sac.checkpoint}
+        else:
+            rules = {"ddqn.checkpoint": self.ddqn.checkpoint}
+            if "adaptive" in (self.settings or {}):
+                rules["ddqn.adaptive_checkpoint"] = self.ddqn.adaptive_checkpoint
+        for name, rule in rules.items():
+            if rule != "evaluation":
+                raise ConfigError(
+                    f"eval_every: {self.eval_every} sets when the evaluation rule evaluates, "
+                    f"but {name} is {rule!r}; set it to 'evaluation' or leave eval_every out"
+                )
 
     @property
     def continuous(self) -> bool:
