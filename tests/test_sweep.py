@@ -210,6 +210,7 @@ def test_a_sweep_sets_how_often_its_copilots_are_evaluated_for_their_weights() -
     adaptive = replace(config, settings={"adaptive": (0.3,)})
     with pytest.raises(ConfigError, match=r"ddqn\.adaptive_checkpoint is 'within'"):
         replace(adaptive, ddqn=DDQNConfig(adaptive_checkpoint="within"))
+    replace(adaptive, ddqn=DDQNConfig(checkpoint="final"))  # no copilot keeps by it
 
 
 def test_positions_are_recorded_for_figure3_settings_even_in_mixed_pilot_populations(

@@ -160,11 +160,14 @@ class SweepConfig:
         """``eval_every`` times the evaluation rule: every rule in force must be it."""
         if not self.eval_every:
             return
+        methods = set(self.settings)
         if self.continuous:
             rules = {"sac.checkpoint": self.sac.checkpoint}
-        else:
-            rules = {"ddqn.checkpoint": self.ddqn.checkpoint}
-            if "adaptive" in (self.settings or {}):
+        else:  # each rule that some copilot of the sweep keeps its weights by
+            rules = {}
+            if methods - {"adaptive"} or self.conditioned or self.cross_eval:
+                rules["ddqn.checkpoint"] = self.ddqn.checkpoint
+            if "adaptive" in methods:
                 rules["ddqn.adaptive_checkpoint"] = self.ddqn.adaptive_checkpoint
         for name, rule in rules.items():
             if rule != "evaluation":
