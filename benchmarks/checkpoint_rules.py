@@ -171,11 +171,11 @@ def main() -> None:
     table = pd.concat(tables, ignore_index=True)
     args.out.mkdir(parents=True, exist_ok=True)
     write_atomic(args.out / "evaluations.parquet", lambda tmp: table.to_parquet(tmp, index=False))
+    rules = list(dict.fromkeys(table["rule"]))
     print(
-        f"# {len(table) // (len(RULES) + len(args.schedule))} copilots, {args.steps} steps, "
+        f"# {len(table) // len(rules)} copilots, {args.steps} steps, "
         f"{time.perf_counter() - started:.0f} s wall"
     )
-    rules = list(dict.fromkeys(table["rule"]))
     best = table.loc[table.groupby(["pilot", "method", "seed"])["return"].idxmax(), "rule"]
     for rule in rules:
         rows = table[table["rule"] == rule]

@@ -312,13 +312,13 @@ def train(
                 f"{name}: {text!r} does not belong to method {method!r}; "
                 f"its parameter is {main_name}"
             )
-    kept_by = adaptive_checkpoint if method == "adaptive" else checkpoint
-    if eval_every and actions == "discrete" and kept_by != "evaluation":
-        flag = "--adaptive-checkpoint" if method == "adaptive" else "--checkpoint"
-        raise ConfigError(
-            f"--eval-every: {eval_every} sets when the evaluation rule evaluates, but "
-            f"{flag} is {kept_by!r}; use {flag} evaluation or leave --eval-every out"
-        )
+    if actions == "discrete":
+        from iasa.learning.checkpoint import check_evaluation_period
+
+        adaptive = method == "adaptive"
+        flag = "--adaptive-checkpoint" if adaptive else "--checkpoint"
+        kept_by = adaptive_checkpoint if adaptive else checkpoint
+        check_evaluation_period("--eval-every", eval_every, {flag: kept_by})
     widths = {} if hidden is None else {"hidden": parse_widths("--hidden", hidden)}
     learner = {"ddqn": DDQNConfig(), "sac": SACConfig()}
     if actions == "continuous":

@@ -38,6 +38,7 @@ from iasa.interventions import (
     check_penalty_range,
 )
 from iasa.lander import PAD_MODES
+from iasa.learning.checkpoint import check_evaluation_period
 from iasa.learning.config import ACTION_KINDS, DDQNConfig, RunConfig
 from iasa.learning.sac_config import SACConfig
 from iasa.pilots import canonical_pilot
@@ -158,8 +159,6 @@ class SweepConfig:
 
     def _check_eval_every(self) -> None:
         """``eval_every`` times the evaluation rule: every rule in force must be it."""
-        if not self.eval_every:
-            return
         methods = set(self.settings)
         if self.continuous:
             rules = {"sac.checkpoint": self.sac.checkpoint}
@@ -169,12 +168,7 @@ class SweepConfig:
                 rules["ddqn.checkpoint"] = self.ddqn.checkpoint
             if "adaptive" in methods:
                 rules["ddqn.adaptive_checkpoint"] = self.ddqn.adaptive_checkpoint
-        for name, rule in rules.items():
-            if rule != "evaluation":
-                raise ConfigError(
-                    f"eval_every: {self.eval_every} sets when the evaluation rule evaluates, "
-                    f"but {name} is {rule!r}; set it to 'evaluation' or leave eval_every out"
-                )
+        check_evaluation_period("eval_every", self.eval_every, rules)
 
     @property
     def continuous(self) -> bool:

@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from iasa.errors import check_choice
+from iasa.errors import ConfigError, check_choice
 from iasa.learning.network import StackedMLP
 
 ADAPTIVE_CHECKPOINTS = ("within", "band", "final", "evaluation")
@@ -70,6 +70,19 @@ def evaluation_schedule(rule: str, eval_every: int, eval_episodes: int) -> tuple
     if rule == "evaluation" and not eval_every:
         return CHECKPOINT_EVAL_EVERY, CHECKPOINT_EVAL_EPISODES
     return eval_every, eval_episodes
+
+
+def check_evaluation_period(period: str, eval_every: int, rules: dict[str, str]) -> None:
+    """Refuse a set ``eval_every`` (named ``period``) beside a rule that is not the
+    evaluation rule: ``rules`` maps each rule in force, named as its caller shows it
+    (``--checkpoint``, ``ddqn.checkpoint``), to its value. The period times only the
+    evaluation rule, and :func:`evaluation_schedule` would let it override the others."""
+    for name, rule in rules.items():
+        if eval_every and rule != "evaluation":
+            raise ConfigError(
+                f"{period}: {eval_every} sets when the evaluation rule evaluates, but {name} "
+                f"is {rule!r}; make it 'evaluation' or leave {period} out"
+            )
 
 
 def pick_near_target(returns: np.ndarray, rates: np.ndarray, target: float) -> int:
