@@ -168,10 +168,10 @@ def test_balance_units_cuts_lopsided_populations_and_keeps_even_ones() -> None:
         populations.setdefault(run.population_key(), []).append(run)
     for members in populations.values():  # each pilot's members together, as plan_units does
         members.sort(key=lambda run: (run.pilot, run.pad))
-    whole = sorted(populations.values(), key=len, reverse=True)  # kept whole: 64 and 16
-    assert [len(u) for u in whole] == [64, 16]
+    whole = sorted(populations.values(), key=len, reverse=True)  # kept whole: 72 and 16
+    assert [len(u) for u in whole] == [72, 16]
     cut = balance_units(whole, workers=2)
-    assert [len(u) for u in cut] == [40, 24, 16]
+    assert [len(u) for u in cut] == [44, 28, 16]
     assert plan_units(runs, workers=2) == cut  # the units a sweep or iasa train runs
     assert sorted(run.name for unit in cut for run in unit) == sorted(run.name for run in runs)
     assert all(len({run.population_key() for run in unit}) == 1 for unit in cut)

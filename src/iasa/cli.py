@@ -20,9 +20,16 @@ from iasa.console import (
 )
 from iasa.errors import ConfigError, check_choice
 from iasa.interventions import InterventionConfig, parse_penalty_range
-from iasa.options import check_executor, check_seed, parse_numbers, parse_seeds, parse_widths
+from iasa.options import (
+    check_executor,
+    check_seed,
+    parse_numbers,
+    parse_seeds,
+    parse_widths,
+    snapshot_period,
+)
 from iasa.progress import TrainingProgress
-from iasa.schema import METHODS, OUTCOMES
+from iasa.schema import METHODS, OUTCOMES, SNAPSHOT_EVERY
 
 app = typer.Typer(
     help="Intervention-Aware Shared Autonomy: copilots that assist a pilot on Lunar Lander.",
@@ -39,6 +46,12 @@ PilotOpt = Annotated[
         help="optimal, heuristic, noop, laggy, noisy or sensor, with parameters if wanted: "
         "noisy:p=0.25, noisy:mode=burst, laggy:p=0.5, sensor:deadband=0.2; or bc:PATH, a "
         "pilot cloned from sessions (iasa train-pilot --from-sessions)."
+    ),
+]
+SnapshotOpt = Annotated[
+    float,
+    typer.Option(
+        help="Seconds of training between snapshots that a killed run resumes from (0: none)."
     ),
 ]
 PadOpt = Annotated[str, typer.Option(help="Landing pad: center or random.")]
@@ -276,10 +289,12 @@ def train(
     ] = 10,
     executor: ExecutorOpt = "local",
     address: AddressOpt = None,
+    snapshot_every: SnapshotOpt = SNAPSHOT_EVERY,
 ) -> None:
     """Train copilots: every seed x every value of the method's parameter, at once.
 
-    Runs already trained in OUT are kept (run the same command again to resume).
+    Runs already trained in OUT are kept (run the same command again to resume); a
+    killed training resumes from its last snapshot (every 10 minutes by default).
     With --actions continuous they are SAC copilots on the continuous lander (any method,
     --penalty-range too); --batch-size, --buffer-size, --learning-starts,
     --learning-rate and --hidden then set SAC's settings, whose defaults are SAC's own.
@@ -290,6 +305,7 @@ def train(
 
     check_choice("--actions", actions, ACTION_KINDS)
     check_executor(executor, address)
+    every = snapshot_period(snapshot_every)
     values = {"alpha": alpha, "budget": budget, "penalty": penalty, "target_rate": target_rate}
     check_choice("method", method, METHODS)
     from iasa.interventions import MAIN_PARAMETER
@@ -386,6 +402,7 @@ def train(
             address=address,
             log=console.print,
             overwrite=overwrite,
+            snapshot_every=every,
         )
     trained = [r for r in results if not r.reloaded]
     if trained:
@@ -794,15 +811,20 @@ def load_sweep_config(preset: str | None, config: str | None):
     return named_preset(preset) if preset is not None else SweepConfig.from_toml(config)
 
 
-def _run_sweep(sweep_config, out: str, workers: int, executor: str, address: str | None):
+def _run_sweep(
+    sweep_config, out: str, workers: int, executor: str, address: str | None, every: float
+):
     """Run a sweep with a progress bar (plain lines in a log) over its unfinished runs."""
     from iasa.experiments.sweep import pending_runs, run_sweep
 
     check_executor(executor, address)
+    every = snapshot_period(every)
     pending = pending_runs(sweep_config, out)
     total = sum(run.steps for run in pending)
     with TrainingProgress(total, f"sweep {sweep_config.name}", len(pending)) as bar:
-        return run_sweep(sweep_config, out, workers, executor, address, console.print, bar.update)
+        return run_sweep(
+            sweep_config, out, workers, executor, address, console.print, bar.update, every
+        )
 
 
 SweepPresetOpt = Annotated[
@@ -822,10 +844,12 @@ def sweep(
     workers: Annotated[int, typer.Option(help="Local processes.", min=1)] = 2,
     executor: ExecutorOpt = "local",
     address: AddressOpt = None,
+    snapshot_every: SnapshotOpt = SNAPSHOT_EVERY,
 ) -> None:
-    """Train and evaluate pilots x methods x settings x seeds; killed, it resumes where it was."""
+    """Train and evaluate pilots x methods x settings x seeds; killed, it resumes where it was
+    (finished copilots are kept, trainings resume from their last snapshot)."""
     sweep_config = load_sweep_config(preset, config)
-    tables = _run_sweep(sweep_config, out, workers, executor, address)
+    tables = _run_sweep(sweep_config, out, workers, executor, address, snapshot_every)
     copilots = tables["copilots"]
     console.print(f"{len(copilots)} copilot/baseline rows -> {out}/copilots.parquet")
 
@@ -837,11 +861,13 @@ def reproduce(
     workers: Annotated[int, typer.Option(help="Local processes.", min=1)] = 2,
     executor: ExecutorOpt = "local",
     address: AddressOpt = None,
+    snapshot_every: SnapshotOpt = SNAPSHOT_EVERY,
 ) -> None:
     """The main job: the quick sweep (resumable), then its figures and report."""
     from iasa.reporting.report import build_report
 
-    _run_sweep(load_sweep_config(preset, None), out, workers, executor, address)
+    sweep_config = load_sweep_config(preset, None)
+    _run_sweep(sweep_config, out, workers, executor, address, snapshot_every)
 
     written = build_report(out)
     console.print(f"wrote {written.html}\nwrote {written.markdown}")

@@ -74,6 +74,6 @@ def print_interrupted(signum: int) -> int:
     name = "Ctrl-C" if signum == signal.SIGINT else "SIGTERM"
     print_error(
         f"interrupted ({name}): every finished run is saved; run the same command again "
-        "to resume (finished runs are skipped)"
+        "to resume (finished runs are skipped, trainings go on from their last snapshot)"
     )
     return INTERRUPTED[signum]

@@ -14,6 +14,7 @@ the screen) or ``"timeout"`` (``max_episode_steps`` reached).
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import gymnasium as gym
@@ -78,16 +79,54 @@ class PadLunarLander(LunarLander):
         self._steps = 0
         self._prev_pad_shaping: float | None = None
         self._in_stock_reset = False
+        # what the episode so far is made of, to rebuild it when unpickled (see __getstate__)
+        self._episode_start: dict[str, Any] | None = None
+        self._episode_options: dict[str, Any] | None = None
+        self._episode_actions = np.zeros((max_episode_steps, 2))
         if pad == "random":
             low = np.append(self.observation_space.low, -1.0).astype(np.float32)
             high = np.append(self.observation_space.high, 1.0).astype(np.float32)
             self.observation_space = spaces.Box(low, high)
+
+    # -- pickling: an episode is rebuilt from its start and actions ---------------
+    def __getstate__(self) -> dict[str, Any]:
+        """What rebuilds this lander: its settings, its generator's state when the episode
+        began and the commands stepped since (a Box2D world cannot be pickled).
+
+        Gymnasium builds a new world at every reset and steps it deterministically, so
+        replaying the episode gives the same world, state and generator, bit for bit (a
+        training run snapshotted mid-way continues as it would have: tested)."""
+        steps = min(self._steps, len(self._episode_actions))
+        return {
+            "pad": self.pad,
+            "max_episode_steps": self.max_episode_steps,
+            "render_mode": self.render_mode,
+            "start": self._episode_start,
+            "seed": getattr(self, "_np_random_seed", None),
+            "options": self._episode_options,
+            "actions": self._episode_actions[:steps].copy(),
+            "steps": self._steps,
+        }
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__(state["pad"], state["max_episode_steps"], state["render_mode"])
+        if state["start"] is None:  # never reset
+            return
+        generator = np.random.Generator(np.random.PCG64())
+        generator.bit_generator.state = state["start"]
+        self._np_random, self._np_random_seed = generator, state["seed"]
+        self.reset(options=state["options"])  # no seed: the restored generator goes on
+        for action in state["actions"]:
+            self.step(action)
+        self._steps = state["steps"]
 
     # -- reset -------------------------------------------------------------
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         gym.Env.reset(self, seed=seed)
+        self._episode_start = copy.deepcopy(self.np_random.bit_generator.state)
+        self._episode_options = options
         if self.pad == "random":
             self.pad_chunk = int(self.np_random.integers(FIRST_PAD_CHUNK, LAST_PAD_CHUNK + 1))
         # The stock reset builds the centre-pad world (seeding was done above)
@@ -155,6 +194,8 @@ class PadLunarLander(LunarLander):
             return super().step(action)
         prev_stock_shaping = self.prev_shaping
         state, reward, terminated, _, info = super().step(action)
+        if self._steps < len(self._episode_actions):  # stepping on past the limit: not kept
+            self._episode_actions[self._steps] = action
         self._steps += 1
         at_rest = not self.lander.awake
         crashed = self.game_over or abs(state[0]) >= 1.0

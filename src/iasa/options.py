@@ -81,3 +81,10 @@ def check_executor(executor: str, address: str | None = None) -> None:
     check_choice("--executor", executor, EXECUTORS)
     if address is not None and executor != "ray":
         refuse("--address", address, "left out unless --executor ray")
+
+
+def snapshot_period(seconds: float) -> float | None:
+    """``--snapshot-every``'s seconds as the trainers take them: ``None`` (never) for 0."""
+    if not math.isfinite(seconds) or seconds < 0:
+        refuse("--snapshot-every", seconds, "a number of seconds >= 0 (0: no snapshots)")
+    return None if seconds == 0 else float(seconds)

@@ -86,6 +86,8 @@ EPISODES_FILE = "episodes.parquet"  # one row per evaluation episode
 COPILOTS_FILE = "copilots.parquet"  # one row per copilot (per_seed) and pilot alone
 POSITIONS_FILE = "positions.parquet"  # per-step positions at Figure 3's settings
 TRAINING_FILE = "training.parquet"  # one row per training episode of every run
+SNAPSHOT_FOLDER = ".snapshots"  # trainings in progress, beside the run folders
+SNAPSHOT_EVERY = 600.0  # seconds of training between snapshots, by default
 #: The tidy tables of a sweep folder, by name.
 SWEEP_TABLES = {
     "episodes": EPISODES_FILE,

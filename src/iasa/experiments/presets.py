@@ -98,12 +98,13 @@ def tiny() -> SweepConfig:
 
 #: continuous-quick's settings per method, spread over the intervention-rate range; they
 #: hold Figure 3's reference settings (tolerance 0.7, budget 50, penalty 5, target 0.7),
-#: the only ones whose positions a sweep records.
+#: the only ones whose positions a sweep records, and the targets the continuous-control
+#: issue asks the adaptive copilot to meet (0.1, 0.3 and 0.5).
 CONTINUOUS_QUICK_SETTINGS = {
     "tolerance": (0.3, 0.7),
     "penalty": (0.05, 0.5, 5.0),
     "budget": (50, 300),
-    "adaptive": (0.1, 0.3, 0.7),
+    "adaptive": (0.1, 0.3, 0.5, 0.7),
 }
 
 
@@ -113,17 +114,19 @@ def continuous_quick() -> SweepConfig:
 
     Each method SAC trains (asked when the preset is built, so a method joins when
     the SAC trainer supports it) at the settings of :data:`CONTINUOUS_QUICK_SETTINGS`:
-    with penalty, budget, adaptive and tolerance, 4 pilots x 10 settings x 2 seeds =
-    80 copilots, 28M copilot-steps.
+    with penalty, budget, adaptive and tolerance, 4 pilots x 11 settings x 2 seeds =
+    88 copilots, 31M copilot-steps.
 
-    Expected cost on 2 cores, an estimate: about 4 h 45 min. It comes from the SAC
-    speed measured on this machine, about 820 copilot-steps/s for 16 copilots in one
-    process, taken as a constant cost per copilot-step; evaluation (4,000 episodes) is
-    not counted. The penalty, adaptive and tolerance copilots make one population of
-    64, the budget copilots (one input more) one of 16; the sweep cuts them into units
-    of 40, 24 and 16 (:func:`~iasa.learning.runner.balance_units`), so each process
-    trains 40 copilots: 40 x 350k / 820 = 17,100 s. Kept whole, the population of 64
-    would take 7 h 35 min with the other core idle after 1 h 54 min.
+    Expected cost on 2 cores, an estimate: about 5 h 15 min, more than a working
+    session, which is why trainings are snapshotted (a killed sweep resumes mid-way:
+    :mod:`iasa.learning.snapshot`). It comes from the SAC speed measured on this
+    machine, about 820 copilot-steps/s for 16 copilots in one process, taken as a
+    constant cost per copilot-step; evaluation (4,400 episodes) is not counted. The
+    penalty, adaptive and tolerance copilots make one population of 72, the budget
+    copilots (one input more) one of 16; the sweep cuts them into units of 44, 28 and
+    16 (:func:`~iasa.learning.runner.balance_units`), so each process trains 44
+    copilots: 44 x 350k / 820 = 18,800 s. Kept whole, the population of 72 would take
+    8 h 32 min with the other core idle after 1 h 54 min.
     """
     settings = dict(CONTINUOUS_QUICK_SETTINGS)
     return SweepConfig(

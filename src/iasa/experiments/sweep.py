@@ -45,6 +45,7 @@ from iasa.learning.runner import (
     run_units,
     train_unit,
 )
+from iasa.learning.snapshot import Snapshots
 from iasa.models import SIDECAR_FILE, Model
 from iasa.schema import (
     CALIBRATION_FILE,
@@ -55,6 +56,8 @@ from iasa.schema import (
     GROUP_COLUMNS,
     POSITIONS_FILE,
     RESULTS_LAYOUT,
+    SNAPSHOT_EVERY,
+    SNAPSHOT_FOLDER,
     SWEEP_FILE,
     SWEEP_TABLES,
     read_table,
@@ -115,6 +118,7 @@ def train_and_evaluate_unit(
     cross_pilots: list[str],
     conditioned: ConditionedConfig | None,
     tensorboard: str | None,
+    snapshots: Snapshots | None = None,
     progress: Any = None,
     unit: int = 0,
 ) -> dict[str, dict[str, bytes]]:
@@ -124,7 +128,7 @@ def train_and_evaluate_unit(
     caller to write, so workers need no shared filesystem (a Ray cluster).
     The evaluation file comes last: it marks the run finished.
     """
-    trained = train_unit(runs, tensorboard, progress, unit)
+    trained = train_unit(runs, tensorboard, snapshots, progress, unit)
     results = [result for result, _ in trained]
     files = {
         f"{RUNS_FOLDER}/{r.run.name}": {**(logs if tensorboard == "" else {}), **result_files(r)}
@@ -223,10 +227,14 @@ def run_sweep(
     address: str | None = None,
     log: Callable[[str], None] = print,
     progress: ProgressFn | None = None,
+    snapshot_every: float | None = SNAPSHOT_EVERY,
 ) -> dict[str, pd.DataFrame]:
     """Train and evaluate every unfinished run, then (re)build the tidy tables.
 
     ``progress(unit, info)`` receives the training summaries of each work unit.
+    With the local executor each unit's training is snapshotted in
+    ``out/.snapshots`` every ``snapshot_every`` seconds (``None``: never), so a
+    killed sweep resumes mid-training (:mod:`iasa.learning.snapshot`).
     """
     out = Path(out)
     started = time.perf_counter()
@@ -242,14 +250,24 @@ def run_sweep(
     cross = list(config.cross_eval.pilots) if config.cross_eval else []
     units = plan_units(pending, workers)
     tensorboard = "" if executor == "ray" else str(out / RUNS_FOLDER)
+    snapshots = None
+    if executor != "ray" and snapshot_every is not None:
+        snapshots = Snapshots(str(out / SNAPSHOT_FOLDER), snapshot_every)
     args = (
         config.eval_episodes,
         list(config.positions_for),
         cross,
         config.conditioned,
         tensorboard,
+        snapshots,
     )
-    save = lambda files: save_unit(out, files)  # noqa: E731
+
+    def save(files: dict[str, dict[str, bytes]]) -> list[str]:
+        names = save_unit(out, files)
+        if snapshots is not None:
+            snapshots.forget(names)
+        return names
+
     run_units(units, train_and_evaluate_unit, args, save, executor, workers, address, log, progress)
     baselines = pilot_baselines(config, out)
     tables = collect(config, out, baselines)

@@ -8,6 +8,7 @@ stop before non-finite weights are kept.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import torch
@@ -74,6 +75,18 @@ def clip_grad_norm_per_member(
         for p in params:
             p.grad.mul_(scale.view(-1, *([1] * (p.grad.dim() - 1))))
     return norms
+
+
+def trained_copies(tensors: list[torch.Tensor]) -> list[torch.Tensor]:
+    """Copies of ``tensors`` to pickle (a view of a flat buffer would pickle all of it)."""
+    return [tensor.detach().clone() for tensor in tensors]
+
+
+def restore_trained(tensors: list[torch.Tensor], saved: list[torch.Tensor]) -> None:
+    """Copy :func:`trained_copies` back into a freshly built learner's tensors."""
+    with torch.no_grad():
+        for tensor, value in zip(tensors, saved, strict=True):
+            tensor.copy_(value)
 
 
 def first_non_finite(values: torch.Tensor) -> int | None:
@@ -154,6 +167,10 @@ class FlatAdam:
     def zero_grad(self) -> None:
         self.grads.zero_()
 
+    def trained(self) -> list[torch.Tensor]:
+        """What its steps change: the (flat) parameters, both moments and the step count."""
+        return [self.values, self.exp_avg, self.exp_avg_sq, self.steps]
+
     def step(self) -> None:
         """What ``torch.optim.Adam(fused=True).step()`` does, without its per-call overhead."""
         for p in self.params:  # gradients must have gone into the flat buffer
@@ -192,7 +209,7 @@ class PopulationLearner:
     """
 
     def __init__(self, sizes: list[int], seeds: list[int], config: DDQNConfig) -> None:
-        self.config = config
+        self.config, self.seeds = config, list(seeds)
         self.online = StackedMLP(sizes, seeds)
         self.target = StackedMLP(sizes, seeds)
         self.target.load_state_dict(self.online.state_dict())
@@ -200,6 +217,20 @@ class PopulationLearner:
         self.optimizer = FlatAdam(self.params, lr=config.learning_rate)
         self.grad_norms = torch.zeros(len(seeds))  # each member's, before the last clip
         self._buffers: _UpdateBuffers | None = None
+
+    def _trained(self) -> list[torch.Tensor]:
+        return [*self.optimizer.trained(), *self.target.parameters(), self.grad_norms]
+
+    def __getstate__(self) -> dict[str, Any]:
+        """How it was built and what training changed (online weights and Adam's state, the
+        target): its parameters are views of Adam's flat buffer, which pickle would not
+        keep, so unpickling builds it again and copies those in."""
+        built = (self.online.sizes, self.seeds, self.config)
+        return {"built": built, "trained": trained_copies(self._trained())}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__(*state["built"])
+        restore_trained(self._trained(), state["trained"])
 
     def q_values(self, obs: torch.Tensor) -> torch.Tensor:
         """Greedy-network Q-values for ``[P, B, obs]`` observations."""

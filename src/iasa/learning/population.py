@@ -49,6 +49,7 @@ from iasa.learning.ddqn import PopulationLearner
 from iasa.learning.learning_terms import LearningTerms
 from iasa.learning.policy import PopulationPolicy, greedy_actions, tolerance_alphas
 from iasa.learning.replay import PopulationReplay
+from iasa.learning.snapshot import SnapshotStore, resume_or_start
 from iasa.rollout import episode_metrics, run_episodes
 from iasa.schema import EPISODE_METRICS
 from iasa.seeding import member_rng, member_seed
@@ -76,6 +77,7 @@ class TrainResult:
     #: with ``alternative_checkpoints``: what every adaptive rule would have kept
     alternatives: dict[str, Kept] = field(default_factory=dict)
     reloaded: bool = False  # read back from a finished run's folder, not trained now
+    resumed_at: tuple[int, ...] = ()  # steps at which training resumed from a snapshot
 
     def __post_init__(self) -> None:
         """A conditioned copilot learns no lambda: its ``penalty`` is its range's geometric
@@ -267,8 +269,8 @@ class TrainingLoop:
         self.step, self.epsilon = 0, self.config.epsilon(0, self.steps)
 
     def run(self, callbacks: list[Callback]) -> None:
-        """Train for every step, calling the callbacks."""
-        for step in range(self.steps):
+        """Train from the steps done (none, or a snapshot's) to the last, calling the callbacks."""
+        for step in range(self.step, self.steps):
             self.epsilon = self.config.epsilon(step, self.steps)
             settled = self.config.settled(step, self.steps)
             info, greedy_intervened = self._collect(step, settled, callbacks)
@@ -411,6 +413,7 @@ def train_population(
     progress_every: int = 1000,
     alternative_checkpoints: bool = False,
     callbacks: Sequence[Callback] = (),
+    snapshot: SnapshotStore | None = None,
 ) -> list[TrainResult]:
     """Train every run of a compatible population at once; one result per run, in order.
 
@@ -419,11 +422,19 @@ def train_population(
     ``alternative_checkpoints`` an adaptive run also returns, in
     ``alternatives``, what every rule of :data:`ADAPTIVE_CHECKPOINTS` would keep.
     ``callbacks`` are called after the checkpoint rules (to record or measure more).
+    With a ``snapshot`` store, training resumes from its snapshot if it holds one
+    and saves one every few minutes (:mod:`iasa.learning.snapshot`).
     """
     torch.set_num_threads(1)
+
+    def start() -> dict[str, Any]:
+        loop = TrainingLoop(runs)  # checks the runs first
+        rules, compared = checkpoint_rules(runs, alternative_checkpoints)
+        return {"loop": loop, "rules": rules, "compared": compared}
+
     started = time.perf_counter()
-    loop = TrainingLoop(runs)
-    rules, compared = checkpoint_rules(runs, alternative_checkpoints)
+    parts, snapshots = resume_or_start(snapshot, start, on_episode)
+    loop, rules, compared = parts["loop"], parts["rules"], parts["compared"]
     hooks: list[Callback] = [*rules]
     hooks += [rule for rule in compared.values() if rule not in rules]
     hooks += callbacks
@@ -432,9 +443,11 @@ def train_population(
     hooks.append(MemoryTrim())
     if progress is not None:
         hooks.append(ProgressReport(progress, progress_every, loop.members))
+    if snapshots is not None:  # last: each step's work done
+        hooks.append(snapshots)
     loop.run(hooks)
 
-    seconds = time.perf_counter() - started
+    seconds = time.perf_counter() - started if snapshots is None else snapshots.seconds()
     evaluation = next((r for r in rules if isinstance(r, EvaluationCheckpoint)), None)
     results = []
     for index, run in enumerate(runs):
@@ -457,6 +470,7 @@ def train_population(
                 alternatives={
                     rule_name: rule.kept(index) or final for rule_name, rule in compared.items()
                 },
+                resumed_at=() if snapshots is None else snapshots.resumed_at,
             )
         )
     return results

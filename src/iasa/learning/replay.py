@@ -10,7 +10,7 @@ transition is learned from (see :func:`iasa.learning.ddqn.double_dqn_targets`).
 from __future__ import annotations
 
 import mmap
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -60,7 +60,7 @@ class MemberRows:
         self.members = members = len(seeds)
         self._table = zeroed_table((members, capacity, width))
         self._row = np.zeros((members, width), dtype=np.float32)
-        self.table = torch.from_numpy(self._table)
+        self._share()
         self.position = 0
         self.size = 0
         self._rngs = [member_rng(seed, "replay") for seed in seeds]
@@ -69,6 +69,24 @@ class MemberRows:
 
     #: where each field of a transition sits in a row (set by the subclass)
     columns: dict[str, slice]
+
+    def __getstate__(self) -> dict[str, Any]:
+        """The stored rows (only those written) and the sampling streams; the tensors that
+        view the table are made again when unpickled (:meth:`_share`)."""
+        state = {k: v for k, v in self.__dict__.items() if not isinstance(v, torch.Tensor)}
+        state["_table"] = self._table[:, : self.size].copy()
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        rows = state.pop("_table")
+        self.__dict__.update(state)
+        self._table = zeroed_table((self.members, self.capacity, self.width))
+        self._table[:, : self.size] = rows
+        self._share()
+
+    def _share(self) -> None:
+        """The table as a tensor sharing its memory (subclasses add their views of it)."""
+        self.table = torch.from_numpy(self._table)
 
     def add(
         self,
@@ -118,14 +136,8 @@ class PopulationReplay(MemberRows):
     """
 
     def __init__(self, capacity: int, obs_size: int, seeds: list[int], batch_size: int) -> None:
-        super().__init__(capacity, 2 * obs_size + 4, seeds, batch_size)
         self.obs_size = n = obs_size
-        self.obs = self.table[:, :, :n]
-        self.next_obs = self.table[:, :, n : 2 * n]
-        self.actions = self.table[:, :, 2 * n]
-        self.raw_rewards = self.table[:, :, 2 * n + 1]
-        self.charged = self.table[:, :, 2 * n + 2]
-        self.terminated = self.table[:, :, 2 * n + 3]
+        super().__init__(capacity, 2 * obs_size + 4, seeds, batch_size)
         self.columns = {
             "obs": slice(0, n),
             "next_obs": slice(n, 2 * n),
@@ -134,6 +146,16 @@ class PopulationReplay(MemberRows):
             "charged": slice(2 * n + 2, 2 * n + 3),
             "terminated": slice(2 * n + 3, 2 * n + 4),
         }
+
+    def _share(self) -> None:
+        super()._share()
+        n = self.obs_size
+        self.obs = self.table[:, :, :n]
+        self.next_obs = self.table[:, :, n : 2 * n]
+        self.actions = self.table[:, :, 2 * n]
+        self.raw_rewards = self.table[:, :, 2 * n + 1]
+        self.charged = self.table[:, :, 2 * n + 2]
+        self.terminated = self.table[:, :, 2 * n + 3]
 
     def sample(self) -> Batch:
         """``batch_size`` transitions per member, uniformly from what it has stored."""

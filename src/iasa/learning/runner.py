@@ -39,8 +39,14 @@ from iasa.errors import ConfigError, TrainingDivergedError, check_choice
 from iasa.io import check_writable, remove_leftovers, write_files
 from iasa.learning.config import RunConfig
 from iasa.learning.population import TrainResult, train_population
+from iasa.learning.snapshot import Snapshots, SnapshotStore
 from iasa.models import SIDECAR_FILE, load_model, model_files, model_meta
-from iasa.schema import CHECKPOINT_EVALUATIONS_FILE, CURVE_FILE
+from iasa.schema import (
+    CHECKPOINT_EVALUATIONS_FILE,
+    CURVE_FILE,
+    SNAPSHOT_EVERY,
+    SNAPSHOT_FOLDER,
+)
 
 EXECUTORS = ("local", "ray")
 TENSORBOARD_FOLDER = "tensorboard"
@@ -68,11 +74,7 @@ def plan_units(
         populations.setdefault(run.population_key(), []).append(run)
     for members in populations.values():
         members.sort(key=lambda run: (str(run.pilot), run.pad))
-    units = [
-        members[i : i + max_members]
-        for members in populations.values()
-        for i in range(0, len(members), max_members)
-    ]
+    units = list(populations.values())
     while units and len(units) < workers:
         largest = max(range(len(units)), key=lambda i: len(units[i]))
         unit = units[largest]
@@ -80,7 +82,11 @@ def plan_units(
             break
         half = -(-len(unit) // 2)
         units[largest : largest + 1] = [unit[:half], unit[half:]]
-    return balance_units(sorted(units, key=len, reverse=True), workers)  # longest first
+    balanced = balance_units(sorted(units, key=len, reverse=True), workers)
+    capped = [
+        unit[i : i + max_members] for unit in balanced for i in range(0, len(unit), max_members)
+    ]  # after balancing: a cut of a population of 72 is 44 + 28, not 64 + 8 cut again
+    return sorted(capped, key=len, reverse=True)  # longest first
 
 
 def _makespan(sizes: list[int], workers: int) -> int:
@@ -146,13 +152,14 @@ def train_members(
     runs: list[RunConfig],
     progress: Callable[[dict[str, Any]], None] | None = None,
     on_episode: Callable[[int, dict[str, Any]], None] | None = None,
+    snapshot: SnapshotStore | None = None,
 ) -> list[TrainResult]:
     """Train one population with the trainer of its kind of action (Double DQN or SAC)."""
     if runs[0].actions == "continuous":
         from iasa.learning.sac_training import train_continuous_population
 
-        return train_continuous_population(runs, progress=progress, on_episode=on_episode)
-    return train_population(runs, progress=progress, on_episode=on_episode)
+        return train_continuous_population(runs, progress, on_episode, snapshot)
+    return train_population(runs, progress=progress, on_episode=on_episode, snapshot=snapshot)
 
 
 # -- one run folder -----------------------------------------------------------------------
@@ -216,6 +223,7 @@ def result_files(result: TrainResult) -> RunFiles:
         "checkpoint": result.checkpoint,
         "checkpoint_step": result.checkpoint_step,
         "train_seconds": result.seconds,
+        "resumed_at": list(result.resumed_at),  # steps at which a snapshot was resumed
     }
     meta = model_meta(result.run, result.state, result.penalty, score)
     return {
@@ -287,6 +295,7 @@ def load_result(folder: Path) -> TrainResult:
         checkpoint=str(score.get("checkpoint", "final")),
         checkpoint_step=int(score.get("checkpoint_step") or model.run.steps),
         reloaded=True,
+        resumed_at=tuple(score.get("resumed_at") or ()),
     )
 
 
@@ -307,6 +316,7 @@ class _Direct:
 def train_unit(
     runs: list[RunConfig],
     tensorboard: str | None,
+    snapshots: Snapshots | None = None,
     progress: Any = None,
     unit: int = 0,
 ) -> list[tuple[TrainResult, RunFiles]]:
@@ -314,8 +324,11 @@ def train_unit(
 
     ``tensorboard`` is the folder holding the run folders, where TensorBoard
     files are written live; ``""`` writes them to a temporary folder and
-    returns them only (a Ray worker). ``progress.put((unit, info))`` receives
-    the unit's summaries.
+    returns them only (a Ray worker). With ``snapshots`` the unit's training is
+    snapshotted every few minutes and resumed from after a kill
+    (:mod:`iasa.learning.snapshot`; the caller deletes the snapshot once the
+    results are saved: :meth:`~iasa.learning.snapshot.Snapshots.forget`).
+    ``progress.put((unit, info))`` receives the unit's summaries.
     """
 
     def report(info: dict[str, Any]) -> None:
@@ -330,8 +343,9 @@ def train_unit(
             for member in range(len(runs)):  # an earlier, killed attempt's files
                 shutil.rmtree(logger.folder(member), ignore_errors=True)
         on_episode = None if logger is None else logger.on_episode
+        store = None if snapshots is None else snapshots.store(runs)
         try:
-            results = train_members(runs, progress=report, on_episode=on_episode)
+            results = train_members(runs, report, on_episode, store)
         finally:
             if logger is not None:
                 logger.close()
@@ -548,8 +562,13 @@ def train_runs(
     address: str | None = None,
     log: Callable[[str], None] | None = None,
     overwrite: bool = False,
+    snapshot_every: float | None = SNAPSHOT_EVERY,
 ) -> list[TrainResult]:
     """Train every run (results in the given order) and save each under ``out/{run.name}``.
+
+    With the local executor each unit's training is snapshotted in
+    ``out/.snapshots`` every ``snapshot_every`` seconds (``None``: never) and a
+    killed one resumes from its snapshot (:mod:`iasa.learning.snapshot`).
 
     A run already finished in ``out`` is not trained again (its result is read
     back) unless ``overwrite``; a folder holding a different run is refused
@@ -573,6 +592,10 @@ def train_runs(
     pending = [run for run in runs if run.name not in by_name]
     live = "" if executor == "ray" or out_path is None else str(out_path)
 
+    snapshots = None
+    if live and snapshot_every is not None:
+        snapshots = Snapshots(str(out_path / SNAPSHOT_FOLDER), snapshot_every)
+
     def save(pairs: list[tuple[TrainResult, RunFiles]]) -> list[str]:
         for result, logs in pairs:
             by_name[result.run.name] = result
@@ -581,9 +604,12 @@ def train_runs(
                 if live == "":  # TensorBoard files came back as bytes: write them first
                     files = {**logs, **files}
                 write_files(out_path / result.run.name, files)
-        return [result.run.name for result, _ in pairs]
+        names = [result.run.name for result, _ in pairs]
+        if snapshots is not None:
+            snapshots.forget(names)
+        return names
 
     units = plan_units(pending, workers, max_members)
-    args = (live if tensorboard else None,)
+    args = (live if tensorboard else None, snapshots)
     run_units(units, train_unit, args, save, executor, workers, address, log, progress)
     return [by_name[run.name] for run in runs]

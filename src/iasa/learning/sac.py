@@ -37,11 +37,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
 
-from iasa.learning.ddqn import FlatAdam, denormals_flushed, first_non_finite, learning_rewards
+from iasa.learning.ddqn import (
+    FlatAdam,
+    denormals_flushed,
+    first_non_finite,
+    learning_rewards,
+    restore_trained,
+    trained_copies,
+)
 from iasa.learning.network import StackedMLP
 from iasa.learning.replay import Batch
 from iasa.learning.sac_config import SACConfig  # its home: RunConfig holds one
@@ -186,7 +194,7 @@ class PopulationSAC:
     def __init__(
         self, obs_size: int, action_size: int, seeds: list[int], config: SACConfig
     ) -> None:
-        self.config, self.members = config, len(seeds)
+        self.config, self.members, self.seeds = config, len(seeds), list(seeds)
         self.obs_size, self.action_size = obs_size, action_size
         self.target_entropy = config.entropy_target(action_size)
         hidden = list(config.hidden)
@@ -209,6 +217,23 @@ class PopulationSAC:
         self.target_values.copy_(self.critic_optimizer.values)
         self.exploration = MemberDraws(seeds, "sac-explore")
         self.update_noise = MemberDraws(seeds, "sac-update")
+
+    def _trained(self) -> list[torch.Tensor]:
+        optimizers = (self.actor_optimizer, self.critic_optimizer, self.alpha_optimizer)
+        return [*(t for o in optimizers for t in o.trained()), self.target_values]
+
+    def __getstate__(self) -> dict[str, Any]:
+        """How it was built, what training changed (weights, targets, Adam's states) and its
+        noise streams; unpickling builds it again and copies them in (as
+        :class:`~iasa.learning.ddqn.PopulationLearner`)."""
+        built = (self.obs_size, self.action_size, self.seeds, self.config)
+        trained = trained_copies(self._trained())
+        return {"built": built, "trained": trained, "noise": (self.exploration, self.update_noise)}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__(*state["built"])
+        restore_trained(self._trained(), state["trained"])
+        self.exploration, self.update_noise = state["noise"]
 
     @property
     def online(self) -> PopulationSAC:

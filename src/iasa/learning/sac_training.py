@@ -106,6 +106,7 @@ from iasa.learning.population import (
 )
 from iasa.learning.sac import MemberDraws, PopulationSAC
 from iasa.learning.sac_config import SACConfig
+from iasa.learning.snapshot import SnapshotStore, resume_or_start
 from iasa.rollout import run_episodes
 from iasa.schema import EPISODE_METRICS
 
@@ -133,6 +134,7 @@ class SACResult:
     evaluations: pd.DataFrame = field(default_factory=pd.DataFrame)  # periodic evaluations
     checkpoint: str = "final"  # the rule that kept the weights: evaluation or final
     checkpoint_step: int = 0  # the step at which they were taken
+    resumed_at: tuple[int, ...] = ()  # steps at which training resumed from a snapshot
 
 
 def check_sac_population(interventions: list[InterventionConfig], seeds: list[int]) -> None:
@@ -250,10 +252,20 @@ class SACTrainingLoop:
         self.curves: list[list[dict[str, Any]]] = [[] for _ in seeds]
         self.step = 0
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Everything but the tolerance rule's view of the learner's critic, made again
+        when unpickled (a pickled view would be a copy that no longer learns)."""
+        return {k: v for k, v in self.__dict__.items() if k != "critic"}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        if self.alpha is not None:
+            self.critic = OpenGateCritic(self.learner.critic)
+
     def run(self, callbacks: list[Callback]) -> None:
-        """Train for every step, calling the callbacks."""
+        """Train from the steps done (none, or a snapshot's) to the last, calling the callbacks."""
         config, rule = self.config, self.batch.rule
-        for step in range(self.steps):
+        for step in range(self.step, self.steps):
             settled = step >= config.learning_starts
             info, greedy = self._collect(step, settled, callbacks)
             if settled and step % config.train_freq == 0:
@@ -374,6 +386,7 @@ def train_sac_population(
     on_episode: EpisodeFn | None = None,
     eval_every: int = 0,
     eval_episodes: int = 20,
+    snapshot: SnapshotStore | None = None,
 ) -> list[SACResult]:
     """Train one SAC copilot per ``(intervention, seed)`` for ``steps`` steps, all at once;
     one result per member, in order, with its kept weights and its episode curve.
@@ -386,18 +399,28 @@ def train_sac_population(
 
     ``progress`` receives a summary every :data:`PROGRESS_EVERY` steps and at the end;
     ``on_episode(member, row)`` each finished episode's curve row. None of these
-    (nor evaluation) changes what is trained."""
+    (nor evaluation) changes what is trained. With a ``snapshot`` store, training
+    resumes from its snapshot if it holds one and saves one every few minutes
+    (:mod:`iasa.learning.snapshot`)."""
     torch.set_num_threads(1)  # small matrices: intra-op threads only synchronise
+
+    def start() -> dict[str, Any]:
+        loop = SACTrainingLoop(config, interventions, seeds, steps, pilot, pad, pilot_params)
+        evaluation = evaluation_checkpoint(loop.interventions, eval_every, eval_episodes)
+        return {"loop": loop, "evaluation": evaluation}
+
     started = time.perf_counter()
-    loop = SACTrainingLoop(config, interventions, seeds, steps, pilot, pad, pilot_params)
-    evaluation = evaluation_checkpoint(loop.interventions, eval_every, eval_episodes)
+    parts, snapshots = resume_or_start(snapshot, start, on_episode)
+    loop, evaluation = parts["loop"], parts["evaluation"]
     callbacks: list[Callback] = [] if evaluation is None else [evaluation]
     if on_episode is not None:
         callbacks.append(EpisodeHook(on_episode))
     if progress is not None:
         callbacks.append(ProgressReport(progress, PROGRESS_EVERY, loop.members, explores="alpha"))
+    if snapshots is not None:  # last: each step's work done
+        callbacks.append(snapshots)
     loop.run(callbacks)
-    seconds = time.perf_counter() - started
+    seconds = time.perf_counter() - started if snapshots is None else snapshots.seconds()
     results = []
     for index, seed in enumerate(seeds):
         name, kept = "final", loop.final(index)
@@ -414,6 +437,7 @@ def train_sac_population(
                 evaluations=pd.DataFrame() if evaluation is None else evaluation.table(index),
                 checkpoint=name,
                 checkpoint_step=kept.step,
+                resumed_at=() if snapshots is None else snapshots.resumed_at,
             )
         )
     return results
@@ -434,6 +458,7 @@ def train_continuous_population(
     runs: list[RunConfig],
     progress: ProgressFn | None = None,
     on_episode: EpisodeFn | None = None,
+    snapshot: SnapshotStore | None = None,
 ) -> list[TrainResult]:
     """Train compatible continuous runs (one population) with :func:`train_sac_population`;
     one :class:`TrainResult` per run, in order, as the Double DQN trainer's: by default
@@ -460,6 +485,7 @@ def train_continuous_population(
         on_episode=on_episode,
         eval_every=eval_every,
         eval_episodes=eval_episodes,
+        snapshot=snapshot,
     )
     return [
         TrainResult(
@@ -471,6 +497,7 @@ def train_continuous_population(
             seconds=result.seconds,
             checkpoint=result.checkpoint,
             checkpoint_step=result.checkpoint_step,
+            resumed_at=result.resumed_at,
         )
         for run, result in zip(runs, trained, strict=True)
     ]
