@@ -6,9 +6,14 @@ from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
+import pytest
 
+from iasa.errors import ConfigError
+from iasa.interventions import InterventionConfig
 from iasa.learning.callbacks import EvaluationCheckpoint
 from iasa.learning.checkpoint import CANDIDATES, BestTrainingMean, pick_near_target
+from iasa.learning.config import DDQNConfig, RunConfig
+from iasa.learning.sac_config import SACConfig
 from iasa.seeding import RECHECK_SEED, TRAINING_EVAL_SEED
 
 
@@ -199,3 +204,32 @@ def test_pick_near_target_prefers_the_band_then_the_closest() -> None:
     assert pick_near_target(np.array([5.0, 9.0, 7.0]), np.array([0.31, 0.25, 0.29]), 0.3) == 2
     assert pick_near_target(np.array([5.0, 9.0]), np.array([0.4, 0.25]), 0.3) == 1
     assert pick_near_target(np.array([3.0, 3.0]), np.array([0.3, 0.3]), 0.3) == 0
+
+
+@pytest.mark.parametrize(
+    ("changes", "field"),
+    [
+        ({"ddqn": DDQNConfig(checkpoint="final")}, "ddqn.checkpoint is 'final'"),
+        ({"ddqn": DDQNConfig(checkpoint="training-mean")}, "ddqn.checkpoint is 'training-mean'"),
+        (
+            {
+                "intervention": InterventionConfig("adaptive", target_rate=0.3),
+                "ddqn": DDQNConfig(adaptive_checkpoint="within"),
+            },
+            "ddqn.adaptive_checkpoint is 'within'",
+        ),
+        (
+            {"actions": "continuous", "sac": SACConfig(checkpoint="final")},
+            "sac.checkpoint is 'final'",
+        ),
+    ],
+)
+def test_a_run_refuses_an_evaluation_period_beside_a_rule_that_does_not_evaluate(
+    changes: dict, field: str
+) -> None:
+    """A period times only the evaluation rule: a run built directly (not by the CLI or a
+    sweep file, which refuse it first) must not let it override another rule."""
+    base = RunConfig("laggy", InterventionConfig("penalty", penalty=0.5), steps=1000)
+    with pytest.raises(ConfigError, match=f"eval_every: 500 sets .*, but {field}"):
+        RunConfig(**{**base.__dict__, **changes, "eval_every": 500})
+    assert RunConfig(**{**base.__dict__, **changes}).eval_every == 0  # no period: allowed

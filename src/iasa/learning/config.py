@@ -23,7 +23,11 @@ from iasa.errors import (
 )
 from iasa.interventions import DEFAULT_DUAL, InterventionConfig
 from iasa.lander import PAD_MODES, observation_size
-from iasa.learning.checkpoint import ADAPTIVE_CHECKPOINTS, CHECKPOINTS
+from iasa.learning.checkpoint import (
+    ADAPTIVE_CHECKPOINTS,
+    CHECKPOINTS,
+    check_evaluation_period,
+)
 from iasa.learning.sac_config import SACConfig
 from iasa.pilots import canonical_pilot, pilot_label
 
@@ -143,6 +147,22 @@ class RunConfig:
             self._check_continuous()
         elif self.sac != SACConfig():
             raise ConfigError("sac: only used with actions 'continuous'; leave it out")
+        check_evaluation_period("eval_every", self.eval_every, {self.kept_by: self.checkpoint})
+
+    @property
+    def kept_by(self) -> str:
+        """The setting that says how this run's weights are kept, by its field's name."""
+        if self.actions == "continuous":
+            return "sac.checkpoint"
+        return "ddqn.adaptive_checkpoint" if self.method == "adaptive" else "ddqn.checkpoint"
+
+    @property
+    def checkpoint(self) -> str:
+        """How this run's weights are kept (:mod:`iasa.learning.checkpoint`): the rule
+        :attr:`kept_by` names."""
+        if self.actions == "continuous":
+            return self.sac.checkpoint
+        return self.ddqn.adaptive_checkpoint if self.method == "adaptive" else self.ddqn.checkpoint
 
     def _check_continuous_pilot(self) -> None:
         """Refuse a pilot with no continuous version (optimal, bc:PATH, base=optimal)."""
@@ -230,15 +250,12 @@ class RunConfig:
         if intervention is not None:
             extra_inputs = int(intervention.method == "budget") + int(intervention.conditioned)
             dual = intervention.dual or DEFAULT_DUAL
-        kept_by = (
-            self.ddqn.adaptive_checkpoint if self.method == "adaptive" else self.ddqn.checkpoint
-        )
         return (
             self.pilot if self.pilot_params else self.pilot is None,
             tuple(sorted(self.pilot_params.items())),
             observation_size(self.pad) + extra_inputs,  # the input, but the pilot's action
             dual,
-            kept_by,
+            self.checkpoint,
             self.steps,
             self.ddqn,
             self.eval_every,

@@ -384,7 +384,7 @@ def checkpoint_rules(
         if alternative_checkpoints and np.isnan(targets).any():
             raise ConfigError("alternative_checkpoints: only for a population of adaptive runs")
     # one rule for every member: the population's key makes it the same for all
-    rule = config.adaptive_checkpoint if first.method == "adaptive" else config.checkpoint
+    rule = first.checkpoint
     eval_every, eval_episodes = evaluation_schedule(rule, first.eval_every, first.eval_episodes)
     rules: list[CheckpointRule] = []
     if eval_every:  # periodic evaluations decide; training windows are not used

@@ -74,7 +74,7 @@ class MemberRows:
         """The stored rows (only those written) and the sampling streams; the tensors that
         view the table are made again when unpickled (:meth:`_share`)."""
         state = {k: v for k, v in self.__dict__.items() if not isinstance(v, torch.Tensor)}
-        state["_table"] = self._table[:, : self.size].copy()
+        state["_table"] = self._table[:, : self.size]  # pickled now: a view will do
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:

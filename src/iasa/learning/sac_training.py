@@ -471,7 +471,7 @@ def train_continuous_population(
     if first.actions != "continuous":
         raise ConfigError(f"actions: {first.actions!r} runs are trained by train_population")
     eval_every, eval_episodes = evaluation_schedule(
-        first.sac.checkpoint, first.eval_every, first.eval_episodes
+        first.checkpoint, first.eval_every, first.eval_episodes
     )
     trained = train_sac_population(
         first.sac,
