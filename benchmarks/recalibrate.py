@@ -1,7 +1,7 @@
 """Calibrate a sweep's conditioned copilots again, without retraining them.
 
 A conditioned copilot's deployed rate depends on how its lambda was calibrated
-(:func:`iasa.calibration.calibrate_all`: grids of lambdas flown on held-out
+(:func:`iasa.calibration.calibrated`: grids of lambdas flown on held-out
 episodes). This script loads every conditioned model of a finished sweep
 (``--sweep`` folder, its ``runs/``), calibrates it to ``--targets`` with
 ``--episodes`` held-out episodes per lambda tried, flies each calibrated copilot
@@ -25,7 +25,7 @@ import pandas as pd
 import torch
 from assistance_figure import settings
 
-from iasa.calibration import at_penalty, calibrate_all
+from iasa.calibration import calibrated
 from iasa.evaluation import evaluate_models, per_seed
 from iasa.experiments.sweep import RUNS_FOLDER
 from iasa.io import write_atomic
@@ -45,9 +45,8 @@ def recalibrate(
     """One row per copilot and target: chosen lambda, calibration rate, evaluation means."""
     rows = []
     for model in models:
-        found = calibrate_all(model, targets, episodes)
-        deployed = [at_penalty(model, f.penalty, t) for f, t in zip(found, targets, strict=True)]
-        table = per_seed(evaluate_models(deployed, eval_episodes, EVAL_SEED).episodes)
+        found, deployed = zip(*calibrated(model, targets, episodes), strict=True)
+        table = per_seed(evaluate_models(list(deployed), eval_episodes, EVAL_SEED).episodes)
         table = table.sort_values("value").reset_index(drop=True)
         for (_, row), calibration in zip(table.iterrows(), found, strict=True):
             rows.append(

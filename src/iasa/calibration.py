@@ -152,3 +152,12 @@ def calibrate_all(
     calibrating each target alone."""
     measured: dict[tuple[float, ...], np.ndarray] = {}
     return [calibrate(model, t, episodes, measured=measured, **kwargs) for t in target_rates]
+
+
+def calibrated(
+    model: Model, target_rates: list[float], episodes: int = 30
+) -> list[tuple[Calibration, Model]]:
+    """The model calibrated to each target rate (:func:`calibrate_all`), each calibration
+    with the model to fly at its lambda (:func:`at_penalty`, recording the target)."""
+    found = calibrate_all(model, target_rates, episodes)
+    return [(f, at_penalty(model, f.penalty, f.target_rate)) for f in found]

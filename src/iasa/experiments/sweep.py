@@ -30,7 +30,7 @@ from typing import Any
 import pandas as pd
 
 from iasa import __version__
-from iasa.calibration import at_penalty, calibrate_all
+from iasa.calibration import at_penalty, calibrated
 from iasa.errors import ConfigError, check_choice
 from iasa.evaluation import evaluate_models, evaluate_pilot_alone, per_seed
 from iasa.experiments.sweep_config import ConditionedConfig, SweepConfig
@@ -102,10 +102,9 @@ def deployments(
         deployed += [at_penalty(model, value) for value in conditioned.penalties]
         tables = []
         targets = conditioned.target_rates
-        found_all = calibrate_all(model, targets, conditioned.calibration_episodes)
-        for target, found in zip(targets, found_all, strict=True):
-            deployed.append(at_penalty(model, found.penalty, target))
-            tables.append(found.tried.assign(target_rate=target, chosen=found.penalty))
+        for found, flown in calibrated(model, targets, conditioned.calibration_episodes):
+            deployed.append(flown)
+            tables.append(found.tried.assign(target_rate=found.target_rate, chosen=found.penalty))
         if tables:
             calibrations[str(model.path)] = _parquet_bytes(pd.concat(tables, ignore_index=True))
     return deployed, calibrations
