@@ -317,3 +317,46 @@ def test_sb3_sac_learns_briefly_on_the_registered_continuous_copilot_env() -> No
     action, _ = model.predict(obs, deterministic=True)
     assert action.shape == (3,) and np.abs(action).max() <= 1.0
     env.step(action)
+
+
+def test_the_output_layers_rows_first_gradient_changes_no_bit() -> None:
+    """Autograd through a StackedMLP whose narrow output layer is computed transposed: the
+    gradient is made contiguous before the ReLU's (for speed); every gradient is the one
+    of the plain composition, bit for bit, and the forward is unchanged."""
+    from iasa.learning.network import StackedMLP, affine
+
+    net = StackedMLP([13, 32, 32, 1], seeds=list(range(6)))
+    assert net.transposed_output
+    x = torch.randn(6, 64, 13, generator=torch.Generator().manual_seed(0))
+
+    def plain(x: torch.Tensor) -> torch.Tensor:
+        *hidden, (weight, bias) = net.layers
+        for w, b in hidden:
+            x = torch.relu(affine(x, w, b))
+        return affine(x, weight, bias, transposed=True)
+
+    grads = []
+    for forward in (net.forward, plain):
+        net.zero_grad()
+        inputs = x.clone().requires_grad_(True)
+        out = forward(inputs)
+        (out * out).sum().backward()
+        grads.append([inputs.grad, *(p.grad.clone() for p in net.parameters())])
+        assert torch.equal(out, plain(x))
+    for ours, reference in zip(*grads, strict=True):
+        assert torch.equal(ours, reference)
+
+    def nodes(fn: object) -> set[str]:  # the names of every node of an autograd graph
+        names, seen, todo = set(), set(), [fn]
+        while todo:
+            node = todo.pop()
+            if node is not None and id(node) not in seen:
+                seen.add(id(node))
+                names.add(type(node).__name__)
+                todo += [n for n, _ in node.next_functions]
+        return names
+
+    learning = net.forward(x.clone().requires_grad_(True))
+    assert "_RowsFirstGradientBackward" in nodes(learning.grad_fn)  # applied when learning
+    with torch.no_grad():
+        assert torch.equal(net.forward(x), plain(x))  # acting: no autograd, nothing added

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import torch
@@ -44,6 +45,25 @@ def affine(
         )
         return product.transpose(1, 2)
     return torch.baddbmm(bias, x, weight, out=out)
+
+
+class _RowsFirstGradient(torch.autograd.Function):
+    """The identity, whose gradient is made contiguous (rows first) on its way back.
+
+    Placed before an output layer computed transposed (:func:`affine`): that layer's
+    gradient with respect to its input arrives transposed, and the ReLU's gradient
+    (``threshold_backward``) over a transposed and a rows-first tensor ran several
+    times slower than over two rows-first ones (a SAC update of 44 members: 8.4 ms
+    per call, a quarter of the update). A copy and a mask change no bit (tested).
+    """
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:
+        return x.view_as(x)
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
+        return grad.contiguous()
 
 
 class StackedMLP(torch.nn.Module):
@@ -92,6 +112,8 @@ class StackedMLP(torch.nn.Module):
         *hidden, (weight, bias) = layers
         for w, b in hidden:
             x = torch.relu(affine(x, w, b))
+        if self.transposed_output and x.requires_grad:  # learning through autograd (SAC)
+            x = _RowsFirstGradient.apply(x)
         return affine(x, weight, bias, transposed=self.transposed_output)
 
     def member_state(self, index: int) -> dict[str, np.ndarray]:

@@ -84,7 +84,9 @@ from iasa.learning.callbacks import (
     EpisodeHook,
     EvaluationCheckpoint,
     Kept,
+    MemoryTrim,
     ProgressReport,
+    reuse_freed_memory,
 )
 from iasa.learning.checkpoint import evaluation_schedule
 from iasa.learning.config import RunConfig
@@ -403,6 +405,7 @@ def train_sac_population(
     resumes from its snapshot if it holds one and saves one every few minutes
     (:mod:`iasa.learning.snapshot`)."""
     torch.set_num_threads(1)  # small matrices: intra-op threads only synchronise
+    reuse_freed_memory()
 
     def start() -> dict[str, Any]:
         loop = SACTrainingLoop(config, interventions, seeds, steps, pilot, pad, pilot_params)
@@ -417,6 +420,7 @@ def train_sac_population(
         callbacks.append(EpisodeHook(on_episode))
     if progress is not None:
         callbacks.append(ProgressReport(progress, PROGRESS_EVERY, loop.members, explores="alpha"))
+    callbacks.append(MemoryTrim())
     if snapshots is not None:  # last: each step's work done
         callbacks.append(snapshots)
     loop.run(callbacks)
