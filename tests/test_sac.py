@@ -264,8 +264,9 @@ def test_short_training_on_the_lander_gives_finite_weights_and_a_curve() -> None
     rows = pd.concat([r.curve for r in results])  # under 20 episodes: all are the latest
     assert (report["step"], report["steps"], report["members"]) == (400, 400, 2)
     assert report["penalty"] == pytest.approx(0.55)
-    assert set(report) == {"step", "steps", "members", "return", "intervention_rate", "penalty",
-                           "alpha"}  # fmt: skip
+    assert set(report) == {"step", "steps", "resumed_from", "members", "return",
+                           "intervention_rate", "penalty", "alpha"}  # fmt: skip
+    assert report["resumed_from"] == 0  # a training from the start
     assert 0 < len(rows) <= 20
     for key in ("return", "intervention_rate", "alpha"):
         assert report[key] == pytest.approx(rows[key].mean()), key

@@ -45,6 +45,7 @@ class TrainingProgress:
         )
         self.task = self.progress.add_task(description, total=total, rate=0.0, stats="")
         self.done: dict[int, int] = {}
+        self.resumed: dict[int, int] = {}  # steps a unit had done before (its snapshot's)
         self.latest: dict[int, dict[str, Any]] = {}
         self.total, self.copilots, self.finished = total, copilots, 0
         self.started = time.perf_counter()
@@ -74,12 +75,11 @@ class TrainingProgress:
         """A work unit's summary (see :func:`iasa.learning.population.train_population`)."""
         with self._lock:
             self.done[unit] = info["step"] * info["members"]
+            self.resumed[unit] = info.get("resumed_from", 0) * info["members"]
             if info["step"] == info["steps"]:
                 self.finished += info["members"]
             self.latest[unit] = info
-        completed = sum(self.done.values())
-        elapsed = max(1e-9, time.perf_counter() - self.started)
-        rate = completed / elapsed
+        completed, rate = sum(self.done.values()), self.rate()
         infos = list(self.latest.values())
 
         def mean(key: str) -> float:
@@ -92,11 +92,15 @@ class TrainingProgress:
         self.stats = stats
         self.progress.update(self.task, completed=completed, rate=rate, stats=stats)
 
+    def rate(self) -> float:
+        """Steps per second of this command's training (steps resumed from are not its)."""
+        new = sum(self.done.values()) - sum(self.resumed.values())
+        return new / max(1e-9, time.perf_counter() - self.started)
+
     def line(self) -> str:
         """The plain progress line of a log: where all units are now."""
         with self._lock:
-            completed, stats = sum(self.done.values()), self.stats
-        rate = completed / max(1e-9, time.perf_counter() - self.started)
+            completed, stats, rate = sum(self.done.values()), self.stats, self.rate()
         if self.total and completed >= self.total:
             stats = f"training done; evaluating and saving  (last: {stats})"
         left = (self.total - completed) / rate if rate > 0 else float("inf")

@@ -227,11 +227,14 @@ class ProgressReport(Callback):
     ) -> None:
         self.function, self.every, self.explores = function, every, explores
         self.recent: deque[dict[str, Any]] = deque(maxlen=max(20, members))
+        self.resumed_from: int | None = None  # the step this training started at
 
     def on_episode(self, loop: TrainingLoop, member: int, row: dict[str, Any]) -> None:
         self.recent.append(row)
 
     def on_step(self, loop: TrainingLoop) -> None:
+        if self.resumed_from is None:  # 0, or a snapshot's step (rates count what is new)
+            self.resumed_from = loop.step - 1
         if loop.step % self.every and loop.step != loop.steps:
             return
         latest = list(self.recent)
@@ -244,6 +247,7 @@ class ProgressReport(Callback):
             {
                 "step": loop.step,
                 "steps": loop.steps,
+                "resumed_from": self.resumed_from,
                 "members": loop.members,
                 "return": mean("return"),
                 "intervention_rate": mean("intervention_rate"),
