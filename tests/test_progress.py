@@ -50,13 +50,19 @@ def test_no_line_is_printed_after_the_run_ends(
     assert "training done" in bar.line()  # all steps done: evaluating and saving
 
 
-def test_steps_resumed_from_a_snapshot_count_as_done_but_not_in_the_rate() -> None:
+def test_steps_resumed_from_a_snapshot_count_as_done_but_not_in_the_rate(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
     """A unit resumed at step 800 of 1000 has done 800 steps before this command: they are
     done (the bar and the time left start there) but this command did not make them."""
     bar = TrainingProgress(total=4000, description="test", copilots=4)
     bar.started -= 10.0  # as if this command had run for 10 s
     resumed = {**info(900), "resumed_from": 800}  # 100 new steps x 2 members
     bar.update(0, resumed)
+    bar.update(0, {**resumed, "step": 950})
     bar.update(1, {**info(100), "resumed_from": 0})  # 100 new steps x 2 members
+    bar.update(0, resumed)
     assert bar.line().startswith("2,000/4,000 steps")
     assert 39 < bar.rate() < 40.1  # (200 + 200) new steps in about 10 s, not 2,000
+    said = [line for line in capsys.readouterr().out.splitlines() if "resumed" in line]
+    assert said == ["  a unit of 2 copilots resumed from its snapshot at step 800 of 1,000"]

@@ -164,7 +164,9 @@ def test_a_killed_sac_population_resumes_from_its_snapshot_as_if_never_stopped(
         assert b.resumed_at == (2 * CHECK,)  # after SAC's first updates (from step 300)
 
 
-def test_a_snapshot_of_other_runs_or_a_broken_one_is_ignored(tmp_path: Path) -> None:
+def test_a_snapshot_of_other_runs_or_a_broken_one_is_ignored(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     runs = dqn_runs()
     store = SnapshotStore(tmp_path / "unit.pkl", runs)
     assert store.load() is None and store.ignored is None  # none yet
@@ -176,9 +178,12 @@ def test_a_snapshot_of_other_runs_or_a_broken_one_is_ignored(tmp_path: Path) -> 
     assert store.load() is None and "unreadable" in store.ignored
     store.path.write_bytes(b"not a pickle")
     assert store.load() is None and "unreadable" in store.ignored
-    # a training given a broken snapshot starts over and gives the numbers of a straight one
+    # a training given a broken snapshot starts over, says so, and gives the numbers of a
+    # straight one
     (result,) = train_population(runs[:1], snapshot=SnapshotStore(store.path, runs[:1], OFTEN))
     assert result.resumed_at == ()
+    said = capsys.readouterr().out
+    assert f"snapshot {store.path} not used (unreadable" in said and "from the start" in said
     assert same_state(result.state, train_population(runs[:1])[0].state)
 
 

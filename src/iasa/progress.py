@@ -73,9 +73,17 @@ class TrainingProgress:
 
     def update(self, unit: int, info: dict[str, Any]) -> None:
         """A work unit's summary (see :func:`iasa.learning.population.train_population`)."""
+        resumed_from = info.get("resumed_from", 0)
+        if resumed_from and unit not in self.resumed:
+            console.print(
+                f"  a unit of {info['members']} copilots resumed from its snapshot at step "
+                f"{resumed_from:,} of {info['steps']:,}",
+                highlight=False,
+                soft_wrap=True,
+            )
         with self._lock:
             self.done[unit] = info["step"] * info["members"]
-            self.resumed[unit] = info.get("resumed_from", 0) * info["members"]
+            self.resumed[unit] = resumed_from * info["members"]
             if info["step"] == info["steps"]:
                 self.finished += info["members"]
             self.latest[unit] = info

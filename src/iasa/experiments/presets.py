@@ -117,16 +117,16 @@ def continuous_quick() -> SweepConfig:
     with penalty, budget, adaptive and tolerance, 4 pilots x 11 settings x 2 seeds =
     88 copilots, 31M copilot-steps.
 
-    Expected cost on 2 cores, an estimate: about 5 h 15 min, more than a working
-    session, which is why trainings are snapshotted (a killed sweep resumes mid-way:
-    :mod:`iasa.learning.snapshot`). It comes from the SAC speed measured on this
-    machine, about 820 copilot-steps/s for 16 copilots in one process, taken as a
-    constant cost per copilot-step; evaluation (4,400 episodes) is not counted. The
-    penalty, adaptive and tolerance copilots make one population of 72, the budget
-    copilots (one input more) one of 16; the sweep cuts them into units of 44, 28 and
-    16 (:func:`~iasa.learning.runner.balance_units`), so each process trains 44
-    copilots: 44 x 350k / 820 = 18,800 s. Kept whole, the population of 72 would take
-    8 h 32 min with the other core idle after 1 h 54 min.
+    Cost on 2 cores: about 9 hours of training, more than a working session, which is
+    why trainings are snapshotted (a killed sweep resumes mid-way:
+    :mod:`iasa.learning.snapshot`). Measured on 2026-12-22: about 480 copilot-steps/s
+    per process (960 on the two), so 44 x 350k / 480 = 32,000 s for each process;
+    evaluation (4,400 episodes) comes on top. The penalty, adaptive and tolerance
+    copilots make one population of 72, the budget copilots (one input more) one of
+    16; the sweep cuts them into units of 44, 28 and 16
+    (:func:`~iasa.learning.runner.balance_units`), so each process trains 44
+    copilots (kept whole, the population of 72 would keep one core busy for 72 / 44
+    as long, the other idle for most of it).
     """
     settings = dict(CONTINUOUS_QUICK_SETTINGS)
     return SweepConfig(

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from iasa import __version__
+from iasa.console import console
 from iasa.io import write_atomic
 from iasa.learning.callbacks import Callback
 from iasa.learning.config import RunConfig
@@ -152,6 +153,13 @@ def resume_or_start(
     start afresh)."""
     started = time.perf_counter()
     saved = None if store is None else store.load()
+    if store is not None and store.ignored is not None:  # said, not silently retrained
+        console.print(
+            f"  snapshot {store.path} not used ({store.ignored}): its "
+            f"{len(store.runs)} copilot(s) are trained from the start",
+            highlight=False,
+            soft_wrap=True,
+        )
     if saved is None:
         parts, seconds, resumed = start(), 0.0, ()
     else:
