@@ -202,6 +202,11 @@ def test_train_runs_snapshots_a_unit_and_deletes_the_snapshot_once_saved(
     train_runs(runs, tmp_path, workers=1, tensorboard=False, snapshot_every=OFTEN)
     assert saved == [CHECK, 2 * CHECK]  # none at the end: the results are saved
     assert list((tmp_path / SNAPSHOT_FOLDER).iterdir()) == []
+    # a killed training's snapshot is resumed, unless asked to retrain (--overwrite)
+    store = Snapshots(str(tmp_path / SNAPSHOT_FOLDER), OFTEN).store(runs)
+    original(store, {"loop": "from a killed training"})
+    (result, _) = train_runs(runs, tmp_path, workers=1, tensorboard=False, overwrite=True)
+    assert result.resumed_at == () and not store.path.exists()
     saved.clear()
     again = [RunConfig(**{**r.__dict__, "seed": r.seed + 10}) for r in runs]
     train_runs(again, tmp_path, workers=1, tensorboard=False, snapshot_every=None)

@@ -571,9 +571,10 @@ def train_runs(
     killed one resumes from its snapshot (:mod:`iasa.learning.snapshot`).
 
     A run already finished in ``out`` is not trained again (its result is read
-    back) unless ``overwrite``; a folder holding a different run is refused
-    before anything is trained. ``progress(unit, info)`` is called in this
-    process with the summaries of each work unit (see :func:`train_population`).
+    back) unless ``overwrite`` (which also drops the snapshots of the units to
+    train); a folder holding a different run is refused before anything is trained.
+    ``progress(unit, info)`` is called in this process with the summaries of each
+    work unit (see :func:`train_population`).
     """
     check_unique(runs)
     check_choice("executor", executor, EXECUTORS)
@@ -610,6 +611,9 @@ def train_runs(
         return names
 
     units = plan_units(pending, workers, max_members)
+    if overwrite and snapshots is not None:  # retrain means from the start
+        for unit in units:
+            snapshots.forget([run.name for run in unit])
     args = (live if tensorboard else None, snapshots)
     run_units(units, train_unit, args, save, executor, workers, address, log, progress)
     return [by_name[run.name] for run in runs]
