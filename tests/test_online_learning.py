@@ -165,3 +165,28 @@ def test_rehearsed_learning_starts_at_once_and_resumes_without_rehearsing(
     assert resumed.replay.size == size
     assert np.array_equal(resumed.replay.table[0, :size], learner.replay.table[0, :size])
     assert resumed.row_episodes[:size].tolist() == [-1] * 40 + [0] * EPISODE_LENGTH
+
+
+def test_defer_proposes_the_persons_action_in_learning_episodes_only(copilot: Path) -> None:
+    """``defer``: the copilot proposes the person's own action (no intervention, nothing
+    charged) on that share of learning steps, so its replay holds what deferring to this
+    person is worth; frozen episodes fly greedily."""
+    learner, batch = fake_learner(copilot, defer=1.0, learning_starts=1_000)
+    for episode in range(3):
+        fly_episode(batch, learner, seed=episode, episode=episode)
+    n = learner.replay.size
+    pilot = learner.replay.obs[0, :n, 8:14].numpy().argmax(axis=1)
+    assert np.array_equal(learner.replay.actions[0, :n].numpy().astype(int), pilot)
+    assert not learner.replay.charged[0, :n].numpy().any()
+    learner.start_episode(3, learning=False)
+    obs = learner.replay.obs[0, :20].numpy()
+    assert np.array_equal(one_by_one(learner.policy, obs), one_by_one(learner.greedy, obs))
+    half, batch = fake_learner(copilot, defer=0.5, learning_starts=1_000)
+    for episode in range(20):
+        fly_episode(batch, half, seed=episode, episode=episode)
+    n = half.replay.size
+    pilot = half.replay.obs[0, :n, 8:14].numpy().argmax(axis=1)
+    agrees = half.replay.actions[0, :n].numpy().astype(int) == pilot
+    assert 0.4 < agrees.mean() < 0.8  # half deferred, and the greedy choice agrees sometimes
+    with pytest.raises(ConfigError, match=r"defer: 1\.5 is not allowed"):
+        OnlineConfig(defer=1.5)

@@ -258,3 +258,10 @@ def test_a_learning_protocol_flies_its_frozen_episodes_with_the_last_saved_model
     observations = np.concatenate([rows[list(STATE_NAMES)].to_numpy(np.float32), pilot], axis=1)
     expected = DeterministicActorPolicy.from_models([frozen])(observations, pilot)
     np.testing.assert_allclose(rows[COPILOT].to_numpy(np.float32), expected, atol=1e-6)
+
+
+def test_defer_closes_the_gate_in_learning_episodes(copilot: Path) -> None:
+    learner, batch = fake_learner(copilot, learning_starts=1_000, defer=1.0)
+    fly_episode(batch, learner, seed=0, episode=0)
+    assert (stored(learner, "actions")[:, 2] == -1.0).all()  # the person's command flown
+    assert not stored(learner, "charged").any()

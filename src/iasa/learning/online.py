@@ -86,6 +86,7 @@ import numpy as np
 import torch
 
 from iasa.actions import NUM_ACTIONS
+from iasa.continuous_interventions import GATE
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError, check_number, check_whole
 from iasa.interventions import InterventionRule
@@ -119,6 +120,11 @@ class OnlineConfig:
     # share of learning episodes' steps that explore (0: none): Double DQN a uniformly random
     # action, SAC an action sampled from its policy (1: every step, as SAC trains)
     epsilon: float = 0.0
+    # share of learning episodes' steps on which the copilot proposes the person's own
+    # action instead (defers: the person's is executed, nothing is charged), so that it
+    # learns what deferring to this person is worth, which its greedy flight, intervening
+    # where its pretraining pilot needed it, may never try (0: never)
+    defer: float = 0.0
     # Double DQN: transitions of the copilot flown with its own training pilot, put in the
     # replay before the person's (0: none); they keep what it learned in view while it adapts
     rehearsal: int = 0
@@ -136,6 +142,7 @@ class OnlineConfig:
         value = check_number("frame_share", self.frame_share, 0, 1, low_open=True)
         object.__setattr__(self, "frame_share", value)
         object.__setattr__(self, "epsilon", check_number("epsilon", self.epsilon, 0, 1))
+        object.__setattr__(self, "defer", check_number("defer", self.defer, 0, 1))
 
 
 class OnlineLearner:
@@ -191,6 +198,7 @@ class OnlineLearner:
         self.row_episodes = np.full(self.settings.buffer_size, -1, dtype=np.int64)
         self.greedy = self._greedy_policy()
         self._explore_rng: np.random.Generator | None = None
+        self._defer_rng: np.random.Generator | None = None
         self.owed = 0.0  # updates due but not yet made (no time left in their frame)
         self.learned_from: list[int] = []  # session episodes that gave transitions
         self.learning = False
@@ -284,14 +292,27 @@ class OnlineLearner:
         self._episode_transitions = 0
         # each episode's own stream: a resumed session explores as an unbroken one would
         self._explore_rng = member_rng(self.seed, f"online-explore-{episode}")
+        self._defer_rng = member_rng(self.seed, f"online-defer-{episode}")
 
     def policy(self, observations: np.ndarray, pilot_actions: np.ndarray) -> np.ndarray:
         """The copilot's actions: as deployed, with the learning weights; in a learning
-        episode, with probability ``epsilon``, an exploring action instead."""
+        episode, with probability ``epsilon``, an exploring action instead, and with
+        probability ``defer`` the person's own (:meth:`_deferred`)."""
         actions = self.greedy(observations, pilot_actions)
-        if self.learning and self.config.epsilon > 0.0:
-            return self._explore(actions, observations, pilot_actions, self._explore_rng)
+        if not self.learning:
+            return actions
+        if self.config.epsilon > 0.0:
+            actions = self._explore(actions, observations, pilot_actions, self._explore_rng)
+        if self.config.defer > 0.0:
+            defer = self._defer_rng.random(len(actions)) < self.config.defer
+            actions = self._deferred(actions, pilot_actions, defer)
         return actions
+
+    def _deferred(
+        self, actions: np.ndarray, pilot_actions: np.ndarray, defer: np.ndarray
+    ) -> np.ndarray:
+        """``actions`` where the copilot proposes not to intervene in the rows ``defer``."""
+        raise NotImplementedError
 
     def record(
         self,
@@ -531,6 +552,12 @@ class DDQNOnlineLearner(OnlineLearner):
         explore = draws[:, 0] < self.config.epsilon
         return np.where(explore, (draws[:, 1] * NUM_ACTIONS).astype(np.int64), actions)
 
+    def _deferred(
+        self, actions: np.ndarray, pilot_actions: np.ndarray, defer: np.ndarray
+    ) -> np.ndarray:
+        """The person's action proposed: the copilot's equals it, so it is no intervention."""
+        return np.where(defer, np.asarray(pilot_actions, dtype=actions.dtype), actions)
+
     def _after_update(self) -> None:
         if self.updates % self.target_every == 0:
             self.learner.sync_target()
@@ -642,6 +669,14 @@ class SACOnlineLearner(OnlineLearner):
         sampled = self.learner.act(obs, noise=torch.from_numpy(noise))[0].numpy()
         sampled = self.greedy.gated(sampled, observations, pilot_actions)
         return np.where(explore[:, None], sampled, actions)
+
+    def _deferred(
+        self, actions: np.ndarray, pilot_actions: np.ndarray, defer: np.ndarray
+    ) -> np.ndarray:
+        """The gate closed: the person's command is executed, nothing is charged."""
+        actions = np.array(actions, dtype=np.float32)
+        actions[defer, GATE] = -1.0
+        return actions
 
     def _optimizers(self) -> dict[str, FlatAdam]:
         learner = self.learner
