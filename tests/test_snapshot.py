@@ -1,7 +1,8 @@
 """Snapshots of trainings in progress: a killed training resumes where it was saved and ends
 with the numbers of a training never stopped; snapshots of other runs or broken ones are
 ignored; a finished unit's snapshot is deleted; a sweep killed with SIGKILL mid-training
-resumes from its snapshot."""
+resumes from its snapshot; Ctrl-C and SIGTERM take a snapshot at the end of the step before
+stopping (a second Ctrl-C stops at once), in the main process and in a sweep's workers."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ import pytest
 from cli_helpers import IASA, run_iasa
 
 import iasa.learning.snapshot as snapshot_module
+from iasa.console import Interrupted
 from iasa.interventions import InterventionConfig
 from iasa.lander import make_lander
 from iasa.learning.config import DDQNConfig, RunConfig
@@ -213,6 +215,78 @@ def test_train_runs_snapshots_a_unit_and_deletes_the_snapshot_once_saved(
     assert saved == [] and not list((tmp_path / SNAPSHOT_FOLDER).iterdir())
 
 
+# -- stopped on purpose: Ctrl-C and SIGTERM -------------------------------------------------
+
+NEVER = 1e9  # seconds: no periodic snapshot, only the one an interrupt asks for
+
+
+def interrupt_after(step: int, signals: int = 1, signum: int = signal.SIGINT) -> Any:
+    """An ``on_episode`` hook that sends this process ``signals`` signals, once, at its
+    first episode past ``step``; ``sent`` holds the step it sent them at."""
+
+    def hook(member: int, row: dict[str, Any]) -> None:
+        if row["step"] > step and not hook.sent:
+            hook.sent.append(row["step"])
+            for _ in range(signals):
+                os.kill(os.getpid(), signum)
+
+    hook.sent = []
+    return hook
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupt_takes_a_snapshot_at_the_end_of_its_step_and_resumes_from_it(
+    tmp_path: Path, signum: int, capfd: pytest.CaptureFixture[str]
+) -> None:
+    runs = dqn_runs()
+    straight = train_population(runs)
+    store = Snapshots(str(tmp_path), NEVER).store(runs)
+    hook = interrupt_after(CHECK + 30, signum=signum)
+    with pytest.raises(Interrupted) as stopped:
+        train_population(runs, on_episode=hook, snapshot=store)
+    assert stopped.value.signum == signum
+    assert "saving a snapshot at the end of this step" in capfd.readouterr().err
+    (step,) = hook.sent
+    assert snapshot_step(tmp_path) == step  # the episode ended in this step; saved after it
+    assert signal.getsignal(signum) is not snapshot_module._ask_for_snapshot  # put back
+    resumed = train_population(runs, snapshot=store)
+    for a, b in zip(straight, resumed, strict=True):
+        assert same_state(a.state, b.state) and a.penalty == b.penalty
+        pd.testing.assert_frame_equal(a.curve, b.curve)
+        pd.testing.assert_frame_equal(a.evaluations, b.evaluations)
+        assert b.resumed_at == (step,)
+
+
+def test_a_second_ctrl_c_stops_at_once_and_no_store_changes_nothing(tmp_path: Path) -> None:
+    runs = dqn_runs()[:1]
+    store = Snapshots(str(tmp_path), NEVER).store(runs)
+    with pytest.raises(Interrupted):  # the second Ctrl-C, raised in the hook
+        train_population(runs, on_episode=interrupt_after(CHECK, signals=2), snapshot=store)
+    assert not store.path.exists()
+    with pytest.raises(KeyboardInterrupt):  # pytest's own handler: nothing deferred
+        train_population(runs, on_episode=interrupt_after(CHECK))
+
+
+def test_a_sac_population_interrupted_resumes_from_the_snapshot_of_that_step(
+    tmp_path: Path,
+) -> None:
+    interventions = [InterventionConfig("penalty", penalty=0.5)]
+    seeds, steps = [0], 2 * CHECK
+    straight = train_sac_population(SAC, interventions, seeds, steps, pilot="laggy")
+    runs = [RunConfig("laggy", interventions[0], steps=steps, actions="continuous", sac=SAC)]
+    store = Snapshots(str(tmp_path), NEVER).store(runs)
+    hook = interrupt_after(CHECK + 30)
+    with pytest.raises(Interrupted):
+        train_sac_population(
+            SAC, interventions, seeds, steps, pilot="laggy", on_episode=hook, snapshot=store
+        )
+    (step,) = hook.sent
+    (resumed,) = train_sac_population(
+        SAC, interventions, seeds, steps, pilot="laggy", snapshot=store
+    )
+    assert same_state(straight[0].state, resumed.state) and resumed.resumed_at == (step,)
+
+
 # -- a sweep killed with SIGKILL --------------------------------------------------------------
 
 SWEEP = """
@@ -275,3 +349,48 @@ def test_a_sweep_killed_mid_training_resumes_from_its_snapshot_with_the_same_tab
         b = pd.read_parquet(tmp_path / "killed" / table)
         pd.testing.assert_frame_equal(a, b)
     assert list(folder.iterdir()) == []  # deleted once the unit was saved
+
+
+def test_a_sweep_stopped_with_sigterm_waits_for_its_workers_snapshots(tmp_path: Path) -> None:
+    """SIGTERM to the sweep alone (a batch system's time limit): its two workers are asked
+    to stop, each saves a snapshot at the end of its step, and the sweep resumes from them."""
+    (tmp_path / "snap.toml").write_text(SWEEP.replace("steps = 3000", "steps = 8000"))
+    common = ["--config", "snap.toml", "--workers", "2", "--snapshot-every", "1e-9"]
+    child = subprocess.Popen(
+        [*IASA, "sweep", *common, "--out", "stopped"],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    folder = tmp_path / "stopped" / SNAPSHOT_FOLDER
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and not (  # both units past their first snapshot
+        len(list(folder.glob("unit-*.pkl"))) == 2 and unit_steps(folder)[0] >= CHECK_EVERY
+    ):
+        time.sleep(0.2)
+    child.send_signal(signal.SIGTERM)
+    _, err = child.communicate(timeout=240)
+    assert child.returncode == 143, err
+    assert "interrupted (SIGTERM)" in err and "Traceback" not in err
+    steps = unit_steps(folder)
+    assert len(steps) == 2 and min(steps) >= CHECK_EVERY
+    # saved when asked, not only every 1,000 steps (both on a multiple: one in a million)
+    assert any(step % CHECK_EVERY for step in steps) and max(steps) < 8000
+    again = run_iasa("sweep", *common, "--out", "stopped", cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert again.stdout.count("resumed from its snapshot at step") == 2
+    assert list(folder.iterdir()) == []
+
+
+def unit_steps(folder: Path) -> list[int]:
+    """The steps of the snapshots in ``folder``, smallest first (0: one being written)."""
+    steps = []
+    for path in folder.glob("unit-*.pkl"):
+        try:
+            with open(path, "rb") as file:
+                pickle.load(file)
+                steps.append(int(pickle.load(file)["loop"].step))
+        except (EOFError, pickle.UnpicklingError, FileNotFoundError):
+            steps.append(0)
+    return sorted(steps)

@@ -31,6 +31,11 @@ def print_error(error: BaseException | str) -> None:
     Console(stderr=True, soft_wrap=True).print(f"error: {error}", markup=False, highlight=False)
 
 
+def print_notice(message: str) -> None:
+    """One line on stderr, as is: what a command does while it stops."""
+    Console(stderr=True, soft_wrap=True).print(message, markup=False, highlight=False)
+
+
 def reported(command: Callable[..., Any]) -> Callable[..., Any]:
     """Wrap a command: a :class:`ConfigError` becomes one line and exit status 2."""
 

@@ -76,7 +76,8 @@ class TrainingProgress:
         resumed_from = info.get("resumed_from", 0)
         if resumed_from and unit not in self.resumed:
             console.print(
-                f"  a unit of {info['members']} copilots resumed from its snapshot at step "
+                f"  a unit of {info['members']} copilot{'s' * (info['members'] != 1)} resumed "
+                f"from its snapshot at step "
                 f"{resumed_from:,} of {info['steps']:,}",
                 highlight=False,
                 soft_wrap=True,

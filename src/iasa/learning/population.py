@@ -49,7 +49,7 @@ from iasa.learning.ddqn import PopulationLearner
 from iasa.learning.learning_terms import LearningTerms
 from iasa.learning.policy import PopulationPolicy, greedy_actions, tolerance_alphas
 from iasa.learning.replay import PopulationReplay
-from iasa.learning.snapshot import SnapshotStore, resume_or_start
+from iasa.learning.snapshot import SnapshotStore, resume_or_start, snapshot_on_interrupt
 from iasa.rollout import episode_metrics, run_episodes
 from iasa.schema import EPISODE_METRICS
 from iasa.seeding import member_rng, member_seed
@@ -445,7 +445,8 @@ def train_population(
         hooks.append(ProgressReport(progress, progress_every, loop.members))
     if snapshots is not None:  # last: each step's work done
         hooks.append(snapshots)
-    loop.run(hooks)
+    with snapshot_on_interrupt(snapshots):
+        loop.run(hooks)
 
     seconds = time.perf_counter() - started if snapshots is None else snapshots.seconds()
     evaluation = next((r for r in rules if isinstance(r, EvaluationCheckpoint)), None)

@@ -25,6 +25,7 @@ import shutil
 import signal
 import tempfile
 import threading
+import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from contextlib import contextmanager
@@ -35,6 +36,7 @@ from typing import Any
 
 import pandas as pd
 
+from iasa.console import Interrupted, print_notice
 from iasa.errors import ConfigError, TrainingDivergedError, check_choice
 from iasa.io import check_writable, remove_leftovers, write_files
 from iasa.learning.config import RunConfig
@@ -50,6 +52,7 @@ from iasa.schema import (
 
 EXECUTORS = ("local", "ray")
 TENSORBOARD_FOLDER = "tensorboard"
+STOP_WAIT = 120  # seconds a stopped worker has to save its snapshot before it is killed
 
 #: ``progress(unit, info)``: the summaries of work unit ``unit`` (see :func:`train_population`)
 ProgressFn = Callable[[int, dict[str, Any]], None]
@@ -492,13 +495,30 @@ def _run_pool(
 
 
 def _stop(pool: ProcessPoolExecutor) -> None:
-    """Terminate a pool's workers now (their units are lost) and drop the queued units."""
+    """Stop a pool's workers and drop the queued units. SIGTERM asks each worker training
+    with snapshots to save one at the end of its step (:mod:`iasa.learning.snapshot`),
+    which it is given :data:`STOP_WAIT` seconds to do; then, or at a second Ctrl-C, the
+    workers left are killed (their units go on from their last snapshot)."""
     processes = list((getattr(pool, "_processes", None) or {}).values())
     for process in processes:
         process.terminate()
     pool.shutdown(wait=False, cancel_futures=True)
+    deadline = time.monotonic() + STOP_WAIT
+    try:
+        for index, process in enumerate(processes):
+            process.join(timeout=1 if index == 0 else max(0.0, deadline - time.monotonic()))
+            if index == 0 and any(p.is_alive() for p in processes):
+                print_notice(
+                    "stopping: the units in training save their snapshots at the end of "
+                    "their step (Ctrl-C again to stop at once)"
+                )
+                process.join(timeout=max(0.0, deadline - time.monotonic()))
+    except Interrupted:  # asked again: at once
+        pass
     for process in processes:
-        process.join(timeout=5)
+        if process.is_alive():
+            process.kill()
+            process.join(timeout=5)
 
 
 def _drain(messages: Any, progress: ProgressFn | None) -> None:

@@ -108,7 +108,7 @@ from iasa.learning.population import (
 )
 from iasa.learning.sac import MemberDraws, PopulationSAC
 from iasa.learning.sac_config import SACConfig
-from iasa.learning.snapshot import SnapshotStore, resume_or_start
+from iasa.learning.snapshot import SnapshotStore, resume_or_start, snapshot_on_interrupt
 from iasa.rollout import run_episodes
 from iasa.schema import EPISODE_METRICS
 
@@ -423,7 +423,8 @@ def train_sac_population(
     callbacks.append(MemoryTrim())
     if snapshots is not None:  # last: each step's work done
         callbacks.append(snapshots)
-    loop.run(callbacks)
+    with snapshot_on_interrupt(snapshots):
+        loop.run(callbacks)
     seconds = time.perf_counter() - started if snapshots is None else snapshots.seconds()
     results = []
     for index, seed in enumerate(seeds):

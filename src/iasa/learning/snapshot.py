@@ -12,6 +12,12 @@ the numbers it would have had without the interruption, bit for bit (tested
 against runs never interrupted), having lost at most the training since the
 last snapshot. A finished unit's snapshot is deleted once its results are saved.
 
+Stopped on purpose (Ctrl-C, SIGTERM: a batch system's time limit, or a sweep
+stopping its workers), a training loses nothing: while a loop trains with a
+store, the first signal only asks for a snapshot, which is taken at the end of
+the step in progress, and then the command stops as it would have
+(:func:`snapshot_on_interrupt`); a second Ctrl-C stops at once.
+
 A snapshot is read back only by the same package version, torch version and
 runs (same settings, seeds and steps); any other, or one that cannot be read,
 is ignored and training starts over. It is not a format to keep: it holds
@@ -21,14 +27,20 @@ Python objects, and code changed in between could read it differently.
 from __future__ import annotations
 
 import hashlib
+import multiprocessing as mp
+import os
 import pickle
+import signal
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from iasa import __version__
-from iasa.console import console
+from iasa.console import Interrupted, console
 from iasa.io import write_atomic
 from iasa.learning.callbacks import Callback
 from iasa.learning.config import RunConfig
@@ -136,12 +148,88 @@ class SnapshotEvery(Callback):
         return time.perf_counter() - self.started
 
     def on_step(self, loop: Any) -> None:
+        if _requested.signum is not None:  # Ctrl-C or SIGTERM during this step
+            self.save()
+            _stop(_requested.signum)
         if loop.step % CHECK_EVERY or loop.step >= loop.steps:
             return
         if time.monotonic() - self.last < self.store.every:
             return
+        self.save()
+
+    def save(self) -> None:
         self.store.save({**self.parts, "seconds": self.seconds(), "resumed_at": self.resumed_at})
         self.last = time.monotonic()
+
+
+# -- interrupted on purpose: a snapshot first ------------------------------------------------
+
+
+class _Requested:
+    """The signal that asked for a snapshot while a loop trains (set by its handler)."""
+
+    signum: int | None = None
+
+
+_requested = _Requested()
+_SAVING = "saving a snapshot at the end of this step (Ctrl-C again to stop at once)"
+
+
+def _in_worker() -> bool:
+    """Whether this process is a worker of a sweep's or ``train_runs``' pool."""
+    return mp.parent_process() is not None
+
+
+def _ask_for_snapshot(signum: int, frame: object) -> None:
+    if _requested.signum is not None and not _in_worker():  # asked again: now
+        raise Interrupted(signum)
+    _requested.signum = signum
+    if not _in_worker():  # a worker's parent says what happens
+        name = "Ctrl-C" if signum == signal.SIGINT else "SIGTERM"
+        os.write(2, f"{name}: {_SAVING}\n".encode())
+
+
+def _stop(signum: int) -> None:
+    """Stop as the signal would have, its snapshot saved: :class:`Interrupted` in the main
+    process (the command says what is kept); a worker exits (its parent is stopping)."""
+    if _in_worker():
+        os._exit(128 + signum)
+    raise Interrupted(signum)
+
+
+@contextmanager
+def snapshot_on_interrupt(every: SnapshotEvery | None) -> Iterator[None]:
+    """While a loop trains with ``every``, SIGINT and SIGTERM ask for a snapshot at the
+    end of the step in progress, after which ``every`` stops the command as the signal
+    would have. A signal ignored stays ignored (a pool's workers ignore Ctrl-C: their
+    parent stops them with SIGTERM); without ``every``, or outside the main thread,
+    nothing changes. A signal that comes after the last step (during the loop's end) is
+    delivered again as it would have been, once the usual handlers are back."""
+    if every is None or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous: dict[int, Any] = {}
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        handler = signal.getsignal(signum)
+        if handler not in (signal.SIG_IGN, None):
+            previous[signum] = signal.signal(signum, _ask_for_snapshot)
+    _requested.signum = None
+    try:
+        yield
+    except BaseException:  # stopped (by the snapshot's Interrupted, or anything else)
+        _restore(previous)
+        raise
+    pending = _restore(previous)
+    if pending is not None:
+        signal.raise_signal(pending)
+
+
+def _restore(previous: dict[int, Any]) -> int | None:
+    """Put the handlers back; the signal that asked for a snapshot, if one did."""
+    for signum, handler in previous.items():
+        signal.signal(signum, handler)
+    pending, _requested.signum = _requested.signum, None
+    return pending
 
 
 def resume_or_start(
