@@ -247,7 +247,7 @@ def test_an_interrupt_takes_a_snapshot_at_the_end_of_its_step_and_resumes_from_i
     assert stopped.value.signum == signum
     assert "saving a snapshot at the end of this step" in capfd.readouterr().err
     (step,) = hook.sent
-    assert snapshot_step(tmp_path) == step  # the episode ended in this step; saved after it
+    assert unit_steps(tmp_path) == [step]  # the episode ended in this step; saved after it
     assert signal.getsignal(signum) is not snapshot_module._ask_for_snapshot  # put back
     resumed = train_population(runs, snapshot=store)
     for a, b in zip(straight, resumed, strict=True):
@@ -308,16 +308,32 @@ batch_size = 16
 """
 
 
-def snapshot_step(folder: Path) -> int:
-    """The step of the newest snapshot in ``folder`` (0: none yet, or being written)."""
+def unit_steps(folder: Path) -> list[int]:
+    """The steps of the snapshots in ``folder``, smallest first (0: one being written)."""
+    steps = []
     for path in folder.glob("unit-*.pkl"):
         try:
             with open(path, "rb") as file:
                 pickle.load(file)
-                return int(pickle.load(file)["loop"].step)
+                steps.append(int(pickle.load(file)["loop"].step))
         except (EOFError, pickle.UnpicklingError, FileNotFoundError):
-            return 0
-    return 0
+            steps.append(0)
+    return sorted(steps)
+
+
+def start_sweep(tmp_path: Path, common: list[str], out: str, **popen: Any) -> subprocess.Popen:
+    """``iasa sweep COMMON --out OUT`` started in ``tmp_path``, returned once as many units
+    as it has workers hold a snapshot of at least :data:`CHECK_EVERY` steps (a new
+    process: 1000 steps)."""
+    units = int(common[common.index("--workers") + 1])
+    child = subprocess.Popen([*IASA, "sweep", *common, "--out", out], cwd=tmp_path, **popen)
+    folder, deadline = tmp_path / out / SNAPSHOT_FOLDER, time.monotonic() + 240
+    while time.monotonic() < deadline:
+        steps = unit_steps(folder)
+        if len(steps) == units and steps[0] >= CHECK_EVERY:
+            break
+        time.sleep(0.2)
+    return child
 
 
 def test_a_sweep_killed_mid_training_resumes_from_its_snapshot_with_the_same_tables(
@@ -327,20 +343,12 @@ def test_a_sweep_killed_mid_training_resumes_from_its_snapshot_with_the_same_tab
     common = ["--config", "snap.toml", "--workers", "1", "--snapshot-every", "1e-9"]
     done = run_iasa("sweep", *common, "--out", "straight", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
-    child = subprocess.Popen(
-        [*IASA, "sweep", *common, "--out", "killed"],
-        cwd=tmp_path,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    child = start_sweep(tmp_path, common, "killed", start_new_session=True, **quiet)
     folder = tmp_path / "killed" / SNAPSHOT_FOLDER
-    deadline = time.monotonic() + 240
-    while snapshot_step(folder) < CHECK_EVERY and time.monotonic() < deadline:  # a new process
-        time.sleep(0.2)
     os.killpg(child.pid, signal.SIGKILL)  # as a machine that goes down
     child.wait()
-    assert snapshot_step(folder) >= CHECK_EVERY
+    assert unit_steps(folder)[0] >= CHECK_EVERY
     assert not (tmp_path / "killed" / "copilots.parquet").exists()
     again = run_iasa("sweep", *common, "--out", "killed", cwd=tmp_path)
     assert again.returncode == 0, again.stderr
@@ -356,19 +364,10 @@ def test_a_sweep_stopped_with_sigterm_waits_for_its_workers_snapshots(tmp_path: 
     to stop, each saves a snapshot at the end of its step, and the sweep resumes from them."""
     (tmp_path / "snap.toml").write_text(SWEEP.replace("steps = 3000", "steps = 8000"))
     common = ["--config", "snap.toml", "--workers", "2", "--snapshot-every", "1e-9"]
-    child = subprocess.Popen(
-        [*IASA, "sweep", *common, "--out", "stopped"],
-        cwd=tmp_path,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
+    child = start_sweep(
+        tmp_path, common, "stopped", stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
     )
     folder = tmp_path / "stopped" / SNAPSHOT_FOLDER
-    deadline = time.monotonic() + 240
-    while time.monotonic() < deadline and not (  # both units past their first snapshot
-        len(list(folder.glob("unit-*.pkl"))) == 2 and unit_steps(folder)[0] >= CHECK_EVERY
-    ):
-        time.sleep(0.2)
     child.send_signal(signal.SIGTERM)
     _, err = child.communicate(timeout=240)
     assert child.returncode == 143, err
@@ -381,16 +380,3 @@ def test_a_sweep_stopped_with_sigterm_waits_for_its_workers_snapshots(tmp_path: 
     assert again.returncode == 0, again.stderr
     assert again.stdout.count("resumed from its snapshot at step") == 2
     assert list(folder.iterdir()) == []
-
-
-def unit_steps(folder: Path) -> list[int]:
-    """The steps of the snapshots in ``folder``, smallest first (0: one being written)."""
-    steps = []
-    for path in folder.glob("unit-*.pkl"):
-        try:
-            with open(path, "rb") as file:
-                pickle.load(file)
-                steps.append(int(pickle.load(file)["loop"].step))
-        except (EOFError, pickle.UnpicklingError, FileNotFoundError):
-            steps.append(0)
-    return sorted(steps)
