@@ -44,7 +44,7 @@ from iasa.play.app import PlayApp, PlayConfig
 from iasa.play.commands import register
 from iasa.play.keyboard import action_from_controls
 from iasa.play.protocol import protocol_plan
-from iasa.play.session import load_session, summarize_session
+from iasa.play.session import load_session, read_meta, summarize_session
 
 TESTS = Path(__file__).parent
 SRC = TESTS.parent / "src"
@@ -221,6 +221,21 @@ def test_the_next_observation_holds_the_persons_next_keys(copilot: Path, tmp_pat
     assert replay.actions[0, :n].numpy().astype(int).tolist() == steps["copilot_action"].tolist()
 
 
+def test_play_defer_reaches_the_learner_and_the_session(copilot: Path, tmp_path: Path) -> None:
+    """``iasa play --learn --defer 1``: every learning step the copilot proposes the
+    person's own action, which is executed and recorded, and the session says so."""
+    keys = [frozenset({"main"}), frozenset({"left"}), frozenset(), frozenset({"right"})]
+    app = play(tmp_path / "s", copilot, lambda f: keys[f.step % 4], episodes=1, defer=1.0)
+    _, steps = load_session(tmp_path / "s")
+    n = app.learner.replay.size
+    assert n == len(steps) and read_meta(tmp_path / "s")["online"]["defer"] == 1.0
+    assert steps["copilot_action"].tolist() == steps["pilot_action"].tolist()
+    assert not steps["intervened"].any()
+    assert app.learner.replay.actions[0, :n].numpy().astype(int).tolist() == (
+        steps["pilot_action"].tolist()
+    )
+
+
 def test_a_learning_protocol_records_learning_and_frozen_episodes(
     copilot: Path, tmp_path: Path
 ) -> None:
@@ -299,6 +314,12 @@ def test_resuming_another_session_is_refused_in_one_line(copilot: Path, tmp_path
          "updates-per-step: 0.0 is not allowed"),
         (["--copilot", "COPILOT", "--out", "OUT", "--updates-per-step", "2"],
          "updates-per-step: only with --learn"),
+        (["--copilot", "COPILOT", "--out", "OUT", "--defer", "0.3"],
+         "defer: 0.3 is only used with --learn"),
+        (["--learn", "--copilot", "COPILOT", "--out", "OUT", "--defer", "1.5"],
+         "defer: 1.5 is not allowed"),
+        (["--learn", "--copilot", "COPILOT", "--out", "OUT", "--defer", "nan"],
+         "defer: nan is not allowed"),
         (["--learn", "--copilot", "COPILOT", "--out", "OUT", "--protocol", "0"],
          "protocol: 0 is not allowed"),
     ],

@@ -34,7 +34,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -111,6 +111,7 @@ class PlayConfig:
     target_rate: float | None = None  # ... or the rate to calibrate its lambda to
     learn: bool = False  # the copilot keeps learning from the assisted episodes
     updates_per_step: float | None = None  # with learn; None: the model's own ratio
+    defer: float = 0.0  # with learn: share of learning steps it proposes the person's action
     actions: str | None = None  # discrete or continuous; None: the copilot's own (solo: discrete)
 
     def __post_init__(self) -> None:
@@ -153,6 +154,8 @@ class PlayConfig:
         if not self.learn:
             if self.updates_per_step is not None:
                 raise ConfigError("updates-per-step: only with --learn")
+            if self.defer != 0.0:
+                raise ConfigError(f"defer: {self.defer} is only used with --learn")
             return
         if self.copilot == "none":
             raise ConfigError("learn: needs a copilot to learn (--copilot MODEL), not 'none'")
@@ -161,12 +164,13 @@ class PlayConfig:
                 "learn: needs --out FOLDER, the session folder its models are saved in "
                 "(and resumed from)"
             )
-        self.online()  # checks updates_per_step
+        self.online()  # checks updates_per_step and defer
 
     def online(self) -> OnlineConfig:
         """How the copilot learns (with ``learn``)."""
         with renamed("updates-per-step"):
-            return OnlineConfig(updates_per_step=self.updates_per_step)
+            config = OnlineConfig(updates_per_step=self.updates_per_step)
+        return replace(config, defer=self.defer)  # checked as "defer", the option's name
 
     def plan(self) -> list[PlannedEpisode]:
         if self.protocol is not None:

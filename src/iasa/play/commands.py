@@ -69,6 +69,14 @@ def play(
         float | None,
         typer.Option(help="With --learn: updates per step (default: as trained)."),
     ] = None,
+    defer: Annotated[
+        float,
+        typer.Option(
+            help="With --learn: share of learning steps on which the copilot proposes your "
+            "own action (a SAC copilot: its gate closed), so it learns what leaving you in "
+            "control is worth (0-1; default 0: it proposes its greedy action)."
+        ),
+    ] = 0.0,
 ) -> None:
     """Fly the lander yourself (W/Up main engine, A/Left D/Right side engines), recorded."""
     from iasa.play.window import probe_display
@@ -92,6 +100,7 @@ def play(
         target_rate=target_rate,
         learn=learn,
         updates_per_step=updates_per_step,
+        defer=defer,
     )
     app = PlayApp(config)
     if app.resumed:
