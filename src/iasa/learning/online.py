@@ -37,8 +37,9 @@ transitions of the copilot flown as at the end of its training (its own pilot,
 this lambda, ``epsilon_end``) are put in the replay first (rows of no session
 episode, saved and resumed with the rest), so updates sample both what it knew
 and what the person shows it. Off by default: in
-``benchmarks/finetune_scripted.py`` neither it nor the other settings made 30
-learning episodes measurably help.
+``benchmarks/finetune_scripted.py`` it did not make 30 learning episodes
+measurably help; ``defer`` raised the return there but not the landings
+(``docs/play.md``).
 
 Not dropping frames. A person sees one frame per environment step, so updates
 must not delay a frame. :meth:`OnlineLearner.work` takes a *deadline*: it
