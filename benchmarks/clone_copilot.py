@@ -15,6 +15,7 @@ heuristic with a strong left bias, none of the built-in pilots. This script
    seeds with 95% bootstrap intervals.
 
     python benchmarks/clone_copilot.py --out results/clone-copilot   # ~25 min on one core
+    python benchmarks/clone_copilot.py --out results/clone-copilot --seeds 0 1 2 3 4 5  # ~1 h
 
 Training is resumable: finished copilots in ``--out`` are read back.
 """
@@ -123,7 +124,7 @@ def main() -> None:
         )
         rows.append(
             {
-                "trained with": "clone" if run.pilot == spec else run.pilot,
+                "trained with": "clone" if run.pilot.startswith("bc:") else run.pilot,
                 "seed": run.seed,
                 "return": table["return"].mean(),
                 "success": (table["outcome"] == "success").mean(),
