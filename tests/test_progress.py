@@ -66,3 +66,22 @@ def test_steps_resumed_from_a_snapshot_count_as_done_but_not_in_the_rate(
     assert 39 < bar.rate() < 40.1  # (200 + 200) new steps in about 10 s, not 2,000
     said = [line for line in capsys.readouterr().out.splitlines() if "resumed" in line]
     assert said == ["  a unit of 2 copilots resumed from its snapshot at step 800 of 1,000"]
+
+
+def test_steps_per_second_and_time_left_follow_the_recent_rate() -> None:
+    """Training that slows (SAC's fast random warm-up, then updates): the time left is
+    measured over the last few minutes, not since the start."""
+    now = [0.0]
+    bar = TrainingProgress(total=1_000_000, description="test", clock=lambda: now[0])
+    now[0] = 100.0
+    bar.update(0, info(50_000, steps=500_000))  # 100k steps in the first 100 s
+    for t in range(130, 401, 30):  # then 100 steps/s for 300 s
+        now[0] = float(t)
+        bar.update(0, info(50_000 + (t - 100) * 50, steps=500_000))
+    assert bar.line().startswith("130,000/1,000,000 steps  100 steps/s")
+    assert "2h25m left" in bar.line()  # 870k steps at 100/s, not at the 325/s since start
+    assert bar.rate() == 325.0
+    fresh = TrainingProgress(total=1000, description="test", clock=lambda: now[0])
+    now[0] += 20.0  # under a minute of history: since the start
+    fresh.update(0, info(100))
+    assert fresh.recent_rate() == fresh.rate() == 10.0

@@ -5,24 +5,37 @@ One :class:`TrainingProgress` follows every work unit of ``iasa train``,
 output is not a terminal (a log file, a batch job) a background thread prints
 a plain line every :data:`LOG_EVERY` seconds for as long as the command runs,
 also while nothing reports (a sweep evaluating or calibrating): steps done,
-aggregate steps/s, copilots finished, time left and the latest training means.
+steps/s, copilots finished, time left and the latest training means. Steps/s and
+the time left are measured over the last :data:`RECENT` seconds, not since the
+start: training slows as it goes (SAC's random warm-up steps are fast, units
+finish and leave a core idle), and an average since the start promised too little.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 from iasa.console import console
 
 LOG_EVERY = 30.0  # seconds between plain progress lines in a log
+RECENT = 300.0  # seconds over which steps/s and the time left are measured
+MIN_SPAN = 60.0  # ... once there is this much history (before: since the start)
 
 
 class TrainingProgress:
     """A rich progress bar over all work units: aggregate steps/s, return, interventions, lambda."""
 
-    def __init__(self, total: int, description: str, copilots: int = 0) -> None:
+    def __init__(
+        self,
+        total: int,
+        description: str,
+        copilots: int = 0,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
         from rich.progress import (
             BarColumn,
             MofNCompleteColumn,
@@ -48,7 +61,9 @@ class TrainingProgress:
         self.resumed: dict[int, int] = {}  # steps a unit had done before (its snapshot's)
         self.latest: dict[int, dict[str, Any]] = {}
         self.total, self.copilots, self.finished = total, copilots, 0
-        self.started = time.perf_counter()
+        self.clock = clock
+        self.started = clock()
+        self._history: deque[tuple[float, int]] = deque()  # (time, new steps) at updates
         self.stats = "starting"
         self._stop = threading.Event()
         self._lock = threading.Lock()  # the log thread reads what updates write
@@ -88,7 +103,8 @@ class TrainingProgress:
             if info["step"] == info["steps"]:
                 self.finished += info["members"]
             self.latest[unit] = info
-        completed, rate = sum(self.done.values()), self.rate()
+            self._note()
+        completed, rate = sum(self.done.values()), self.recent_rate()
         infos = list(self.latest.values())
 
         def mean(key: str) -> float:
@@ -101,15 +117,34 @@ class TrainingProgress:
         self.stats = stats
         self.progress.update(self.task, completed=completed, rate=rate, stats=stats)
 
+    def _new_steps(self) -> int:
+        return sum(self.done.values()) - sum(self.resumed.values())
+
+    def _note(self) -> None:
+        """Remember the new steps now, keeping :data:`RECENT` seconds (and one before)."""
+        now = self.clock()
+        self._history.append((now, self._new_steps()))
+        while len(self._history) > 2 and self._history[1][0] <= now - RECENT:
+            self._history.popleft()
+
     def rate(self) -> float:
-        """Steps per second of this command's training (steps resumed from are not its)."""
-        new = sum(self.done.values()) - sum(self.resumed.values())
-        return new / max(1e-9, time.perf_counter() - self.started)
+        """Steps per second of this command's training since it started (steps resumed
+        from are not its)."""
+        return self._new_steps() / max(1e-9, self.clock() - self.started)
+
+    def recent_rate(self) -> float:
+        """Steps per second over about the last :data:`RECENT` seconds; :meth:`rate`
+        until there are :data:`MIN_SPAN` seconds of history."""
+        now = self.clock()
+        if self._history and now - self._history[0][0] >= MIN_SPAN:
+            then, steps = self._history[0]
+            return (self._new_steps() - steps) / (now - then)
+        return self.rate()
 
     def line(self) -> str:
         """The plain progress line of a log: where all units are now."""
         with self._lock:
-            completed, stats, rate = sum(self.done.values()), self.stats, self.rate()
+            completed, stats, rate = sum(self.done.values()), self.stats, self.recent_rate()
         if self.total and completed >= self.total:
             stats = f"training done; evaluating and saving  (last: {stats})"
         left = (self.total - completed) / rate if rate > 0 else float("inf")
