@@ -263,8 +263,12 @@ def test_a_second_ctrl_c_stops_at_once_and_no_store_changes_nothing(tmp_path: Pa
     with pytest.raises(Interrupted):  # the second Ctrl-C, raised in the hook
         train_population(runs, on_episode=interrupt_after(CHECK, signals=2), snapshot=store)
     assert not store.path.exists()
-    with pytest.raises(KeyboardInterrupt):  # pytest's own handler: nothing deferred
-        train_population(runs, on_episode=interrupt_after(CHECK))
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # Python's own
+    try:
+        with pytest.raises(KeyboardInterrupt):  # without a store nothing is deferred
+            train_population(runs, on_episode=interrupt_after(CHECK))
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def test_a_sac_population_interrupted_resumes_from_the_snapshot_of_that_step(
