@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -16,6 +17,17 @@ def pytest_configure(config: pytest.Config) -> None:
     # Box2D's SWIG bindings warn when imported; not ours to fix. (iasa, which
     # imports Box2D, is imported by the test modules, after this filter is set.)
     config.addinivalue_line("filterwarnings", "ignore:builtin type .* has no __module__")
+
+
+@pytest.fixture(autouse=True)
+def _signal_handlers_restored() -> Iterator[None]:
+    """Each test starts with the Ctrl-C and SIGTERM handlers the run started with: a command
+    run in-process (``CliRunner``) installs iasa's (:func:`iasa.console.handle_interrupts`)."""
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for signum, handler in handlers.items():
+        if handler is not None:
+            signal.signal(signum, handler)
 
 
 @pytest.fixture
