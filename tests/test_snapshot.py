@@ -40,6 +40,10 @@ CHECK = 250  # steps between looks at the clock in these tests (1000 in training
 @pytest.fixture(autouse=True)
 def _quick_looks(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(snapshot_module, "CHECK_EVERY", CHECK)
+    # Python's own handlers, whatever the run started with (a shell's background job
+    # ignores Ctrl-C); conftest puts the run's back after the test
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 class KilledError(Exception):
@@ -263,12 +267,8 @@ def test_a_second_ctrl_c_stops_at_once_and_no_store_changes_nothing(tmp_path: Pa
     with pytest.raises(Interrupted):  # the second Ctrl-C, raised in the hook
         train_population(runs, on_episode=interrupt_after(CHECK, signals=2), snapshot=store)
     assert not store.path.exists()
-    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # Python's own
-    try:
-        with pytest.raises(KeyboardInterrupt):  # without a store nothing is deferred
-            train_population(runs, on_episode=interrupt_after(CHECK))
-    finally:
-        signal.signal(signal.SIGINT, previous)
+    with pytest.raises(KeyboardInterrupt):  # without a store nothing is deferred
+        train_population(runs, on_episode=interrupt_after(CHECK))
 
 
 def test_a_sac_population_interrupted_resumes_from_the_snapshot_of_that_step(

@@ -505,20 +505,25 @@ def _stop(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
     deadline = time.monotonic() + STOP_WAIT
     try:
-        for index, process in enumerate(processes):
-            process.join(timeout=1 if index == 0 else max(0.0, deadline - time.monotonic()))
-            if index == 0 and any(p.is_alive() for p in processes):
-                print_notice(
-                    "stopping: the units in training save their snapshots at the end of "
-                    "their step (Ctrl-C again to stop at once)"
-                )
-                process.join(timeout=max(0.0, deadline - time.monotonic()))
+        if not _joined(processes, time.monotonic() + 1):
+            print_notice(
+                "stopping: the units in training save their snapshots at the end of "
+                "their step (Ctrl-C again to stop at once)"
+            )
+            _joined(processes, deadline)
     except Interrupted:  # asked again: at once
         pass
     for process in processes:
         if process.is_alive():
             process.kill()
             process.join(timeout=5)
+
+
+def _joined(processes: list[Any], until: float) -> bool:
+    """Wait until ``until`` (``time.monotonic``) for the processes to end; whether all did."""
+    for process in processes:
+        process.join(timeout=max(0.0, until - time.monotonic()))
+    return not any(process.is_alive() for process in processes)
 
 
 def _drain(messages: Any, progress: ProgressFn | None) -> None:
