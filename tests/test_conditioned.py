@@ -374,3 +374,17 @@ def test_a_trained_conditioned_copilot_is_saved_at_its_ranges_middle_not_a_draw(
     assert result.penalty == pytest.approx(0.1**0.5)
     write_files(tmp_path / "run", result_files(result))
     assert load_model(tmp_path / "run").penalty == pytest.approx(0.1**0.5)
+
+
+def test_play_starts_at_the_calibrated_lambda_and_says_so(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    from iasa.play import app
+
+    on_landers(monkeypatch, evaluation, lambda: FakeLander(episode_length=100))
+    monkeypatch.setattr(app, "CALIBRATION_EPISODES", 2)
+    deployed = app.deployed_model(threshold_model(tmp_path), None, 0.3)
+    assert np.log10(deployed.penalty) == pytest.approx(-1.3, abs=0.02)
+    err = capsys.readouterr().err
+    assert "calibrating lambda to an intervention rate of 0.3 (2 held-out episodes" in err
+    assert f"lambda {deployed.penalty:.3g} (rate 0.3" in err

@@ -24,7 +24,7 @@ import pandas as pd
 from iasa.errors import ConfigError, check_range
 from iasa.evaluation import evaluate_models
 from iasa.models import Model
-from iasa.seeding import CALIBRATION_SEED
+from iasa.seeding import CALIBRATION_EPISODES, CALIBRATION_SEED
 
 GRID = 9  # lambdas per round
 ROUNDS = 2
@@ -81,7 +81,7 @@ def _rates(
 def calibrate(
     model: Model,
     target_rate: float,
-    episodes: int = 30,
+    episodes: int = CALIBRATION_EPISODES,
     seed: int = CALIBRATION_SEED,
     pilot: str | None = None,
     pilot_params: dict[str, Any] | None = None,
@@ -144,7 +144,7 @@ def _found(
 
 
 def calibrate_all(
-    model: Model, target_rates: list[float], episodes: int = 30, **kwargs: Any
+    model: Model, target_rates: list[float], episodes: int = CALIBRATION_EPISODES, **kwargs: Any
 ) -> list[Calibration]:
     """:func:`calibrate` for each target, each grid flown once: every target's first
     round is the same grid over the whole range, and targets in one bracket share the
@@ -155,7 +155,7 @@ def calibrate_all(
 
 
 def calibrated(
-    model: Model, target_rates: list[float], episodes: int = 30
+    model: Model, target_rates: list[float], episodes: int = CALIBRATION_EPISODES
 ) -> list[tuple[Calibration, Model]]:
     """The model calibrated to each target rate (:func:`calibrate_all`), each calibration
     with the model to fly at its lambda (:func:`at_penalty`, recording the target)."""

@@ -30,6 +30,7 @@ from iasa.options import (
 )
 from iasa.progress import TrainingProgress
 from iasa.schema import METHODS, OUTCOMES, SNAPSHOT_EVERY
+from iasa.seeding import CALIBRATION_EPISODES
 
 app = typer.Typer(
     help="Intervention-Aware Shared Autonomy: copilots that assist a pilot on Lunar Lander.",
@@ -486,7 +487,7 @@ def evaluate(
     ] = None,
     calibration_episodes: Annotated[
         int, typer.Option(help="Held-out episodes per lambda tried when calibrating.", min=1)
-    ] = 30,
+    ] = CALIBRATION_EPISODES,
 ) -> None:
     """Evaluate copilots greedily and print a summary over seeds with 95% bootstrap CIs.
 

@@ -26,5 +26,12 @@ def member_rng(seed: int, stream: str) -> np.random.Generator:
 # (which draw from each run's own "env" stream): episode k uses BASE + k.
 EVAL_SEED = 1_000_000  # evaluation: every model faces the same episodes
 TRAINING_EVAL_SEED = 2_000_000  # periodic evaluations during training (checkpoints)
+#: an adaptive copilot's periodic evaluations: a new set each time (evaluation i of e
+#: episodes: ROTATING_EVAL_SEED + i e + k), as one fixed set can read every rate high or low
+ROTATING_EVAL_SEED = 2_100_000
 CALIBRATION_SEED = 3_000_000  # finding a conditioned copilot's lambda for a target rate
+#: Calibration episodes per lambda tried, by default. 100: at 500k steps (3 seeds, 4 pilots
+#: x 5 targets) 20 or 30 hit 18 of 20 targets within 0.03, 100 all 20 (README, "Assistance
+#: you can dial"; ``benchmarks/recalibrate.py``).
+CALIBRATION_EPISODES = 100
 RECHECK_SEED = 4_000_000  # an adaptive copilot's second look at its candidate weights

@@ -42,6 +42,7 @@ from iasa.learning.checkpoint import check_evaluation_period
 from iasa.learning.config import ACTION_KINDS, DDQNConfig, RunConfig
 from iasa.learning.sac_config import SACConfig
 from iasa.pilots import canonical_pilot
+from iasa.seeding import CALIBRATION_EPISODES
 
 
 @dataclass(frozen=True)
@@ -68,7 +69,7 @@ class ConditionedConfig:
     penalty_range: tuple[float, float] = (0.01, 10.0)
     penalties: tuple[float, ...] = ()
     target_rates: tuple[float, ...] = ()
-    calibration_episodes: int = 30
+    calibration_episodes: int = CALIBRATION_EPISODES
     relabel: bool = False  # learn each transition at a lambda drawn afresh (see iasa.learning)
     normalise: bool = False  # learn the reward divided by 1 + lambda (learning_terms)
 

@@ -45,7 +45,8 @@ import pygame
 import torch
 
 from iasa import __version__
-from iasa.calibration import at_penalty, calibrate
+from iasa.calibration import at_penalty, calibrate, check_conditioned
+from iasa.console import print_notice
 from iasa.continuous_env import ContinuousCopilotBatch
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError, check_choice, check_range, renamed
@@ -82,6 +83,7 @@ from iasa.play.session import (
 )
 from iasa.play.window import open_window
 from iasa.rollout import CopilotPolicy, gate_closed, pilot_alone
+from iasa.seeding import CALIBRATION_EPISODES
 
 VIEW_SIZE = (600, 400)  # Gymnasium's Lunar Lander viewport
 DEFAULT_FPS = 50  # the environment's own render_fps
@@ -254,7 +256,14 @@ def deployed_model(model: Model, penalty: float | None, target_rate: float | Non
             return model
         penalty = model.run.intervention.parameter  # the range's geometric middle
     if target_rate is not None:
-        penalty = calibrate(model, target_rate).penalty
+        check_conditioned(model, "--target-rate")  # before saying that it calibrates
+        print_notice(
+            f"calibrating lambda to an intervention rate of {target_rate:g} "
+            f"({CALIBRATION_EPISODES} held-out episodes per lambda tried) ..."
+        )
+        found = calibrate(model, target_rate, CALIBRATION_EPISODES)
+        print_notice(f"lambda {found.penalty:.3g} (rate {found.rate:.3f} on those episodes)")
+        penalty = found.penalty
     return at_penalty(model, penalty)
 
 
