@@ -368,14 +368,24 @@ def test_a_sweep_stopped_with_sigterm_waits_for_its_workers_snapshots(tmp_path: 
     to stop, each saves a snapshot at the end of its step, and the sweep resumes from them."""
     (tmp_path / "snap.toml").write_text(SWEEP.replace("steps = 3000", "steps = 8000"))
     common = ["--config", "snap.toml", "--workers", "2", "--snapshot-every", "1e-9"]
+    scratch = tmp_path / "tmp"  # the processes' temporary folder
+    scratch.mkdir()
     child = start_sweep(
-        tmp_path, common, "stopped", stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        tmp_path,
+        common,
+        "stopped",
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "TMPDIR": str(scratch)},
     )
     folder = tmp_path / "stopped" / SNAPSHOT_FOLDER
     child.send_signal(signal.SIGTERM)
     _, err = child.communicate(timeout=240)
     assert child.returncode == 143, err
     assert "interrupted (SIGTERM)" in err and "Traceback" not in err
+    # the workers left by os._exit: nothing of theirs stays behind in the temporary folder
+    assert [p.name for p in scratch.iterdir() if p.name.startswith("iasa-")] == []
     steps = unit_steps(folder)
     assert len(steps) == 2 and min(steps) >= CHECK_EVERY
     # saved when asked, not only every 1,000 steps (both on a multiple: one in a million)

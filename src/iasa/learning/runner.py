@@ -18,6 +18,7 @@ with the local executor TensorBoard files are written live.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
 import queue
@@ -338,10 +339,13 @@ def train_unit(
         if progress is not None:
             progress.put((unit, info))
 
-    with tempfile.TemporaryDirectory(prefix="iasa-tb-") as scratch:
+    # a scratch folder only where the files are sent back: a worker stopped with its
+    # snapshot leaves by os._exit, which would leave an unused one behind in /tmp
+    scratch = tempfile.TemporaryDirectory(prefix="iasa-tb-") if tensorboard == "" else None
+    with scratch or contextlib.nullcontext():
         logger = None
         if tensorboard is not None:
-            root = Path(tensorboard or scratch)
+            root = Path(tensorboard or scratch.name)
             logger = RunLogger(root, runs)
             for member in range(len(runs)):  # an earlier, killed attempt's files
                 shutil.rmtree(logger.folder(member), ignore_errors=True)
