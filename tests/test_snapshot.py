@@ -394,3 +394,32 @@ def test_a_sweep_stopped_with_sigterm_waits_for_its_workers_snapshots(tmp_path: 
     assert again.returncode == 0, again.stderr
     assert again.stdout.count("resumed from its snapshot at step") == 2
     assert list(folder.iterdir()) == []
+
+
+def _stop_here(worker: bool, answers: Any) -> None:
+    """In a child process: stop as a SIGTERM would, as a pool worker or not."""
+    if worker:
+        snapshot_module.start_worker()
+    try:
+        snapshot_module._stop(signal.SIGTERM)
+    except Interrupted:
+        answers.put("raised")
+
+
+@pytest.mark.parametrize("worker", [False, True])
+def test_only_a_pools_worker_leaves_at_once_a_users_child_process_stops_as_a_main_one(
+    worker: bool,
+) -> None:
+    """A sweep's worker exits (its parent reports the stop); any other child process, as a
+    user's script run by multiprocessing, gets the main process's ``Interrupted``."""
+    import multiprocessing as mp
+
+    context = mp.get_context("spawn")
+    answers = context.Queue()
+    child = context.Process(target=_stop_here, args=(worker, answers))
+    child.start()
+    child.join(timeout=60)
+    if worker:
+        assert child.exitcode == 128 + signal.SIGTERM and answers.empty()
+    else:
+        assert child.exitcode == 0 and answers.get(timeout=5) == "raised"

@@ -27,7 +27,6 @@ Python objects, and code changed in between could read it differently.
 from __future__ import annotations
 
 import hashlib
-import multiprocessing as mp
 import os
 import pickle
 import signal
@@ -166,18 +165,28 @@ class SnapshotEvery(Callback):
 
 
 class _Requested:
-    """The signal that asked for a snapshot while a loop trains (set by its handler)."""
+    """The signal that asked for a snapshot while a loop trains (set by its handler), and
+    whether this process is a pool's worker (:func:`start_worker`)."""
 
     signum: int | None = None
+    worker: bool = False
 
 
 _requested = _Requested()
 _SAVING = "saving a snapshot at the end of this step (Ctrl-C again to stop at once)"
 
 
+def start_worker() -> None:
+    """A pool worker's start (its initializer): Ctrl-C is for the main process, which
+    stops the workers itself (SIGTERM), and a stop asked for here ends the process."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _requested.worker = True
+
+
 def _in_worker() -> bool:
-    """Whether this process is a worker of a sweep's or ``train_runs``' pool."""
-    return mp.parent_process() is not None
+    """Whether this process is a worker of a sweep's or ``train_runs``' pool (not any
+    child process: a user's script run by multiprocessing stops as a main process does)."""
+    return _requested.worker
 
 
 def _ask_for_snapshot(signum: int, frame: object) -> None:
