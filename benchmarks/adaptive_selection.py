@@ -1,25 +1,28 @@
 """Which of its periodic evaluations should an adaptive copilot keep?
 
 The default adaptive copilot (``pid`` dual rule, weights kept by ``evaluation``)
-flies 20 held-out greedy episodes every 10k steps and keeps the best evaluation
-whose intervention rate is within 0.02 of its target. This benchmark trains one
-population of them (pilots x targets x seeds), keeps the weights of *every*
-evaluation, and then deploys (100 greedy episodes on the evaluation seeds) the
-evaluation each selection picks:
+flies 20 held-out greedy episodes every 10k steps, a new set each time, and gives
+its best candidates a second look (below). This benchmark trains one population
+of them (pilots x targets x seeds), keeps the weights of *every* evaluation, flies
+the same weights on the one fixed set too, and then deploys (100 greedy episodes
+on the evaluation seeds) the evaluation each selection picks:
 
 - ``penalised``: the best return after penalties (lambda then) within the band
   (the rule before this benchmark);
 - ``return``: the best task return within the band;
 - ``closest``: the evaluation whose rate is closest to the target;
-- ``rotated-*``: the same three on evaluations of the same weights on a new set
-  of 20 held-out episodes each time (the training evaluations reuse one set,
-  and a set of 20 can be harder or easier than most);
-- ``two-stage``: the best 4 returns within 0.05 of the target are flown again
-  on 50 fresh episodes, and the best return within the band there is kept
-  (the library's rule since this benchmark; checked against what training kept);
-- ``two-stage/20k`` and ``two-stage/after50k``: the same on the evaluations
-  every 20k steps, or after the first 50k steps only (half or two thirds of
-  the periodic evaluations' cost).
+- ``rotated-*``: the same three on the rotating sets (a new set of 20 held-out
+  episodes each time) instead of the fixed one;
+- ``two-stage``: the best 4 returns within 0.05 of the target on the fixed set
+  are flown again on 50 fresh episodes, and the best return within the band there
+  is kept (the library's rule from 2026-12-16 to 2026-12-22);
+- ``rotated-two-stage``: the same with the candidates chosen on the rotating sets
+  (the library's rule since 2026-12-22, checked against what training kept): a
+  fixed set of 20 reads the rate of every weight high or low alike (sensor
+  copilots 0.03-0.07 above 100-400 other episodes);
+- ``rotated-two-stage/20k`` and ``/after50k``: the same on the evaluations every
+  20k steps, or after the first 50k steps only (half or two thirds of the
+  periodic evaluations' cost).
 
 Outside the band (none inside), each keeps the closest. Prints, per selection,
 the deployed rate against the target (mean over seeds), the mean and worst miss,
@@ -44,11 +47,11 @@ import torch
 from iasa.interventions import InterventionConfig
 from iasa.io import write_atomic
 from iasa.learning.callbacks import Callback, Kept
-from iasa.learning.checkpoint import BAND, CHECKPOINT_EVAL_EVERY
+from iasa.learning.checkpoint import BAND, CHECKPOINT_EVAL_EPISODES, CHECKPOINT_EVAL_EVERY
 from iasa.learning.config import RunConfig
 from iasa.learning.network import StackedMLP
 from iasa.learning.population import evaluate_members, train_population
-from iasa.seeding import EVAL_SEED
+from iasa.seeding import EVAL_SEED, TRAINING_EVAL_SEED
 from iasa.stats import bootstrap_ci
 
 #: selection -> (which evaluations, score column, band)
@@ -60,15 +63,15 @@ SELECTIONS = {
     "rotated-return": ("rotated", "return", BAND),
     "rotated-closest": ("rotated", "return", 0.0),
 }
-ROTATED_SEED = 2_100_000  # the benchmark's rotating held-out sets (20 episodes each)
+EPISODES = CHECKPOINT_EVAL_EPISODES  # episodes of each periodic evaluation
 SECOND_SEED = 4_000_000  # the two-stage rule's fresh episodes
 CANDIDATES = 4  # the two-stage rule re-evaluates this many candidates
 SECOND_EPISODES = 50
 #: the second look on fewer evaluations (name, every, only after step): what they would cost
 CADENCES = (
-    ("two-stage", CHECKPOINT_EVAL_EVERY, 0),
-    ("two-stage/20k", 20_000, 0),
-    ("two-stage/after50k", 10_000, 50_000),
+    ("rotated-two-stage", CHECKPOINT_EVAL_EVERY, 0),
+    ("rotated-two-stage/20k", 20_000, 0),
+    ("rotated-two-stage/after50k", 10_000, 50_000),
 )
 
 
@@ -122,9 +125,9 @@ def evaluate_pairs(
 
 
 def two_stage(runs: list[RunConfig], snapshots: Snapshots, fixed: list[pd.DataFrame]) -> list[int]:
-    """Candidates: the best ``CANDIDATES`` returns within 0.05 on the fixed evaluations
-    (the closest if none); re-evaluated on fresh episodes, the best return within the
-    band there (else the closest) is kept."""
+    """Candidates: the best ``CANDIDATES`` returns within 0.05 on the given evaluations
+    (``fixed``: one table per adaptive member; the closest if none); re-evaluated on fresh
+    episodes, the best return within the band there (else the closest) is kept."""
     pairs = []
     for member, table in enumerate(fixed):
         target = runs[member].intervention.target_rate
@@ -181,33 +184,42 @@ def run_pilots(args: argparse.Namespace, pilots: list[str]) -> pd.DataFrame:
         runs, progress=progress, progress_every=50_000, callbacks=[snapshots]
     )
     members = range(adaptive)
-    fixed = [r.evaluations[~r.evaluations["recheck"]].reset_index(drop=True) for r in results]
-    fixed = [t if len(t) else r.evaluations for t, r in zip(fixed, results, strict=True)]
-    rotated_rows = [
-        evaluate_pairs(runs, snapshots, [(m, step) for m in members], 20, ROTATED_SEED + 20 * index)
-        for index, step in enumerate(sorted(snapshots.kept))
+    own = [r.evaluations[~r.evaluations["recheck"]].reset_index(drop=True) for r in results]
+    own = [t if len(t) else r.evaluations for t, r in zip(own, results, strict=True)]
+    # the adaptive members' own periodic evaluations fly a new set each time (the library's
+    # rule since 2026-12-22); the same weights on the one fixed set, from the snapshots
+    rotated = own[:adaptive]
+    fixed_rows = [
+        evaluate_pairs(runs, snapshots, [(m, step) for m in members], EPISODES, TRAINING_EVAL_SEED)
+        for step in sorted(snapshots.kept)
     ]
-    rotated_all = pd.concat(rotated_rows, ignore_index=True)
-    rotated = [rotated_all[rotated_all["member"] == m].sort_values("step") for m in members]
+    fixed_all = pd.concat(fixed_rows, ignore_index=True)
+    fixed = [
+        fixed_all[fixed_all["member"] == m].sort_values("step").reset_index(drop=True)
+        for m in members
+    ] + own[adaptive:]
     picks: dict[str, list[int]] = {}
     for name, (which, score, band) in SELECTIONS.items():
         tables = fixed if which == "fixed" else rotated
         picks[name] = [
             select(tables[m], runs[m].intervention.target_rate, score, band) for m in members
         ]
+    picks["two-stage"] = two_stage(runs, snapshots, fixed[:adaptive])
     for name, every, after in CADENCES:  # the second look on fewer periodic evaluations
-        fewer = [subset(t, every, after) for t in fixed[:adaptive]]
-        picks[name] = two_stage(runs, snapshots, fewer)
-    assert picks["two-stage"] == [r.checkpoint_step for r in results[:adaptive]]
+        picks[name] = two_stage(runs, snapshots, [subset(t, every, after) for t in rotated])
+    kept = [r.checkpoint_step for r in results[:adaptive]]
+    if picks["rotated-two-stage"] != kept:  # reported, not raised: the hours of training
+        print(f"rotated-two-stage picked {picks['rotated-two-stage']}, kept {kept}", flush=True)
     others = range(adaptive, len(runs))
     penalty_picks = {}
     for name, every, after in CADENCES:
-        penalty_picks[name.replace("two-stage", "best")] = {
+        penalty_picks[name.replace("rotated-two-stage", "best")] = {
             m: int(t.loc[t["penalised_return"].idxmax(), "step"])  # the first among equals
             for m in others
             for t in [subset(fixed[m], every, after)]
         }
-    assert penalty_picks["best"] == {m: results[m].checkpoint_step for m in others}
+    if penalty_picks["best"] != {m: results[m].checkpoint_step for m in others}:
+        print("the best evaluation differs from what training kept", flush=True)
     pairs = sorted(
         {(m, steps[m]) for steps in picks.values() for m in members}
         | {(m, step) for steps in penalty_picks.values() for m, step in steps.items()}
@@ -216,7 +228,8 @@ def run_pilots(args: argparse.Namespace, pilots: list[str]) -> pd.DataFrame:
     deployed = deployed.set_index(["member", "step"])
     rows = []
     for name, steps in picks.items():
-        which = SELECTIONS[name][0] if name in SELECTIONS else "fixed"
+        which = SELECTIONS[name][0] if name in SELECTIONS else name.split("-")[0]
+        which = which if which == "rotated" else "fixed"
         for m in members:
             run, tables = runs[m], fixed if which == "fixed" else rotated
             during = tables[m][tables[m]["step"] == steps[m]].iloc[0]
@@ -288,6 +301,29 @@ def summarise(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     return per_cell, overall
 
 
+def export(table: pd.DataFrame, selection: str, path: Path) -> None:
+    """One selection's adaptive copilots in the columns of a sweep's ``copilots.parquet``."""
+    mine = table[(table["selection"] == selection) & table["target"].notna()]
+    if mine.empty:
+        raise SystemExit(f"--export: no selection {selection!r} in {sorted(set(table.selection))}")
+    copilots = pd.DataFrame(
+        {
+            "pilot": mine["pilot"],
+            "trained_pilot": mine["pilot"],
+            "pad": "center",
+            "method": "adaptive",
+            "parameter": "target_rate",
+            "value": mine["target"],
+            "seed": mine["seed"],
+            "return": mine["return"],
+            "intervention_rate": mine["intervention_rate"],
+            "success": mine["success"],
+            "saved_penalty": mine["saved_penalty"],
+        }
+    ).reset_index(drop=True)
+    write_atomic(path, lambda tmp: copilots.to_parquet(tmp, index=False))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=150_000)
@@ -309,6 +345,13 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="results/adaptive-selection")
+    parser.add_argument(
+        "--export",
+        default=None,
+        metavar="SELECTION=PATH",
+        help="also write one selection's copilots as a sweep's copilots table (parquet), "
+        "for benchmarks/assistance_figure.py --sweep",
+    )
     args = parser.parse_args()
     path = Path(args.out) / "selections.parquet"
     if not path.exists():
@@ -318,6 +361,9 @@ def main() -> None:
         table = pd.concat(tables, ignore_index=True)
         write_atomic(path, lambda tmp: table.to_parquet(tmp, index=False))
     table = pd.read_parquet(path)
+    if args.export:
+        name, _, target = args.export.partition("=")
+        export(table, name, Path(target))
     per_cell, overall = summarise(table)
     with pd.option_context("display.width", 200, "display.max_rows", 500):
         print(per_cell.round(3).to_string(index=False))

@@ -41,6 +41,8 @@ STYLES = {
     "conditioned, relabelled": {"color": "tab:blue", "marker": "o", "linestyle": "-."},
     "penalty": {"color": "tab:green", "marker": "^", "linestyle": "none"},
 }
+#: what names one copilot's row in the tables read (the first of duplicates is kept)
+KEYS = ["pilot", "trained_pilot", "method", "parameter", "value", "seed"]
 #: styles of the conditioned variants named with --variant, in order
 VARIANT_STYLES = (
     {"color": "tab:purple", "marker": "v", "linestyle": "-."},
@@ -102,7 +104,7 @@ def load_sweeps(
     sweeps: list[Path],
     relabel: Path | None,
     paper: Path | None,
-    variants: dict[str, Path] | None = None,
+    variants: dict[str, list[Path]] | None = None,
 ) -> dict[str, pd.DataFrame]:
     """The same tables from sweeps' ``copilots.parquet`` holding adaptive, fixed-penalty
     and conditioned copilots (``experiments/assistance-500k.toml`` and
@@ -113,10 +115,10 @@ def load_sweeps(
     if paper is not None and paper.is_file():
         table = pd.read_parquet(paper)
         tables["paper rule"] = table[table["checkpoint"] == "within"]
-    table = pd.concat([pd.read_parquet(sweep) for sweep in sweeps], ignore_index=True)
-    table = table.drop_duplicates(
-        ["pilot", "trained_pilot", "method", "parameter", "value", "seed"]
-    )
+    # (a recalibration's table has a column ``target`` of its own: value says the same)
+    read = [pd.read_parquet(sweep).drop(columns="target", errors="ignore") for sweep in sweeps]
+    table = pd.concat(read, ignore_index=True)
+    table = table.drop_duplicates(KEYS)  # a row of the first table wins
     tables["alone"] = table[table["method"] == "none"]
     table = table[table["pilot"] == table["trained_pilot"]].rename(columns={"value": "target"})
     tables["adaptive (default)"] = table[table["method"] == "adaptive"]
@@ -126,8 +128,9 @@ def load_sweeps(
         other = pd.read_parquet(relabel)
         mine = (other["method"] == "conditioned") & (other["pilot"] == other["trained_pilot"])
         tables["conditioned, relabelled"] = other[mine].rename(columns={"value": "target"})
-    for name, path in (variants or {}).items():
-        other = pd.read_parquet(path)
+    for name, paths in (variants or {}).items():
+        read = [pd.read_parquet(p).drop(columns="target", errors="ignore") for p in paths]
+        other = pd.concat(read, ignore_index=True).drop_duplicates(KEYS)
         mine = (other["method"] == "conditioned") & (other["pilot"] == other["trained_pilot"])
         tables[name] = other[mine].rename(columns={"value": "target"})
     return {name: table for name, table in tables.items() if len(table)}
@@ -169,14 +172,15 @@ def main() -> None:
         "--variant",
         action="append",
         default=[],
-        help="with --sweep: NAME=copilots.parquet of other conditioned copilots, drawn as NAME",
+        help="with --sweep: NAME=copilots.parquet of other conditioned copilots, drawn as NAME "
+        "(comma-separated tables: a row of the first wins, e.g. a recalibration's)",
     )
     parser.add_argument("--out", default="docs/images/assistance.png")
     args = parser.parse_args()
     variants = {}
     for item in args.variant:
         name, _, path = item.partition("=")
-        variants[name] = Path(path)
+        variants[name] = [Path(p) for p in path.split(",")]
         STYLES[name] = VARIANT_STYLES[(len(variants) - 1) % len(VARIANT_STYLES)]
     if args.sweep is not None:
         relabel = None if args.relabel is None else Path(args.relabel)

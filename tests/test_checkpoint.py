@@ -14,7 +14,7 @@ from iasa.learning.callbacks import EvaluationCheckpoint
 from iasa.learning.checkpoint import CANDIDATES, BestTrainingMean, pick_near_target
 from iasa.learning.config import DDQNConfig, RunConfig
 from iasa.learning.sac_config import SACConfig
-from iasa.seeding import RECHECK_SEED, TRAINING_EVAL_SEED
+from iasa.seeding import RECHECK_SEED, ROTATING_EVAL_SEED, TRAINING_EVAL_SEED
 
 
 class Clock:
@@ -130,8 +130,10 @@ class FakeOnline:
 
 
 class FakeLoop:
-    """A training loop whose greedy evaluations are scripted per member, weights and seed:
-    ``looks[seed][member][weights] = (intervention rate, task return)``."""
+    """A training loop whose greedy evaluations are scripted per member, weights and set:
+    ``looks[seed][member][weights] = (intervention rate, task return)``, where ``seed`` is
+    ``RECHECK_SEED`` for the second look and ``TRAINING_EVAL_SEED`` for any periodic one
+    (fixed or rotating). ``seeds`` records each member's first seed of every evaluation."""
 
     def __init__(self, looks: dict[int, list[dict[int, tuple[float, float]]]]) -> None:
         self.looks = looks
@@ -139,17 +141,20 @@ class FakeLoop:
         self.step = 0
         self.batch = SimpleNamespace(rule=SimpleNamespace(penalty=np.ones(members)))
         self.learner = SimpleNamespace(online=FakeOnline(members))
-        self.seeds: list[int] = []
+        self.seeds: list[list[int]] = []
 
     def advance(self, step: int) -> None:
         self.step = step
         self.learner.online.w[:] = step
 
-    def evaluate(self, episodes: int, seed: int) -> pd.DataFrame:
-        self.seeds.append(seed)
+    def evaluate(self, episodes: int, seed: int | np.ndarray) -> pd.DataFrame:
+        members = len(self.learner.online.w)
+        seeds = np.broadcast_to(np.asarray(seed), (members,)).tolist()
+        self.seeds.append(seeds)
         rows = []
-        for member, looks in enumerate(self.looks[seed]):
-            rate, ret = looks[int(self.learner.online.w[member])]
+        for member, first in enumerate(seeds):
+            looks = self.looks[RECHECK_SEED if first == RECHECK_SEED else TRAINING_EVAL_SEED]
+            rate, ret = looks[member][int(self.learner.online.w[member])]
             for _ in range(episodes):
                 rows.append(
                     {
@@ -177,7 +182,9 @@ def test_adaptive_evaluation_keeps_the_best_second_look_near_the_target() -> Non
     # candidates: the 4 best returns within 0.05 of 0.3 (step 50's 30 is the fifth)
     assert [kept.step for _, kept in rule.candidates[0]] == [40, 20, 60, 30]
     rule.on_end(loop)
-    assert loop.seeds == [TRAINING_EVAL_SEED] * 7 + [RECHECK_SEED] * CANDIDATES
+    # the adaptive member flies a new set of 2 episodes each time, the other the same set
+    periodic = [[ROTATING_EVAL_SEED + 2 * i, TRAINING_EVAL_SEED] for i in range(7)]
+    assert loop.seeds == periodic + [[RECHECK_SEED] * 2] * CANDIDATES
     # second look: 40 and 30 fall outside 0.02 of the target; 60 returns more than 20
     assert rule.kept(0).step == 60
     assert rule.kept(1).step == 30
@@ -197,7 +204,7 @@ def test_adaptive_evaluation_keeps_the_closest_when_none_came_near() -> None:
         rule.on_step(loop)
     rule.on_end(loop)  # one candidate: no second look
     assert rule.kept(0).step == 20
-    assert loop.seeds == [TRAINING_EVAL_SEED] * 3
+    assert loop.seeds == [[ROTATING_EVAL_SEED + 2 * i] for i in range(3)]
 
 
 def test_pick_near_target_prefers_the_band_then_the_closest() -> None:

@@ -71,3 +71,20 @@ def test_summarize_means_both_returns_and_rates_every_outcome() -> None:
     assert summary["penalised_return"] == pytest.approx(30.0)
     assert {outcome: summary[outcome] for outcome in OUTCOMES} == dict.fromkeys(OUTCOMES, 0.25)
     assert summary["episodes"] == 4.0 and summary["steps"] == pytest.approx(400.0)
+
+
+def test_each_group_can_start_from_its_own_seed() -> None:
+    batch = fake_batch(4)  # two groups of two envs
+    seeds: list[tuple[int, int]] = []
+    for index, lander in enumerate(batch.landers):
+        reset = lander.reset
+
+        def recording(*, seed=None, options=None, index=index, reset=reset):
+            seeds.append((index // 2, seed))
+            return reset(seed=seed, options=options)
+
+        lander.reset = recording
+    episodes = run_episodes(batch, always_differs, 3, seed=np.array([100, 500]), groups=2).episodes
+    by_group = episodes.groupby("member")["episode_seed"].apply(sorted).to_dict()
+    assert by_group == {0: [100, 101, 102], 1: [500, 501, 502]}
+    assert sorted(seeds) == [(0, 100), (0, 101), (0, 102), (1, 500), (1, 501), (1, 502)]

@@ -115,7 +115,7 @@ def run_episodes(
     batch: CopilotBatch,
     copilot: CopilotPolicy,
     episodes: int,
-    seed: int = 0,
+    seed: int | np.ndarray = 0,
     record_steps: bool = False,
     groups: int = 1,
 ) -> RolloutResult:
@@ -123,8 +123,9 @@ def run_episodes(
 
     With ``groups = G`` the batch's envs are split into ``G`` consecutive
     blocks (for example one per copilot of a population); each block runs its
-    own ``episodes`` episodes, numbered and seeded alike, and rows carry a
-    ``member`` column with the block's index.
+    own ``episodes`` episodes, numbered alike, and rows carry a ``member``
+    column with the block's index. Episode ``k`` of a block is seeded ``seed + k``;
+    ``seed`` may also give each block its own first seed (``[G]``).
     """
     if episodes < 1:
         raise ConfigError(f"episodes: {episodes!r} must be >= 1")
@@ -132,6 +133,7 @@ def run_episodes(
     if groups < 1 or n % groups:
         raise ConfigError(f"groups: {groups!r} must divide the number of environments {n}")
     per_group = n // groups
+    first_seeds = np.broadcast_to(np.asarray(seed, dtype=np.int64), (groups,))
     member = np.arange(n) // per_group
     running = np.full(n, -1, dtype=np.int64)  # episode index per env, -1 idle
     next_episode = np.zeros(groups, dtype=np.int64)
@@ -141,7 +143,7 @@ def run_episodes(
         if next_episode[group] >= episodes:
             running[index] = -1
             return False
-        batch.reset_one(index, seed + int(next_episode[group]))
+        batch.reset_one(index, int(first_seeds[group] + next_episode[group]))
         running[index] = next_episode[group]
         next_episode[group] += 1
         return True
@@ -182,7 +184,7 @@ def run_episodes(
                 {
                     "member": int(member[index]),
                     "episode": episode,
-                    "episode_seed": seed + episode,
+                    "episode_seed": int(first_seeds[member[index]]) + episode,
                     **episode_metrics(batch, info, index, penalised_returns, returns),
                 }
             )

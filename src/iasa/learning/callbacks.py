@@ -26,7 +26,7 @@ from iasa.learning.checkpoint import (
     BestTrainingMean,
     pick_near_target,
 )
-from iasa.seeding import RECHECK_SEED, TRAINING_EVAL_SEED
+from iasa.seeding import RECHECK_SEED, ROTATING_EVAL_SEED, TRAINING_EVAL_SEED
 
 ProgressFn = Callable[[dict[str, Any]], None]
 EpisodeFn = Callable[[int, dict[str, Any]], None]
@@ -42,7 +42,7 @@ class TrainingLoop(Protocol):
     batch: Any  # the population's CopilotBatch (its ``rule`` holds lambda)
     learner: Any  # the PopulationLearner (its ``online`` network)
 
-    def evaluate(self, episodes: int, seed: int) -> pd.DataFrame: ...
+    def evaluate(self, episodes: int, seed: int | np.ndarray) -> pd.DataFrame: ...
 
 
 @dataclass(frozen=True)
@@ -98,10 +98,14 @@ class EvaluationCheckpoint(CheckpointRule):
     """Every ``every`` steps, greedy episodes on held-out seeds; keeps the best evaluation.
 
     Held-out seeds are ``TRAINING_EVAL_SEED + k``, with lambda frozen at its
-    current value. Without ``targets`` the best mean (penalised) return is kept.
-    With them (adaptive) the weights of the :data:`~iasa.learning.checkpoint.CANDIDATES`
-    best task returns within :data:`~iasa.learning.checkpoint.CANDIDATE_BAND` of each
-    member's target are candidates (the closest evaluation while none is); at the end
+    current value. Without ``targets`` the best mean (penalised) return is kept: every
+    evaluation flies the same episodes, so that their returns compare. With them
+    (adaptive) each evaluation flies a new set (evaluation ``i``:
+    ``ROTATING_EVAL_SEED + i * episodes + k``), as one fixed set reads the rate of
+    every weight high or low alike; the weights of the
+    :data:`~iasa.learning.checkpoint.CANDIDATES` best task returns within
+    :data:`~iasa.learning.checkpoint.CANDIDATE_BAND` of each member's target are
+    candidates (the closest evaluation while none is); at the end
     (:meth:`on_end`) they fly :data:`~iasa.learning.checkpoint.RECHECK_EPISODES`
     fresh episodes (``RECHECK_SEED + k``) and the best task return within
     :data:`~iasa.learning.checkpoint.BAND` there is kept, else the closest rate
@@ -130,7 +134,8 @@ class EvaluationCheckpoint(CheckpointRule):
     def on_step(self, loop: TrainingLoop) -> None:
         if loop.step % self.every:
             return
-        for member, row in self._evaluate(loop, self.episodes, TRAINING_EVAL_SEED).items():
+        seeds = self._seeds(loop.step // self.every - 1)
+        for member, row in self._evaluate(loop, self.episodes, seeds).items():
             self.rows[member].append({"step": loop.step, **row, "recheck": False})
             if self._constrained(member):
                 self._add_candidate(member, row, loop)
@@ -138,13 +143,22 @@ class EvaluationCheckpoint(CheckpointRule):
                 self.best[member] = row["penalised_return"]
                 self.kept_weights[member] = self._weights(loop, member)
 
+    def _seeds(self, index: int) -> int | np.ndarray:
+        """Each member's first episode seed for evaluation ``index`` (0, 1, ...)."""
+        if self.targets is None:
+            return TRAINING_EVAL_SEED
+        rotating = ROTATING_EVAL_SEED + index * self.episodes
+        return np.where(np.isnan(self.targets), TRAINING_EVAL_SEED, rotating)
+
     @staticmethod
     def _weights(loop: TrainingLoop, member: int) -> Kept:
         penalty = float(loop.batch.rule.penalty[member])
         return Kept(loop.learner.online.member_state(member), penalty, loop.step)
 
     @staticmethod
-    def _evaluate(loop: TrainingLoop, episodes: int, seed: int) -> dict[int, dict[str, float]]:
+    def _evaluate(
+        loop: TrainingLoop, episodes: int, seed: int | np.ndarray
+    ) -> dict[int, dict[str, float]]:
         table = loop.evaluate(episodes, seed)
         metrics = ["return", "penalised_return", "intervention_rate"]
         means = table.groupby("member")[metrics].mean()

@@ -179,7 +179,7 @@ def evaluate_members(
     runs: list[RunConfig],
     penalty: np.ndarray,
     episodes: int,
-    seed: int,
+    seed: int | np.ndarray,
     envs_per_member: int = 4,
 ) -> pd.DataFrame:
     """Greedy episodes of every member (lambda frozen at ``penalty``; a conditioned member
@@ -358,7 +358,7 @@ class TrainingLoop:
             f"{step + 1} of {self.steps}; training stopped before saving it; {hint}"
         )
 
-    def evaluate(self, episodes: int, seed: int) -> pd.DataFrame:
+    def evaluate(self, episodes: int, seed: int | np.ndarray) -> pd.DataFrame:
         """Greedy episodes of every member with lambda frozen now; rows carry ``member``."""
         penalty = self.batch.rule.penalty
         return evaluate_members(self.learner.online, self.runs, penalty, episodes, seed)

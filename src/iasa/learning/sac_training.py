@@ -164,7 +164,7 @@ def evaluate_sac_members(
     interventions: list[InterventionConfig],
     penalty: np.ndarray,
     episodes: int,
-    seed: int,
+    seed: int | np.ndarray,
     pilot: str | list[str] = "laggy",
     pad: str | list[str] = "center",
     pilot_params: dict | None = None,
@@ -357,7 +357,7 @@ class SACTrainingLoop:
     def _stop_if(self, found: tuple[str, int] | None, step: int) -> None:
         _stop_if(found, step, self.steps, self.seeds)
 
-    def evaluate(self, episodes: int, seed: int) -> pd.DataFrame:
+    def evaluate(self, episodes: int, seed: int | np.ndarray) -> pd.DataFrame:
         """Greedy episodes of every member with lambda frozen now; rows carry ``member``."""
         return evaluate_sac_members(
             self.learner,
