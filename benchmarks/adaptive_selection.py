@@ -19,7 +19,7 @@ on the evaluation seeds) the evaluation each selection picks:
 - ``rotated-two-stage``: the same with the candidates chosen on the rotating sets
   (the library's rule since 2026-12-22, checked against what training kept): a
   fixed set of 20 reads the rate of every weight high or low alike (sensor
-  copilots 0.03-0.07 above 100-400 other episodes);
+  copilots 0.01-0.07 above 100-400 other episodes);
 - ``rotated-two-stage/20k`` and ``/after50k``: the same on the evaluations every
   20k steps, or after the first 50k steps only (half or two thirds of the
   periodic evaluations' cost).
@@ -47,11 +47,18 @@ import torch
 from iasa.interventions import InterventionConfig
 from iasa.io import write_atomic
 from iasa.learning.callbacks import Callback, Kept
-from iasa.learning.checkpoint import BAND, CHECKPOINT_EVAL_EPISODES, CHECKPOINT_EVAL_EVERY
+from iasa.learning.checkpoint import (
+    BAND,
+    CANDIDATE_BAND,
+    CANDIDATES,
+    CHECKPOINT_EVAL_EPISODES,
+    CHECKPOINT_EVAL_EVERY,
+    RECHECK_EPISODES,
+)
 from iasa.learning.config import RunConfig
 from iasa.learning.network import StackedMLP
 from iasa.learning.population import evaluate_members, train_population
-from iasa.seeding import EVAL_SEED, TRAINING_EVAL_SEED
+from iasa.seeding import EVAL_SEED, RECHECK_SEED, TRAINING_EVAL_SEED
 from iasa.stats import bootstrap_ci
 
 #: selection -> (which evaluations, score column, band)
@@ -63,10 +70,6 @@ SELECTIONS = {
     "rotated-return": ("rotated", "return", BAND),
     "rotated-closest": ("rotated", "return", 0.0),
 }
-EPISODES = CHECKPOINT_EVAL_EPISODES  # episodes of each periodic evaluation
-SECOND_SEED = 4_000_000  # the two-stage rule's fresh episodes
-CANDIDATES = 4  # the two-stage rule re-evaluates this many candidates
-SECOND_EPISODES = 50
 #: the second look on fewer evaluations (name, every, only after step): what they would cost
 CADENCES = (
     ("rotated-two-stage", CHECKPOINT_EVAL_EVERY, 0),
@@ -132,12 +135,12 @@ def two_stage(runs: list[RunConfig], snapshots: Snapshots, fixed: list[pd.DataFr
     for member, table in enumerate(fixed):
         target = runs[member].intervention.target_rate
         distance = (table["intervention_rate"] - target).abs()
-        inside = table[distance <= 0.05 + 1e-12]
+        inside = table[distance <= CANDIDATE_BAND + 1e-12]
         chosen = (
             inside.nlargest(CANDIDATES, "return") if len(inside) else table.loc[[distance.idxmin()]]
         )
         pairs += [(member, int(step)) for step in chosen["step"]]
-    second = evaluate_pairs(runs, snapshots, pairs, SECOND_EPISODES, SECOND_SEED)
+    second = evaluate_pairs(runs, snapshots, pairs, RECHECK_EPISODES, RECHECK_SEED)
     return [
         select(group, runs[member].intervention.target_rate, "return", BAND)
         for member, group in second.groupby("member", sort=True)
@@ -190,7 +193,13 @@ def run_pilots(args: argparse.Namespace, pilots: list[str]) -> pd.DataFrame:
     # rule since 2026-12-22); the same weights on the one fixed set, from the snapshots
     rotated = own[:adaptive]
     fixed_rows = [
-        evaluate_pairs(runs, snapshots, [(m, step) for m in members], EPISODES, TRAINING_EVAL_SEED)
+        evaluate_pairs(
+            runs,
+            snapshots,
+            [(m, step) for m in members],
+            CHECKPOINT_EVAL_EPISODES,
+            TRAINING_EVAL_SEED,
+        )
         for step in sorted(snapshots.kept)
     ]
     fixed_all = pd.concat(fixed_rows, ignore_index=True)
@@ -228,8 +237,7 @@ def run_pilots(args: argparse.Namespace, pilots: list[str]) -> pd.DataFrame:
     deployed = deployed.set_index(["member", "step"])
     rows = []
     for name, steps in picks.items():
-        which = SELECTIONS[name][0] if name in SELECTIONS else name.split("-")[0]
-        which = which if which == "rotated" else "fixed"
+        which = "rotated" if name.startswith("rotated") else "fixed"
         for m in members:
             run, tables = runs[m], fixed if which == "fixed" else rotated
             during = tables[m][tables[m]["step"] == steps[m]].iloc[0]

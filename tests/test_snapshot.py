@@ -19,6 +19,7 @@ import pandas as pd
 import pytest
 from cli_helpers import IASA, run_iasa
 
+import iasa.learning.runner as runner_module
 import iasa.learning.snapshot as snapshot_module
 from iasa.console import Interrupted
 from iasa.interventions import InterventionConfig
@@ -397,9 +398,10 @@ def test_a_sweep_stopped_with_sigterm_waits_for_its_workers_snapshots(tmp_path: 
 
 
 def _stop_here(worker: bool, answers: Any) -> None:
-    """In a child process: stop as a SIGTERM would, as a pool worker or not."""
+    """In a child process: stop as a SIGTERM would, as a pool worker (started by the
+    pool's initializer) or not."""
     if worker:
-        snapshot_module.start_worker()
+        runner_module._start_worker()
     try:
         snapshot_module._stop(signal.SIGTERM)
     except Interrupted:

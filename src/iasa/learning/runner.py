@@ -42,7 +42,7 @@ from iasa.errors import ConfigError, TrainingDivergedError, check_choice
 from iasa.io import check_writable, remove_leftovers, write_files
 from iasa.learning.config import RunConfig
 from iasa.learning.population import TrainResult, train_population
-from iasa.learning.snapshot import Snapshots, SnapshotStore, start_worker
+from iasa.learning.snapshot import Snapshots, SnapshotStore, mark_worker
 from iasa.models import SIDECAR_FILE, load_model, model_files, model_meta
 from iasa.schema import (
     CHECKPOINT_EVALUATIONS_FILE,
@@ -437,8 +437,15 @@ def _guarded(unit: list[RunConfig], function: Callable[..., Any], *args: Any) ->
 
 
 def _ignore_interrupts() -> None:
-    """In the manager's process: Ctrl-C is for the main process."""
+    """In the manager's and the workers' processes: Ctrl-C is for the main process, which
+    stops the workers itself (SIGTERM)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _start_worker() -> None:
+    """A pool worker's initializer: Ctrl-C ignored, and marked as a worker."""
+    _ignore_interrupts()
+    mark_worker()
 
 
 @contextmanager
@@ -475,7 +482,7 @@ def _run_pool(
     manager = SyncManager(ctx=context)
     with _spawning_without_interrupts():
         manager.start(_ignore_interrupts)
-    pool = ProcessPoolExecutor(workers, mp_context=context, initializer=start_worker)
+    pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_start_worker)
     try:
         messages = manager.Queue()
         with _spawning_without_interrupts():  # a spawn-context pool starts workers on submit

@@ -166,7 +166,7 @@ class SnapshotEvery(Callback):
 
 class _Requested:
     """The signal that asked for a snapshot while a loop trains (set by its handler), and
-    whether this process is a pool's worker (:func:`start_worker`)."""
+    whether this process is a pool's worker (:func:`mark_worker`)."""
 
     signum: int | None = None
     worker: bool = False
@@ -176,10 +176,9 @@ _requested = _Requested()
 _SAVING = "saving a snapshot at the end of this step (Ctrl-C again to stop at once)"
 
 
-def start_worker() -> None:
-    """A pool worker's start (its initializer): Ctrl-C is for the main process, which
-    stops the workers itself (SIGTERM), and a stop asked for here ends the process."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+def mark_worker() -> None:
+    """This process is a pool's worker (called by its initializer): a stop asked for here
+    ends the process, and its parent says what happens."""
     _requested.worker = True
 
 
