@@ -50,7 +50,7 @@ def save_random_copilot(
     config = InterventionConfig(method, **(params or defaults.get(method, {})))
     run = RunConfig(pilot="sensor", intervention=config, seed=seed, steps=1, pad=pad)
     inputs = copilot_observation_size(pad, method, config.conditioned)
-    network = StackedMLP([inputs, 64, 64, 6], [seed])
+    network = StackedMLP([inputs, 64, 64, 6 * config.value_heads], [seed], config.decompose)
     if saved_penalty is None:  # the lambda a fresh copilot of this method starts with
         from iasa.interventions import InterventionRule
 

@@ -314,6 +314,10 @@ BAD_INPUTS: dict[str, tuple[list[str], str]] = {
     "penalty range backwards": ([*TRAIN_SMALL, "--penalty-range", "5,1"], "'5,1'"),
     "penalty range with zero": ([*TRAIN_SMALL, "--penalty-range", "0,1"], "0 < LOW < HIGH"),
     "penalty range not numbers": ([*TRAIN_SMALL, "--penalty-range", "a,b"], "'a,b'"),
+    "normalise and decompose": (
+        [*TRAIN_SMALL, "--penalty-range", "0.1,1", "--normalise", "--decompose"],
+        "normalise and decompose: choose one",
+    ),
     "normalise without a range": (
         [*TRAIN_SMALL, "--penalty", "1", "--normalise"],
         "normalise: True belongs to a conditioned copilot",
@@ -427,18 +431,21 @@ def test_bad_input_makes_main_exit_with_an_error_line_naming_the_value(
     assert_clear_error(exit_info.value.code, capsys.readouterr().err, bad)
 
 
+@pytest.mark.parametrize("flags", [(), ("--decompose",)])
 def test_a_conditioned_copilot_trains_and_is_evaluated_at_a_lambda_and_a_rate(
-    tmp_path: Path,
+    tmp_path: Path, flags: tuple[str, ...]
 ) -> None:
     train = [
         *("train", "--pilot", "sensor", "--method", "penalty", "--penalty-range", "0.1,10"),
         *("--seeds", "0", "--steps", "400", "--learning-starts", "100", "--workers", "1"),
-        *("--no-tensorboard", "--out", "runs"),
+        *("--no-tensorboard", "--out", "runs", *flags),
     ]
     assert run_iasa(*train, cwd=tmp_path).returncode == 0
-    folder = folder_of(tmp_path / "runs", "sensor__penalty-0.1to10__center__s0")
+    label = "penalty-0.1to10-decompose" if flags else "penalty-0.1to10"
+    folder = folder_of(tmp_path / "runs", f"sensor__{label}__center__s0")
     model = load_model(folder)
     assert model.conditioned and model.meta["penalty_range"] == [0.1, 10.0]
+    assert model.meta["network"]["sizes"][-1] == (12 if flags else 6)
     args = ["evaluate", str(folder), "--episodes", "2"]
     at = run_iasa(*args, "--penalty", "0.5", "--out", "at.csv", cwd=tmp_path)
     assert at.returncode == 0, at.stderr

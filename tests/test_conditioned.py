@@ -113,10 +113,12 @@ def test_training_draws_lambda_per_episode_log_uniformly_from_its_own_stream() -
     assert len(np.unique(draws[:, 0])) == 400
 
 
-def greedy_at(state: dict[str, np.ndarray], penalties: list[float]) -> list[int]:
+def greedy_at(
+    state: dict[str, np.ndarray], penalties: list[float], decomposed: bool = False
+) -> list[int]:
     """The greedy actions on the fake lander's zero state with the pilot playing 1, at
     each lambda."""
-    net = StackedMLP.from_states([state])
+    net = StackedMLP.from_states([state], decomposed)
     obs = np.zeros((len(penalties), 15), dtype=np.float32)
     obs[:, 8 + 1] = 1.0  # the pilot plays 1
     obs[:, -1] = penalty_feature(np.array(penalties))
@@ -181,15 +183,19 @@ def test_a_relabelled_or_normalised_copilot_trains_in_a_population_as_alone(
     on_landers(monkeypatch, population, lambda: PaysForActionZero(episode_length=20))
     intervention = InterventionConfig("penalty", penalty_range=RANGE, **{flag: True})
     runs = [replace(conditioned_run(seed, steps=400), intervention=intervention) for seed in (0, 1)]
-    runs.append(conditioned_run(2, steps=400))  # a plain conditioned member beside them
+    if flag != "decompose":  # a plain conditioned member beside them (as many outputs)
+        runs.append(conditioned_run(2, steps=400))
     together = population.train_population(runs)
     alone = population.train(runs[1])
     for name, value in alone.state.items():
         np.testing.assert_array_equal(together[1].state[name], value)
     plain = population.train(conditioned_run(1, steps=400))
-    assert any(not np.array_equal(plain.state[k], v) for k, v in alone.state.items())
-    for name, value in population.train(runs[2]).state.items():
-        np.testing.assert_array_equal(together[2].state[name], value)
+    assert any(
+        v.shape != plain.state[k].shape or not np.array_equal(plain.state[k], v)
+        for k, v in alone.state.items()
+    )
+    for name, value in population.train(runs[-1]).state.items():
+        np.testing.assert_array_equal(together[-1].state[name], value)
 
 
 @pytest.mark.parametrize("flag", CONDITIONED_FLAGS)
@@ -235,6 +241,22 @@ def test_a_normalised_network_uses_its_lambda_input(monkeypatch: pytest.MonkeyPa
     intervention = InterventionConfig("penalty", penalty_range=RANGE, normalise=True)
     result = population.train(replace(conditioned_run(steps=3000), intervention=intervention))
     assert greedy_at(result.state, [0.01, 10.0]) == [0, 1]
+
+
+def test_a_decomposed_network_uses_its_lambda_input(monkeypatch: pytest.MonkeyPatch) -> None:
+    """As the plain one, with the task's value and the interventions' learned apart."""
+    on_landers(monkeypatch, population, lambda: PaysForActionZero(episode_length=20))
+    intervention = InterventionConfig("penalty", penalty_range=RANGE, decompose=True)
+    result = population.train(replace(conditioned_run(steps=3000), intervention=intervention))
+    assert result.state["layers.2.weight"].shape == (64, 12)  # two heads of six
+    assert greedy_at(result.state, [0.01, 10.0], decomposed=True) == [0, 1]
+
+
+def test_a_mixed_population_of_one_and_two_heads_is_refused() -> None:
+    intervention = InterventionConfig("penalty", penalty_range=RANGE, decompose=True)
+    runs = [conditioned_run(0), replace(conditioned_run(1), intervention=intervention)]
+    with pytest.raises(ConfigError, match="value heads"):
+        population.train_population(runs)
 
 
 def threshold_model(path: Path) -> Model:

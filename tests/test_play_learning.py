@@ -398,3 +398,22 @@ def test_a_killed_learning_session_keeps_its_model_and_resumes_from_it(
     finished = episodes[~episodes["partial"]]
     assert last["transitions"] == int(finished["steps"].sum())
     assert last["updates"] > second.meta["online"]["updates"]
+
+
+def test_a_decomposed_copilot_learns_during_play_with_both_heads(tmp_path: Path) -> None:
+    """Its online learner is built with two value heads and acts on their combination."""
+    folder = save_random_copilot(
+        tmp_path / "d", "penalty", penalty_range=(0.01, 10.0), decompose=True
+    )
+    model = load_model(folder)
+    batch = CopilotBatch(
+        1, cycling_pilot(), model.run.intervention, adapt_penalty=False,
+        landers=[FakeLander(EPISODE_LENGTH)],
+    )  # fmt: skip
+    batch.rule.set_penalty(np.array([0.5]))
+    learner = OnlineLearner(model, batch.rule, OnlineConfig(learning_starts=4), seed=0)
+    assert learner.learner.decomposed and learner.learner.online.sizes[-1] == 12
+    before = learner.state()
+    for episode in range(2):
+        fly_episode(batch, learner, seed=episode, episode=episode)
+    assert learner.updates > 0 and not weights_equal(before, learner.state())

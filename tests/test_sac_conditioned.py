@@ -273,8 +273,9 @@ def test_evaluate_refuses_what_it_refuses_for_double_dqn_models(
         (["--penalty-range", "5,1"], "penalty_range: '5,1' is not allowed"),
         (["--penalty-range", "0,1"], "0 < LOW < HIGH"),
         (["--relabel"], "relabel: True belongs to a conditioned copilot"),
+        (["--penalty-range", "0.1,1", "--decompose"], "decompose: True is for Double DQN"),
     ],
-    ids=["backwards", "zero", "relabel-alone"],
+    ids=["backwards", "zero", "relabel-alone", "decompose"],
 )
 def test_bad_ranges_are_refused_for_sac_copilots_in_one_line(
     tmp_path: Path,

@@ -363,20 +363,19 @@ def test_a_sweep_of_conditioned_copilots_alone_needs_no_settings(tmp_path: Path)
         SweepConfig.from_toml(path)
 
 
+@pytest.mark.parametrize("flag", ["normalise", "decompose"])
 def test_a_sweeps_conditioned_copilots_may_be_normalised_and_off_keeps_the_old_sweep(
-    tmp_path: Path,
+    tmp_path: Path, flag: str
 ) -> None:
-    path = tmp_path / "normalised.toml"
+    path = tmp_path / "flagged.toml"
     base = 'pilots = ["sensor"]\nseeds = [0]\nsteps = 10\n[conditioned]\ntarget_rates = [0.2]\n'
-    path.write_text(base + "normalise = true\n")
+    path.write_text(base + f"{flag} = true\n")
     config = SweepConfig.from_toml(path)
-    assert [run.label for run in config.runs()] == [
-        "sensor__penalty-0.01to10-normalise__center__s0"
-    ]
+    assert [run.label for run in config.runs()] == [f"sensor__penalty-0.01to10-{flag}__center__s0"]
     assert SweepConfig.from_dict(config.to_dict()) == config
-    path.write_text(base + "normalise = false\n")
+    path.write_text(base + f"{flag} = false\n")
     off = SweepConfig.from_toml(path)
-    assert "normalise" not in off.to_dict()["conditioned"]  # an older sweep's folder resumes
-    path.write_text(base + 'normalise = "yes"\n')
-    with pytest.raises(ConfigError, match="normalise: 'yes' is not allowed"):
+    assert flag not in off.to_dict()["conditioned"]  # an older sweep's folder resumes
+    path.write_text(base + f'{flag} = "yes"\n')
+    with pytest.raises(ConfigError, match=f"{flag}: 'yes' is not allowed"):
         SweepConfig.from_toml(path)

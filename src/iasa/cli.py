@@ -92,6 +92,7 @@ def intervention_config(
     penalty_range: tuple[float, float] | None = None,
     relabel: bool | None = None,
     normalise: bool | None = None,
+    decompose: bool | None = None,
 ) -> InterventionConfig:
     """The validated method configuration from command-line options."""
     return InterventionConfig(
@@ -107,6 +108,7 @@ def intervention_config(
         penalty_range=penalty_range,
         relabel=relabel,
         normalise=normalise,
+        decompose=decompose,
     )
 
 
@@ -228,6 +230,14 @@ def train(
             "--normalise",
             help="With --penalty-range: learn the reward divided by 1 + lambda, so that the "
             "values of every level are of one size.",
+        ),
+    ] = False,
+    decompose: Annotated[
+        bool,
+        typer.Option(
+            "--decompose",
+            help="With --penalty-range: learn the task's values and the interventions' "
+            "apart (two value heads) and act on Q_task - lambda * Q_charged.",
         ),
     ] = False,
     target_rate: Annotated[str | None, typer.Option(help="Target rate(s), e.g. 0.1,0.3.")] = None,
@@ -376,6 +386,7 @@ def train(
             penalty_range=conditioned,
             relabel=relabel or None,
             normalise=normalise or None,
+            decompose=decompose or None,
         )
         runs += [
             RunConfig(

@@ -102,6 +102,9 @@ class InterventionConfig:
     # conditioned: learn the reward divided by 1 + lambda (iasa.learning.learning_terms);
     # False is stored as None
     normalise: bool | None = None
+    # conditioned: two value heads, the task's and the interventions', combined as
+    # Q = Q_task - lambda * Q_charged (iasa.learning.ddqn); False is stored as None
+    decompose: bool | None = None
 
     def __post_init__(self) -> None:
         check_choice("method", self.method, METHODS)
@@ -138,8 +141,8 @@ class InterventionConfig:
         check_choice("dual", self.dual, DUAL_RULES)
 
     def _check_penalty_range(self) -> bool:
-        """Validate ``penalty_range`` (and its flags, ``relabel`` and ``normalise``);
-        whether this is a conditioned copilot."""
+        """Validate ``penalty_range`` (and its flags, :data:`CONDITIONED_FLAGS`); whether
+        this is a conditioned copilot."""
         for flag in CONDITIONED_FLAGS:
             value = getattr(self, flag)
             if value is None:
@@ -151,6 +154,11 @@ class InterventionConfig:
                 )
             if not value:
                 object.__setattr__(self, flag, None)  # one spelling of "off"
+        if self.normalise and self.decompose:
+            raise ConfigError(
+                "normalise and decompose: choose one; decomposed values are each of one "
+                "size already (the task's return and the interventions' count)"
+            )
         if self.penalty_range is None:
             return False
         if self.method != "penalty":
@@ -180,6 +188,12 @@ class InterventionConfig:
     def conditioned(self) -> bool:
         """Whether lambda is an input of the copilot (a ``penalty_range`` was given)."""
         return self.penalty_range is not None
+
+    @property
+    def value_heads(self) -> int:
+        """How many sets of action values its Q-network outputs: 2 when decomposed (the
+        task's and the interventions', :mod:`iasa.learning.ddqn`), else 1."""
+        return 2 if self.decompose else 1
 
     @property
     def parameter_name(self) -> str:
@@ -221,7 +235,7 @@ class InterventionConfig:
 
 #: How a conditioned copilot may learn, besides at the lambda each transition was flown at
 #: (switches of :class:`InterventionConfig`; see :mod:`iasa.learning.learning_terms`).
-CONDITIONED_FLAGS = ("relabel", "normalise")
+CONDITIONED_FLAGS = ("relabel", "normalise", "decompose")
 
 #: What each parameter allows: ``(low, high)``, ``None`` for no bound.
 PARAMETER_BOUNDS: dict[str, tuple[float, float | None]] = {

@@ -242,9 +242,12 @@ def _check_consistent(model: Model) -> None:
             f"{where}: weights {found} do not match the network {sizes} in the sidecar"
         )
     _check_finite(model)
-    if len(sizes) < 2 or sizes[0] != len(layout) or sizes[-1] != len(ACTION_NAMES):
+    outputs = model.run.value_heads * NUM_ACTIONS  # two heads: a decomposed copilot
+    if len(sizes) < 2 or sizes[0] != len(layout) or sizes[-1] != outputs:
+        heads = " (two value heads)" if model.run.value_heads == 2 else ""
         raise ConfigError(
-            f"{where}: network {sizes} does not fit {len(layout)} inputs and {NUM_ACTIONS} actions"
+            f"{where}: network {sizes} does not fit {len(layout)} inputs and {NUM_ACTIONS} "
+            f"actions{heads}"
         )
     if layout != observation_layout(pad, method, model.run.conditioned):
         raise ConfigError(f"{where}: observation layout does not match its pad/method")

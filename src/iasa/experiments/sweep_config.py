@@ -72,6 +72,7 @@ class ConditionedConfig:
     calibration_episodes: int = CALIBRATION_EPISODES
     relabel: bool = False  # learn each transition at a lambda drawn afresh (see iasa.learning)
     normalise: bool = False  # learn the reward divided by 1 + lambda (learning_terms)
+    decompose: bool = False  # two value heads, Q_task - lambda * Q_charged (iasa.learning.ddqn)
 
     def __post_init__(self) -> None:
         low, high = check_penalty_range(self.penalty_range)

@@ -183,6 +183,11 @@ class RunConfig:
             raise ConfigError(
                 "ddqn: not used with actions 'continuous' (a SAC copilot); set sac instead"
             )
+        if self.intervention.decompose:
+            raise ConfigError(
+                "decompose: True is for Double DQN copilots (six discrete actions); a SAC "
+                "copilot's critic has one value head"
+            )
 
     def _check_pilot(self) -> None:
         """The pilot as its canonical spec (``noisy:p=0.25``): parameters given in
@@ -210,6 +215,11 @@ class RunConfig:
     def conditioned(self) -> bool:
         """Whether lambda is an input of the copilot (a penalty-conditioned copilot)."""
         return self.intervention is not None and self.intervention.conditioned
+
+    @property
+    def value_heads(self) -> int:
+        """Sets of action values its Q-network outputs (2: a decomposed conditioned copilot)."""
+        return 1 if self.intervention is None else self.intervention.value_heads
 
     @property
     def label(self) -> str:
@@ -241,7 +251,8 @@ class RunConfig:
         inputs of one size (tolerance, penalty and adaptive copilots observe the
         state and the pilot's action; budget and conditioned copilots one number
         more; on the random pad the state is one number longer, the pad's x,
-        zeroed), their weights are kept by the same rule, and the adaptive ones
+        zeroed), their outputs are as many (a decomposed copilot has two value
+        heads), their weights are kept by the same rule, and the adaptive ones
         share a dual rule (the others go with the default's). So copilots of both
         pads share a population when their inputs are as long.
         """
@@ -254,6 +265,7 @@ class RunConfig:
             self.pilot if self.pilot_params else self.pilot is None,
             tuple(sorted(self.pilot_params.items())),
             observation_size(self.pad) + extra_inputs,  # the input, but the pilot's action
+            self.value_heads,
             dual,
             self.checkpoint,
             self.steps,

@@ -15,7 +15,7 @@ import torch
 
 from iasa.interventions import penalised_reward
 from iasa.learning.config import DDQNConfig
-from iasa.learning.network import StackedMLP, affine
+from iasa.learning.network import StackedMLP, affine, combined_values
 from iasa.learning.replay import Batch
 
 
@@ -206,12 +206,25 @@ class PopulationLearner:
     over ``s'``, and the backward pass of the loss through the online network's
     ``s`` rows. Autograd's graph, its temporaries and its per-op overhead were
     most of an update's cost for a small population.
+
+    ``decomposed`` (a conditioned copilot's two value heads, :class:`StackedMLP`):
+    the task's head learns ``raw + gamma * Q_task'(s', a*)`` and the interventions'
+    head ``charged + gamma * Q_charged'(s', a*)``, with one next action
+    ``a* = argmax_a Q_task(s', a) - lambda * Q_charged(s', a)`` at each
+    transition's lambda (the Double DQN target of each part of the reward; their
+    combination is the target of ``raw - lambda * charged``). The loss is the sum
+    of the two heads' Huber losses. Neither head's scale depends on lambda, so
+    one network holds every level's values without the largest lambdas' returns
+    (thousands below zero at lambda 100) dwarfing the others.
     """
 
-    def __init__(self, sizes: list[int], seeds: list[int], config: DDQNConfig) -> None:
+    def __init__(
+        self, sizes: list[int], seeds: list[int], config: DDQNConfig, decomposed: bool = False
+    ) -> None:
         self.config, self.seeds = config, list(seeds)
-        self.online = StackedMLP(sizes, seeds)
-        self.target = StackedMLP(sizes, seeds)
+        self.decomposed = decomposed
+        self.online = StackedMLP(sizes, seeds, decomposed)
+        self.target = StackedMLP(sizes, seeds, decomposed)
         self.target.load_state_dict(self.online.state_dict())
         self.params = list(self.online.parameters())
         self.optimizer = FlatAdam(self.params, lr=config.learning_rate)
@@ -225,7 +238,7 @@ class PopulationLearner:
         """How it was built and what training changed (online weights and Adam's state, the
         target): its parameters are views of Adam's flat buffer, which pickle would not
         keep, so unpickling builds it again and copies those in."""
-        built = (self.online.sizes, self.seeds, self.config)
+        built = (self.online.sizes, self.seeds, self.config, self.decomposed)
         return {"built": built, "trained": trained_copies(self._trained())}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -243,6 +256,8 @@ class PopulationLearner:
         if self._buffers is None or self._buffers.shape != (members, size):
             self._buffers = _UpdateBuffers(self, members, size)
         buffers = self._buffers
+        if self.decomposed:
+            return self._update_decomposed(batch, penalty, buffers)
         with denormals_flushed(), torch.no_grad():
             # s and s' in separate products: a matrix product's bits may depend on its
             # row count (MKL's kernels for 6 outputs do on some CPUs), so each is computed
@@ -263,12 +278,43 @@ class PopulationLearner:
             # d loss / d q: huber's gradient (delta 1) times the mean's 1/B
             d_q = torch.sub(q, targets).clamp_(-1.0, 1.0).mul_(buffers.inverse_size)
             d_out = buffers.d_output.zero_().scatter_add_(2, actions, d_q.unsqueeze(2))
-            self._backward(batch.obs, hidden, d_out)
-            grads = self.optimizer.grads
-            torch.mul(grads, grads, out=buffers.squares)  # pow(2) is x * x
-            max_norm = self.config.max_grad_norm
-            self.grad_norms = clip_grad_norm_per_member(self.params, max_norm, buffers.blocks)
-            self.optimizer.step()
+            self._step(batch.obs, hidden, d_out)
+        return losses
+
+    def _step(self, obs: torch.Tensor, hidden: list[torch.Tensor], d_out: torch.Tensor) -> None:
+        """Backward from ``d loss / d outputs``, the per-member clip and Adam's step."""
+        buffers = self._buffers
+        self._backward(obs, hidden, d_out)
+        grads = self.optimizer.grads
+        torch.mul(grads, grads, out=buffers.squares)  # pow(2) is x * x
+        max_norm = self.config.max_grad_norm
+        self.grad_norms = clip_grad_norm_per_member(self.params, max_norm, buffers.blocks)
+        self.optimizer.step()
+
+    def _update_decomposed(
+        self, batch: Batch, penalty: torch.Tensor, buffers: _UpdateBuffers
+    ) -> torch.Tensor:
+        """:meth:`update` of two value heads (see the class docstring)."""
+        with denormals_flushed(), torch.no_grad():
+            penalty = (penalty[:, None] if penalty.dim() == 1 else penalty).unsqueeze(2)
+            hidden = buffers.forward(self.online, batch.obs)
+            next_q = combined_values(buffers.forward_next(self.online, batch.next_obs), penalty)
+            next_actions = _argmax_actions(next_q)
+            n = next_q.shape[2]  # actions
+            next_values = buffers.forward_target(self.target, batch.next_obs)
+            continues = torch.rsub(batch.terminated, 1.0).mul_(self.config.gamma)
+            actions = batch.actions.unsqueeze(2)
+            d_out = buffers.d_output.zero_()
+            losses = torch.zeros(len(actions))
+            for part, reward in enumerate((batch.raw_rewards, batch.charged)):
+                columns = slice(part * n, (part + 1) * n)
+                following = next_values[..., columns].gather(2, next_actions).squeeze(2)
+                targets = continues * following + reward
+                q = hidden[-1][..., columns].gather(2, actions).squeeze(2)
+                losses += _huber(q, targets, 0, 1.0).mean(dim=1)
+                d_q = torch.sub(q, targets).clamp_(-1.0, 1.0).mul_(buffers.inverse_size)
+                d_out.scatter_add_(2, actions + part * n, d_q.unsqueeze(2))
+            self._step(batch.obs, hidden, d_out)
         return losses
 
     def _backward(self, obs: torch.Tensor, hidden: list[torch.Tensor], d_out: torch.Tensor) -> None:

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from iasa.interventions import InterventionConfig
+from iasa.learning.network import penalty_of
 from iasa.learning.replay import Batch
 from iasa.seeding import member_rng
 
@@ -39,7 +40,7 @@ def learning_penalty(
     now = torch.from_numpy(penalty.astype(np.float32))[:, None]
     if not conditioned.any():
         return now
-    observed = torch.pow(10.0, batch_obs[:, :, -1])  # the inverse of penalty_feature
+    observed = penalty_of(batch_obs)[..., 0]
     if conditioned.all():
         return observed
     return torch.where(torch.from_numpy(conditioned)[:, None], observed, now)

@@ -66,17 +66,39 @@ class _RowsFirstGradient(torch.autograd.Function):
         return grad.contiguous()
 
 
+def penalty_of(x: torch.Tensor) -> torch.Tensor:
+    """The lambda a conditioned copilot's inputs ``[..., in]`` hold: their last is
+    ``log10 lambda`` (:func:`iasa.copilot_env.penalty_feature`), ``[..., 1]``."""
+    return torch.pow(10.0, x[..., -1:])
+
+
+def combined_values(outputs: torch.Tensor, penalty: torch.Tensor) -> torch.Tensor:
+    """A decomposed copilot's action values ``Q_task - lambda * Q_charged`` from its two
+    heads (``outputs[..., :n]`` and ``outputs[..., n:]``) and ``penalty`` (broadcastable
+    to ``[..., 1]``)."""
+    half = outputs.shape[-1] // 2
+    return outputs[..., :half] - penalty * outputs[..., half:]
+
+
 class StackedMLP(torch.nn.Module):
     """``P`` independent ReLU MLPs whose layer ``k`` weights are one ``[P, in, out]`` tensor.
 
     Member ``i`` is initialised from ``seeds[i]`` alone (PyTorch's ``nn.Linear``
     initialisation: uniform in +-1/sqrt(fan_in)), so a member's weights do not
     depend on the other members.
+
+    ``decomposed``: the outputs are two heads of action values, the task's and the
+    interventions' (a conditioned copilot learning them apart, :mod:`iasa.learning.ddqn`),
+    and :meth:`forward` returns what the copilot acts on, ``Q_task - lambda * Q_charged``
+    with the lambda of each input (its last number).
     """
 
-    def __init__(self, sizes: list[int], seeds: list[int]) -> None:
+    def __init__(self, sizes: list[int], seeds: list[int], decomposed: bool = False) -> None:
         super().__init__()
         self.sizes = list(sizes)
+        self.decomposed = decomposed
+        if decomposed and sizes[-1] % 2:
+            raise ValueError(f"a decomposed network needs an even output size, not {sizes[-1]}")
         self.members = len(seeds)
         self.weights = torch.nn.ParameterList()
         self.biases = torch.nn.ParameterList()
@@ -101,8 +123,10 @@ class StackedMLP(torch.nn.Module):
         return layers
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """``x``: ``[P, B, in]`` -> Q-values ``[P, B, out]``."""
-        return self.forward_layers(x, self.layers)
+        """``x``: ``[P, B, in]`` -> Q-values ``[P, B, out]`` (decomposed: ``out / 2``, the
+        heads combined at each input's lambda)."""
+        outputs = self.forward_layers(x, self.layers)
+        return combined_values(outputs, penalty_of(x)) if self.decomposed else outputs
 
     def forward_layers(
         self, x: torch.Tensor, layers: list[tuple[torch.Tensor, torch.Tensor]]
@@ -132,9 +156,11 @@ class StackedMLP(torch.nn.Module):
                 b[index, 0] = torch.as_tensor(state[f"layers.{k}.bias"])
 
     @classmethod
-    def from_states(cls, states: list[dict[str, np.ndarray]]) -> StackedMLP:
+    def from_states(
+        cls, states: list[dict[str, np.ndarray]], decomposed: bool = False
+    ) -> StackedMLP:
         """A population holding the given members' weights."""
-        net = cls(layer_sizes(states[0]), [0] * len(states))
+        net = cls(layer_sizes(states[0]), [0] * len(states), decomposed)
         for index, state in enumerate(states):
             net.load_member_state(index, state)
         return net

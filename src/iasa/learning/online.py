@@ -529,7 +529,8 @@ class DDQNOnlineLearner(OnlineLearner):
 
     def _new_learner(self, state: dict[str, np.ndarray] | None) -> PopulationLearner:
         sizes = [int(size) for size in self.model.meta["network"]["sizes"]]
-        learner = PopulationLearner(sizes, [self.seed], self.settings)
+        decomposed = self.model.run.value_heads == 2
+        learner = PopulationLearner(sizes, [self.seed], self.settings, decomposed)
         if state is not None:
             learner.online.load_member_state(0, state)
             learner.sync_target()

@@ -67,7 +67,10 @@ class PopulationPolicy:
     @classmethod
     def from_models(cls, models: Sequence[Model], envs_per_member: int = 1) -> PopulationPolicy:
         """The policy of saved copilots of one method, one member each, in order."""
-        network = StackedMLP.from_states([model.state for model in models])
+        heads = {model.run.value_heads for model in models}
+        if len(heads) > 1:
+            raise ValueError("copilots with one and two value heads cannot share a policy")
+        network = StackedMLP.from_states([model.state for model in models], heads == {2})
         return cls.of_runs(network, [model.run for model in models], envs_per_member)
 
     def q_values(self, observations: np.ndarray) -> np.ndarray:

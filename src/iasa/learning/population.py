@@ -113,9 +113,9 @@ def check_population(runs: list[RunConfig]) -> None:
     keys = {run.population_key() for run in runs}
     if len(keys) > 1:
         raise ConfigError(
-            "runs: a population needs the same steps, DDQN settings, checkpoint rule and "
+            "runs: a population needs the same steps, DDQN settings, checkpoint rule, "
             "input size (budget and conditioned copilots observe one number more, and so do "
-            "random-pad copilots)"
+            "random-pad copilots) and value heads (decompose)"
         )
 
 
@@ -249,8 +249,9 @@ class TrainingLoop:
             self.batch.rule.sample_penalties_by_seed(seeds)
         self.terms = LearningTerms([run.intervention for run in runs], seeds)
         obs_size = self.batch.observation_space.shape[0]
+        heads = first.value_heads
         self.learner = PopulationLearner(
-            [obs_size, *self.config.hidden, NUM_ACTIONS], seeds, self.config
+            [obs_size, *self.config.hidden, heads * NUM_ACTIONS], seeds, self.config, heads == 2
         )
         self.replay = PopulationReplay(
             self.config.buffer_size, obs_size, seeds, self.config.batch_size
