@@ -6,10 +6,11 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
-from gymnasium.envs.box2d.lunar_lander import SCALE, VIEWPORT_W
+from gymnasium.envs.box2d.lunar_lander import SCALE, VIEWPORT_W, LunarLander
 
+from iasa.actions import CONTINUOUS_COMMANDS
 from iasa.errors import ConfigError
-from iasa.lander import OUTCOMES, landing_outcome, make_lander, pad_x_of
+from iasa.lander import OUTCOMES, PadLunarLander, landing_outcome, make_lander, pad_x_of
 from iasa.pilots import heuristic_policy
 
 PAD_VALUES = np.round(np.arange(-0.8, 0.81, 0.2), 6)  # chunks 1..9 of 11
@@ -219,3 +220,55 @@ def test_only_the_last_info_of_an_episode_has_an_outcome(pad: str) -> None:
 def test_max_episode_steps_must_be_positive() -> None:
     with pytest.raises(ConfigError, match="max_episode_steps"):
         make_lander(max_episode_steps=0)
+
+
+def _stock_flight(lean: bool, pad: str, commands: np.ndarray, seed: int) -> list[tuple]:
+    """Every step's (state, reward, terminated) of one lander flying ``commands``,
+    through :func:`lean_stock_step` or through Gymnasium's own ``LunarLander.step``."""
+    lander = PadLunarLander(pad=pad)
+    if not lean:  # the stock code, as with wind or rendering
+        lander._stock_step = lambda action: LunarLander.step(lander, action)
+    lander.reset(seed=seed)
+    steps = []
+    for command in commands:
+        state, reward, terminated, truncated, _ = lander.step(command)
+        steps.append((state.tobytes(), reward, terminated))
+        if terminated or truncated:
+            lander.reset()
+    steps.append(lander.np_random.bit_generator.state["state"]["state"])  # draws alike
+    return steps
+
+
+@pytest.mark.parametrize("pad", ["center", "random"])
+def test_the_lean_step_is_gymnasiums_bit_for_bit(pad: str) -> None:
+    """Over episodes of the six commands and of arbitrary continuous ones (float32, both
+    engines at every power, out of range too), crashes and landings included."""
+    rng = np.random.default_rng(7)
+    six = CONTINUOUS_COMMANDS[rng.integers(0, 6, 3000)]
+    free = rng.uniform(-1.3, 1.3, (3000, 2)).astype(np.float32)
+    free[::7] = [0.0, 0.5]  # the edges of each engine's dead zone
+    free[::11] = [1e-8, -0.5]
+    for commands in (six, free):
+        lean, gymnasium = (_stock_flight(x, pad, commands, seed=3) for x in (True, False))
+        assert lean == gymnasium
+    outcomes = {terminated for _, _, terminated in _stock_flight(True, pad, six, 3)[:-1]}
+    assert outcomes == {True, False}
+
+
+@pytest.mark.parametrize("setting", ["wind", "render"])
+def test_wind_and_rendering_take_gymnasiums_own_step(
+    setting: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    lander = PadLunarLander(render_mode="rgb_array" if setting == "render" else None)
+    lander.enable_wind = setting == "wind"
+    lander.reset(seed=0)
+    calls = []
+    stock_step = LunarLander.step
+    monkeypatch.setattr(
+        LunarLander, "step", lambda self, action: calls.append(action) or stock_step(self, action)
+    )
+    lander.step(CONTINUOUS_COMMANDS[0])
+    assert len(calls) == 1
+    lander.enable_wind, lander.render_mode = False, None
+    lander.step(CONTINUOUS_COMMANDS[0])
+    assert len(calls) == 1  # the lean step

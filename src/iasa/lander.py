@@ -1,7 +1,8 @@
 """Lunar Lander with six discrete actions, an optional random landing pad and outcomes.
 
-:class:`PadLunarLander` subclasses Gymnasium's continuous ``LunarLander`` (it
-does not copy it): with ``pad="center"`` it is the stock environment; with
+:class:`PadLunarLander` subclasses Gymnasium's continuous ``LunarLander``: with
+``pad="center"`` it is the stock environment (its step is Gymnasium's, re-expressed
+for speed in :func:`lean_stock_step` and tested bit for bit against it); with
 ``pad="random"`` the terrain is rebuilt after the stock reset with the pad on a
 chunk drawn from the env's own seeded generator (chunks 1..9 of 11, as Reddy et
 al. 2018), the pad's x is appended to the observation, and the distance shaping
@@ -15,11 +16,13 @@ the screen) or ``"timeout"`` (``max_episode_steps`` reached).
 from __future__ import annotations
 
 import copy
+import math
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.envs.box2d import lunar_lander as stock
 from gymnasium.envs.box2d.lunar_lander import SCALE, VIEWPORT_H, VIEWPORT_W, LunarLander
 
 from iasa.actions import CONTINUOUS_COMMANDS, NUM_ACTIONS
@@ -189,11 +192,18 @@ class PadLunarLander(LunarLander):
         """Whether the lander's centre is between the flags."""
         return bool(self.helipad_x1 <= self.lander.position.x <= self.helipad_x2)
 
+    def _stock_step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """Gymnasium's ``LunarLander.step``: its own code with wind or rendering, else
+        :func:`lean_stock_step`, the same physics, draws and numbers with less Python."""
+        if self.enable_wind or self.render_mode is not None or not self.continuous:
+            return super().step(action)
+        return lean_stock_step(self, action)
+
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._in_stock_reset:
             return super().step(action)
         prev_stock_shaping = self.prev_shaping
-        state, reward, terminated, _, info = super().step(action)
+        state, reward, terminated, _, info = self._stock_step(action)
         if self._steps < len(self._episode_actions):  # stepping on past the limit: not kept
             self._episode_actions[self._steps] = action
         self._steps += 1
@@ -214,6 +224,87 @@ class PadLunarLander(LunarLander):
         elif truncated:
             info["outcome"] = TIMEOUT
         return state, float(reward), terminated, truncated, info
+
+
+# Gymnasium's constants, folded where its expressions fold them (the same roundings)
+_MAIN_OFFSET = stock.MAIN_ENGINE_Y_LOCATION / SCALE
+_HALF_W, _HALF_H = VIEWPORT_W / SCALE / 2, VIEWPORT_H / SCALE / 2
+_LEG_DOWN = stock.LEG_DOWN / SCALE
+
+
+def lean_stock_step(
+    env: LunarLander, action: np.ndarray
+) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    """What Gymnasium's continuous ``LunarLander.step`` does without wind or rendering, with
+    the same calls in the same order and the same floating-point operations on scalars
+    (Python floats are the same IEEE doubles as NumPy's, ``math.sqrt`` rounds as
+    ``np.sqrt``), so the same world, generator draws, state, reward and termination, bit
+    for bit (tested against Gymnasium's over thousands of steps of both landers). It
+    exists for speed: NumPy's calls on two-number arrays and on scalars were most of a
+    step (65 us here, 23 us of them Box2D's); the environment was the largest part of a
+    training step for big populations."""
+    lander = env.lander
+    a0 = min(max(float(action[0]), -1.0), 1.0)  # np.clip(action, -1, 1), a float32 exactly
+    a1 = min(max(float(action[1]), -1.0), 1.0)
+    angle = lander.angle
+    tip0, tip1 = math.sin(angle), math.cos(angle)
+    side0, side1 = -tip1, tip0
+    draw = env.np_random.uniform
+    dispersion0, dispersion1 = draw(-1.0, +1.0) / SCALE, draw(-1.0, +1.0) / SCALE
+    m_power = 0.0
+    if a0 > 0.0:
+        m_power = (min(max(a0, 0.0), 1.0) + 1.0) * 0.5
+        ox = tip0 * (_MAIN_OFFSET + 2 * dispersion0) + side0 * dispersion1
+        oy = -tip1 * (_MAIN_OFFSET + 2 * dispersion0) - side1 * dispersion1
+        position = lander.position
+        impulse_pos = (position[0] + ox, position[1] + oy)
+        power = stock.MAIN_ENGINE_POWER
+        impulse = (-ox * power * m_power, -oy * power * m_power)
+        lander.ApplyLinearImpulse(impulse, impulse_pos, True)
+    s_power = 0.0
+    if abs(a1) > 0.5:
+        direction = 1.0 if a1 > 0 else -1.0
+        s_power = min(max(abs(a1), 0.5), 1.0)
+        away = 3 * dispersion1 + direction * stock.SIDE_ENGINE_AWAY / SCALE
+        ox = tip0 * dispersion0 + side0 * away
+        oy = -tip1 * dispersion0 - side1 * away
+        position = lander.position
+        impulse_pos = (
+            position[0] + ox - tip0 * 17 / SCALE,  # Gymnasium's 17, not SIDE_ENGINE_HEIGHT
+            position[1] + oy + tip1 * stock.SIDE_ENGINE_HEIGHT / SCALE,
+        )
+        power = stock.SIDE_ENGINE_POWER
+        impulse = (-ox * power * s_power, -oy * power * s_power)
+        lander.ApplyLinearImpulse(impulse, impulse_pos, True)
+    env.world.Step(1.0 / stock.FPS, 6 * 30, 2 * 30)
+    pos, vel = lander.position, lander.linearVelocity
+    state = [
+        (pos.x - _HALF_W) / _HALF_W,
+        (pos.y - (env.helipad_y + _LEG_DOWN)) / _HALF_H,
+        vel.x * _HALF_W / stock.FPS,
+        vel.y * _HALF_H / stock.FPS,
+        lander.angle,
+        20.0 * lander.angularVelocity / stock.FPS,
+        1.0 if env.legs[0].ground_contact else 0.0,
+        1.0 if env.legs[1].ground_contact else 0.0,
+    ]
+    shaping = (
+        -100 * math.sqrt(state[0] * state[0] + state[1] * state[1])
+        - 100 * math.sqrt(state[2] * state[2] + state[3] * state[3])
+        - 100 * abs(state[4])
+        + 10 * state[6]
+        + 10 * state[7]
+    )
+    reward = 0.0 if env.prev_shaping is None else shaping - env.prev_shaping
+    env.prev_shaping = shaping
+    reward -= m_power * 0.30
+    reward -= s_power * 0.03
+    terminated = False
+    if env.game_over or abs(state[0]) >= 1.0:
+        terminated, reward = True, -100
+    if not lander.awake:
+        terminated, reward = True, +100
+    return np.array(state, dtype=np.float32), reward, terminated, False, {}
 
 
 class SixActions(gym.ActionWrapper):
