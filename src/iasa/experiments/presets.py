@@ -1,6 +1,7 @@
 """Named sweeps: ``paper`` (the seed's Table 1 grid), ``quick`` (the main job; its goal
-is 45 min on 2 cores; measured 36 min 39 s on an AMD EPYC) and ``tiny`` (for tests); with continuous
-actions (SAC copilots), ``continuous-quick`` and ``continuous-tiny``."""
+is 45 min on 2 cores; measured 36 min 39 s and 43 min 22 s on an AMD EPYC) and ``tiny``
+(for tests); with continuous actions (SAC copilots), ``continuous-quick`` and
+``continuous-tiny``."""
 
 from __future__ import annotations
 
