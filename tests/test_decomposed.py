@@ -142,7 +142,7 @@ def test_decompose_is_a_conditioned_flag_with_clear_errors() -> None:
         InterventionConfig("penalty", penalty=0.5, decompose=True)
     with pytest.raises(ConfigError, match="normalise and decompose"):
         InterventionConfig("penalty", penalty_range=(0.1, 1.0), decompose=True, normalise=True)
-    with pytest.raises(ConfigError, match="decompose"):
+    with pytest.raises(ConfigError, match="decompose: True is for Double DQN copilots"):
         RunConfig(pilot="laggy", intervention=DECOMPOSED, actions="continuous")
     round_trip = InterventionConfig.from_dict(DECOMPOSED.to_dict())
     assert round_trip == DECOMPOSED

@@ -195,7 +195,7 @@ class PadLunarLander(LunarLander):
     def _stock_step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         """Gymnasium's ``LunarLander.step``: its own code with wind or rendering, else
         :func:`lean_stock_step`, the same physics, draws and numbers with less Python."""
-        if self.enable_wind or self.render_mode is not None or not self.continuous:
+        if self.enable_wind or self.render_mode is not None:  # (it is always continuous)
             return super().step(action)
         return lean_stock_step(self, action)
 

@@ -256,65 +256,45 @@ class PopulationLearner:
         if self._buffers is None or self._buffers.shape != (members, size):
             self._buffers = _UpdateBuffers(self, members, size)
         buffers = self._buffers
-        if self.decomposed:
-            return self._update_decomposed(batch, penalty, buffers)
         with denormals_flushed(), torch.no_grad():
             # s and s' in separate products: a matrix product's bits may depend on its
             # row count (MKL's kernels for 6 outputs do on some CPUs), so each is computed
             # with autograd's shapes
             hidden = buffers.forward(self.online, batch.obs)
             next_q = buffers.forward_next(self.online, batch.next_obs)
-            next_actions = _argmax_actions(next_q)
-            next_values = buffers.forward_target(self.target, batch.next_obs)
-            next_values = next_values.gather(2, next_actions).squeeze(2)
             penalty = penalty[:, None] if penalty.dim() == 1 else penalty
-            rewards = learning_rewards(batch.raw_rewards, batch.charged, penalty)
-            # rewards + gamma * (1 - terminated) * next_values, the same products in place
-            targets = torch.rsub(batch.terminated, 1.0).mul_(self.config.gamma)
-            targets.mul_(next_values).add_(rewards)
-            actions = batch.actions.unsqueeze(2)
-            q = hidden[-1].gather(2, actions).squeeze(2)
-            losses = _huber(q, targets, 0, 1.0).mean(dim=1)  # F.huber_loss's kernel, no wrapper
-            # d loss / d q: huber's gradient (delta 1) times the mean's 1/B
-            d_q = torch.sub(q, targets).clamp_(-1.0, 1.0).mul_(buffers.inverse_size)
-            d_out = buffers.d_output.zero_().scatter_add_(2, actions, d_q.unsqueeze(2))
-            self._step(batch.obs, hidden, d_out)
-        return losses
-
-    def _step(self, obs: torch.Tensor, hidden: list[torch.Tensor], d_out: torch.Tensor) -> None:
-        """Backward from ``d loss / d outputs``, the per-member clip and Adam's step."""
-        buffers = self._buffers
-        self._backward(obs, hidden, d_out)
-        grads = self.optimizer.grads
-        torch.mul(grads, grads, out=buffers.squares)  # pow(2) is x * x
-        max_norm = self.config.max_grad_norm
-        self.grad_norms = clip_grad_norm_per_member(self.params, max_norm, buffers.blocks)
-        self.optimizer.step()
-
-    def _update_decomposed(
-        self, batch: Batch, penalty: torch.Tensor, buffers: _UpdateBuffers
-    ) -> torch.Tensor:
-        """:meth:`update` of two value heads (see the class docstring)."""
-        with denormals_flushed(), torch.no_grad():
-            penalty = (penalty[:, None] if penalty.dim() == 1 else penalty).unsqueeze(2)
-            hidden = buffers.forward(self.online, batch.obs)
-            next_q = combined_values(buffers.forward_next(self.online, batch.next_obs), penalty)
+            if self.decomposed:  # each head learns its part of the reward
+                next_q = combined_values(next_q, penalty.unsqueeze(2))
             next_actions = _argmax_actions(next_q)
-            n = next_q.shape[2]  # actions
             next_values = buffers.forward_target(self.target, batch.next_obs)
+            if self.decomposed:
+                rewards = (batch.raw_rewards, batch.charged)
+                split = hidden[-1].chunk(2, dim=2), next_values.chunk(2, dim=2), rewards
+                heads = zip(*split, strict=True)
+            else:
+                rewards = learning_rewards(batch.raw_rewards, batch.charged, penalty)
+                heads = ((hidden[-1], next_values, rewards),)
             continues = torch.rsub(batch.terminated, 1.0).mul_(self.config.gamma)
             actions = batch.actions.unsqueeze(2)
             d_out = buffers.d_output.zero_()
-            losses = torch.zeros(len(actions))
-            for part, reward in enumerate((batch.raw_rewards, batch.charged)):
-                columns = slice(part * n, (part + 1) * n)
-                following = next_values[..., columns].gather(2, next_actions).squeeze(2)
-                targets = continues * following + reward
-                q = hidden[-1][..., columns].gather(2, actions).squeeze(2)
-                losses += _huber(q, targets, 0, 1.0).mean(dim=1)
+            losses = None
+            for part, (outputs, following, reward) in enumerate(heads):
+                # reward + gamma * (1 - terminated) * next value, the same products in place
+                targets = following.gather(2, next_actions).squeeze(2).mul_(continues)
+                targets.add_(reward)
+                q = outputs.gather(2, actions).squeeze(2)
+                loss = _huber(q, targets, 0, 1.0).mean(dim=1)  # F.huber_loss's kernel
+                losses = loss if losses is None else losses.add_(loss)
+                # d loss / d q: huber's gradient (delta 1) times the mean's 1/B
                 d_q = torch.sub(q, targets).clamp_(-1.0, 1.0).mul_(buffers.inverse_size)
-                d_out.scatter_add_(2, actions + part * n, d_q.unsqueeze(2))
-            self._step(batch.obs, hidden, d_out)
+                columns = actions if part == 0 else actions + part * next_q.shape[2]
+                d_out.scatter_add_(2, columns, d_q.unsqueeze(2))
+            self._backward(batch.obs, hidden, d_out)
+            grads = self.optimizer.grads
+            torch.mul(grads, grads, out=buffers.squares)  # pow(2) is x * x
+            max_norm = self.config.max_grad_norm
+            self.grad_norms = clip_grad_norm_per_member(self.params, max_norm, buffers.blocks)
+            self.optimizer.step()
         return losses
 
     def _backward(self, obs: torch.Tensor, hidden: list[torch.Tensor], d_out: torch.Tensor) -> None:
