@@ -18,6 +18,7 @@ from iasa.experiments.presets import (
     continuous_quick,
     continuous_tiny,
     preset,
+    quick,
 )
 from iasa.experiments.sweep import pilot_baselines, run_folder, run_sweep
 from iasa.experiments.sweep_config import CrossEvalConfig, SweepConfig
@@ -175,8 +176,10 @@ def test_balance_units_cuts_lopsided_populations_and_keeps_even_ones() -> None:
     assert plan_units(runs, workers=2) == cut  # the units a sweep or iasa train runs
     assert sorted(run.name for unit in cut for run in unit) == sorted(run.name for run in runs)
     assert all(len({run.population_key() for run in unit}) == 1 for unit in cut)
-    even = [whole[0][:32], whole[0][32:62]]  # as the quick preset's: too small a gain
-    assert balance_units(even, workers=2) is even
+    even = [whole[0][:32], whole[0][32:62]]  # the quick preset's before 2026-12-24
+    assert balance_units(even, workers=2) is even  # too small a gain
+    # the quick preset's 40 and 22: a fifth off the busiest worker's load (40 -> 31)
+    assert [len(u) for u in plan_units(quick().runs(), workers=2)] == [31, 22, 9]
     assert balance_units(whole, workers=1) is whole
 
 

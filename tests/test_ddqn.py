@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 import re
 
 import numpy as np
@@ -19,7 +20,8 @@ from iasa.learning.ddqn import (
     double_dqn_targets,
     learning_rewards,
 )
-from iasa.learning.network import StackedMLP
+from iasa.learning.network import BufferedForward, StackedMLP
+from iasa.learning.policy import NetworkPolicy
 from iasa.learning.population import TrainingLoop
 from iasa.learning.replay import Batch, PopulationReplay, zeroed_table
 
@@ -327,6 +329,44 @@ def test_member_state_round_trip_gives_identical_outputs() -> None:
     assert torch.equal(other(x)[0], StackedMLP(SIZES, [0])(x[:1])[0])  # others untouched
 
 
+@pytest.mark.parametrize("sizes", [SIZES, [10, 8, 20], [10, 6], [10, 20], [10, 16, 16, 12]])
+@pytest.mark.parametrize("rows", [1, 7])
+def test_a_buffered_forward_is_the_networks_bit_for_bit_and_follows_its_weights(
+    sizes: list[int], rows: int
+) -> None:
+    # narrow outputs (6, 12) are computed transposed, wide ones (20) not; [10, 6] and
+    # [10, 20]: one layer, whose input is the one given
+    net = StackedMLP(sizes, [1, 2, 3])
+    forward = BufferedForward(net, 3, rows)
+    generator = torch.Generator().manual_seed(rows)
+    for _ in range(3):
+        x = torch.randn(3, rows, 10, generator=generator)
+        with torch.no_grad():
+            outputs = forward(x)
+            assert torch.equal(outputs[-1], net.forward_layers(x, net.layers))
+            assert len(outputs) == len(sizes) - 1
+            for w in net.weights:  # updated in place, as Adam does: the forward follows
+                w.mul_(1.5)
+
+
+def test_the_learners_acting_values_and_a_pilots_one_row_actions_are_the_networks() -> None:
+    learner = PopulationLearner([5, 16, 16, 6], [0, 1], DDQNConfig(learning_rate=0.05))
+    replay = filled_replay(2, 8)
+    x = torch.randn(2, 1, 5, generator=torch.Generator().manual_seed(3))
+    for _ in range(3):  # acting between updates sees the updated weights
+        assert torch.equal(learner.q_values(x), learner.online(x))
+        learner.update(replay.sample(), torch.zeros(2))
+    assert torch.equal(learner.q_values(x.expand(2, 4, 5)), learner.online(x.expand(2, 4, 5)))
+    pilot = NetworkPolicy(learner.online.member_state(1))
+    rows = np.random.default_rng(0).normal(size=(30, 5)).astype(np.float32)
+    expected = pilot.q_values(rows).argmax(dim=1).numpy()
+    alone = [int(pilot(rows[i : i + 1])[0]) for i in range(30)]
+    assert alone == expected.tolist() and len(set(alone)) > 1
+    restored = pickle.loads(pickle.dumps(pilot))  # without its buffers, which it makes again
+    assert restored._alone is None
+    assert [int(restored(rows[i : i + 1])[0]) for i in range(30)] == alone
+
+
 # -- learner ------------------------------------------------------------------------
 def test_target_network_changes_only_on_sync() -> None:
     learner = PopulationLearner([3, 4, 6], [0, 1], DDQNConfig(learning_rate=0.1))
@@ -361,7 +401,8 @@ def filled_replay(members: int, batch_size: int, obs_size: int = 5) -> Populatio
 
 @pytest.mark.parametrize(
     ("members", "batch_size", "hidden"),
-    [(1, 32, [16, 16]), (3, 5, [16, 16]), (2, 7, [8, 12])],  # the last: narrow hidden layers
+    # (2, 7, [8, 12]): narrow hidden layers; (2, 4, []): one layer, computed transposed
+    [(1, 32, [16, 16]), (3, 5, [16, 16]), (2, 7, [8, 12]), (2, 4, [])],
 )
 def test_the_hand_written_update_is_autograds_bit_for_bit(
     members: int, batch_size: int, hidden: list[int]

@@ -159,11 +159,12 @@ def test_presets_hold_the_grids_they_promise() -> None:
     main = quick()
     assert set(main.pilots) == {"noop", "laggy", "noisy", "sensor"}
     assert main.steps >= 300_000 and len(main.seeds) >= 2
-    assert set(main.settings) == {"tolerance", "budget", "adaptive"}
-    assert main.conditioned is not None and len(main.conditioned.penalties) >= 5
+    # the paper's four methods, each at two settings or more; the penalty per lambda
+    assert set(main.settings) == {"tolerance", "budget", "penalty", "adaptive"}
+    assert main.conditioned is None
     assert all(len(v) >= 2 for v in main.settings.values())
-    figure3 = {**main.settings, CONDITIONED: main.conditioned.penalties}
-    assert all(value in figure3[m] for m, value in FIGURE3_SETTINGS.items() if m != "penalty")
+    figure3 = {m: v for m, v in FIGURE3_SETTINGS.items() if m not in ("penalty", CONDITIONED)}
+    assert all(value in main.settings[m] for m, value in figure3.items())
     assert main.cross_eval is not None and main.cross_eval.seeds == main.seeds
     assert set(PRESETS) == {"paper", "quick", "tiny", "continuous-quick", "continuous-tiny"}
     assert {preset(name).actions for name in PRESETS} == {"discrete", "continuous"}

@@ -1,5 +1,5 @@
 """Named sweeps: ``paper`` (the seed's Table 1 grid), ``quick`` (the main job; its goal
-is 45 min on 2 cores; measured 36 min 39 s and 43 min 22 s on an AMD EPYC) and ``tiny``
+is 45 min on 2 cores) and ``tiny``
 (for tests); with continuous actions (SAC copilots), ``continuous-quick`` and
 ``continuous-tiny``."""
 
@@ -7,7 +7,6 @@ from __future__ import annotations
 
 from iasa.errors import check_choice
 from iasa.experiments.sweep_config import (
-    ConditionedConfig,
     CrossEvalConfig,
     SweepConfig,
 )
@@ -19,6 +18,12 @@ SIMULATED_PILOTS = ("noop", "laggy", "noisy", "sensor")
 #: default): measured on 16 copilots at 300k (README, "Which weights to keep"), half the
 #: cost for 4.2 less return on average, inside the noise (paired CI -18.6 to 5.7)
 QUICK_EVAL_EVERY = 20_000
+#: quick's separately trained fixed-penalty copilots, the paper's method: at 300k steps
+#: lambda 0.5 flew at 20-55% of steps and returned 224-237 for the laggy, noisy and noop
+#: pilots (the 2026-12-24 run with lambda 0.5 and 1: README, "The quick sweep"), below the
+#: rate at which any other method reaches 200 for each; lambda 1 added only noisy's 237
+#: at 14% for 2.4M more steps (the run took 53 min instead of the 45 asked)
+QUICK_PENALTIES = (0.5,)
 
 
 def _tenths() -> tuple[float, ...]:
@@ -50,16 +55,20 @@ def paper() -> SweepConfig:
 
 
 def quick() -> SweepConfig:
-    """The main job: every pilot and method at 300k steps, 2 seeds (about 37 min on 2 cores).
+    """The main job: every pilot and method at 300k steps, 2 seeds (about 45 min on 2 cores).
 
     300k steps is the least the "main job" issue allows (the README says what the
-    copilots reach by then, and what longer runs add). The penalty curve
-    comes from one penalty-conditioned copilot per pilot and seed (lambda 0.01-100, flown
-    at eight lambdas) instead of a separately trained copilot per lambda; the adaptive
-    copilots use the default dual rule. Settings include Figure 3's (alpha 0.7, budget
-    50, lambda 5, target 0.7); tolerance alpha 1 and budget 0, which are the pilot alone,
-    are not trained. The cross-evaluation trains on the random pad with Reddy et al.'s
-    three pilots, to compare with their diagonal.
+    copilots reach by then, and what longer runs add). The penalty method is the
+    paper's, a copilot trained per lambda (:data:`QUICK_PENALTIES`). The conditioned
+    copilot (one network for every lambda) is not in it: at 300k it returned less than
+    the fixed-penalty copilots at every rate and 200 nowhere (docs/adaptive.md,
+    sections 5 and 10; the 2026-12-22 quick run), so it could not show the paper's
+    finding that the penalty reaches 200 at the lowest rate, and its evaluation at
+    eight lambdas cost more than a lambda's copilots. The adaptive copilots use the
+    default dual rule. Settings include Figure 3's (alpha 0.7, budget 50, target 0.7;
+    lambda 5 is not trained); tolerance alpha 1 and budget 0, which are the pilot
+    alone, are not trained. The cross-evaluation trains on the random pad with Reddy
+    et al.'s three pilots, to compare with their diagonal.
     """
     seeds = (0, 1)
     return SweepConfig(
@@ -68,6 +77,7 @@ def quick() -> SweepConfig:
         settings={
             "tolerance": (0.3, 0.7),
             "budget": (50, 200),
+            "penalty": QUICK_PENALTIES,
             "adaptive": (0.05, 0.7),
         },
         seeds=seeds,
@@ -76,9 +86,6 @@ def quick() -> SweepConfig:
         ddqn=DDQNConfig(),
         cross_eval=CrossEvalConfig(
             pilots=("sensor", "laggy", "noisy"), method="penalty", value=0.5, seeds=seeds
-        ),
-        conditioned=ConditionedConfig(
-            penalty_range=(0.01, 100.0), penalties=(0.01, 0.1, 0.3, 1.0, 2.0, 5.0, 10.0, 100.0)
         ),
         eval_every=QUICK_EVAL_EVERY,
     )

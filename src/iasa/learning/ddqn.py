@@ -15,7 +15,7 @@ import torch
 
 from iasa.interventions import penalised_reward
 from iasa.learning.config import DDQNConfig
-from iasa.learning.network import StackedMLP, affine, combined_values
+from iasa.learning.network import BufferedForward, StackedMLP, combined_values, penalty_of
 from iasa.learning.replay import Batch
 
 
@@ -230,6 +230,7 @@ class PopulationLearner:
         self.optimizer = FlatAdam(self.params, lr=config.learning_rate)
         self.grad_norms = torch.zeros(len(seeds))  # each member's, before the last clip
         self._buffers: _UpdateBuffers | None = None
+        self._acting: BufferedForward | None = None  # the forward that acts, at its last shape
 
     def _trained(self) -> list[torch.Tensor]:
         return [*self.optimizer.trained(), *self.target.parameters(), self.grad_norms]
@@ -246,9 +247,14 @@ class PopulationLearner:
         restore_trained(self._trained(), state["trained"])
 
     def q_values(self, obs: torch.Tensor) -> torch.Tensor:
-        """Greedy-network Q-values for ``[P, B, obs]`` observations."""
+        """Greedy-network Q-values for ``[P, B, obs]`` observations (as ``online(obs)``
+        computes them), in a buffer that the next call of the same shape overwrites."""
+        acting = self._acting
+        if acting is None or acting.shape != obs.shape[:2]:
+            self._acting = acting = BufferedForward(self.online, *obs.shape[:2])
         with torch.no_grad():
-            return self.online.forward(obs)  # without Module.__call__'s hooks: it acts every step
+            values = acting(obs)[-1]
+            return combined_values(values, penalty_of(obs)) if self.decomposed else values
 
     def update(self, batch: Batch, penalty: torch.Tensor) -> torch.Tensor:
         """One gradient step for every member; returns each member's TD loss ``[P]``."""
@@ -260,13 +266,13 @@ class PopulationLearner:
             # s and s' in separate products: a matrix product's bits may depend on its
             # row count (MKL's kernels for 6 outputs do on some CPUs), so each is computed
             # with autograd's shapes
-            hidden = buffers.forward(self.online, batch.obs)
-            next_q = buffers.forward_next(self.online, batch.next_obs)
+            hidden = buffers.online(batch.obs)
+            next_q = buffers.online_next(batch.next_obs)[-1]
             penalty = penalty[:, None] if penalty.dim() == 1 else penalty
             if self.decomposed:  # each head learns its part of the reward
                 next_q = combined_values(next_q, penalty.unsqueeze(2))
             next_actions = _argmax_actions(next_q)
-            next_values = buffers.forward_target(self.target, batch.next_obs)
+            next_values = buffers.target(batch.next_obs)[-1]
             if self.decomposed:
                 rewards = (batch.raw_rewards, batch.charged)
                 split = hidden[-1].chunk(2, dim=2), next_values.chunk(2, dim=2), rewards
@@ -289,7 +295,7 @@ class PopulationLearner:
                 d_q = torch.sub(q, targets).clamp_(-1.0, 1.0).mul_(buffers.inverse_size)
                 columns = actions if part == 0 else actions + part * next_q.shape[2]
                 d_out.scatter_add_(2, columns, d_q.unsqueeze(2))
-            self._backward(batch.obs, hidden, d_out)
+            self._backward(batch.obs, d_out)
             grads = self.optimizer.grads
             torch.mul(grads, grads, out=buffers.squares)  # pow(2) is x * x
             max_norm = self.config.max_grad_norm
@@ -297,34 +303,15 @@ class PopulationLearner:
             self.optimizer.step()
         return losses
 
-    def _backward(self, obs: torch.Tensor, hidden: list[torch.Tensor], d_out: torch.Tensor) -> None:
+    def _backward(self, obs: torch.Tensor, d_out: torch.Tensor) -> None:
         """Gradients of the ``s`` rows into the parameters' (flat) grad buffers, as autograd
         computes them for ``baddbmm`` and ``relu``: ``x^T d``, ``d.sum(1)``, ``d W^T``; for
         a narrow output layer, computed transposed (:func:`~iasa.learning.network.affine`),
         the same products of the transposed operands: ``(d^T x)^T``, ``d^T.sum(2)``,
-        ``(W d^T)^T``."""
-        layers, buffers = self.online.layers, self._buffers
-        for k in range(len(layers) - 1, -1, -1):
-            weight, bias = layers[k]
-            layer_input = obs if k == 0 else hidden[k - 1]
-            transposed = buffers.transposed_grads[k]
-            if transposed is not None:
-                d_t = d_out.transpose(1, 2)
-                weight.grad.copy_(torch.bmm(d_t, layer_input, out=transposed).transpose(1, 2))
-                torch.sum(d_t, dim=2, keepdim=True, out=bias.grad.transpose(1, 2))
-            else:
-                torch.bmm(layer_input.transpose(1, 2), d_out, out=weight.grad)
-                torch.sum(d_out, dim=1, keepdim=True, out=bias.grad)
-            if k == 0:
-                break
-            d_in = buffers.d_hidden[k - 1]
-            if transposed is not None:  # into rows-first order: relu's gradient is slow strided
-                d_in.copy_(
-                    torch.bmm(weight, d_t, out=buffers.d_transposed_input[k - 1]).transpose(1, 2)
-                )
-            else:
-                torch.bmm(d_out, weight.transpose(1, 2), out=d_in)
-            d_out = _relu_backward(d_in, layer_input, 0.0, grad_input=d_in)
+        ``(W d^T)^T``. Every operand but ``obs`` is a buffer of :class:`_UpdateBuffers`
+        (or a parameter), whose transposed views are made once (:class:`_BackwardLayer`)."""
+        for layer in self._buffers.backward:
+            d_out = layer(obs, d_out)
 
     def non_finite(self, losses: torch.Tensor) -> tuple[str, int] | None:
         """``(what, member)`` of the first NaN or infinity in the last update's ``losses``
@@ -360,8 +347,56 @@ def _argmax_actions(q: torch.Tensor) -> torch.Tensor:
     return q.transpose(1, 2).max(dim=1).indices.unsqueeze(2)
 
 
-_relu_backward = torch.ops.aten.threshold_backward.grad_input  # what autograd calls for relu
+_threshold_backward = torch.ops.aten.threshold_backward.grad_input  # what autograd calls for relu
+#: the operator without its Python wrapper's dispatch (2 us of a population of one's 7 per call)
+_relu_backward = getattr(_threshold_backward, "_op", _threshold_backward)
 _huber = torch._C._nn.huber_loss  # (input, target, reduction 0 = none, delta)
+
+
+class _BackwardLayer:
+    """One layer's step of :meth:`PopulationLearner._backward`, with its operands' views made
+    once; called with the gradient of its output, returns that of its input (or ``None``)."""
+
+    def __init__(self, learner: PopulationLearner, buffers: _UpdateBuffers, k: int) -> None:
+        network, members, rows = learner.online, *buffers.shape
+        weight, bias = network.layers[k]
+        self.k, self.weight = k, weight
+        self.weight_grad, self.bias_grad = weight.grad, bias.grad
+        self.transposed = k == len(network.layers) - 1 and network.transposed_output
+        layer_input = buffers.online.outputs[k - 1] if k else None
+        self.layer_input = layer_input
+        if self.transposed:
+            self.products = torch.empty(members, weight.shape[2], weight.shape[1])
+            self.products_t = self.products.transpose(1, 2)
+            self.bias_grad_t = bias.grad.transpose(1, 2)
+        else:
+            self.input_t = layer_input.transpose(1, 2) if k else None
+            self.weight_t = weight.transpose(1, 2)
+        if k:  # the gradient of the input: rows first (relu's gradient is slow strided)
+            self.d_in = torch.empty(members, rows, weight.shape[1])
+            if self.transposed:
+                self.d_in_t = torch.empty(members, weight.shape[1], rows)
+                self.d_in_t_t = self.d_in_t.transpose(1, 2)
+
+    def __call__(self, obs: torch.Tensor, d_out: torch.Tensor) -> torch.Tensor | None:
+        layer_input = obs if self.k == 0 else self.layer_input
+        if self.transposed:
+            d_t = d_out.transpose(1, 2)
+            torch.bmm(d_t, layer_input, out=self.products)
+            self.weight_grad.copy_(self.products_t)
+            torch.sum(d_t, dim=2, keepdim=True, out=self.bias_grad_t)
+        else:
+            input_t = obs.transpose(1, 2) if self.k == 0 else self.input_t
+            torch.bmm(input_t, d_out, out=self.weight_grad)
+            torch.sum(d_out, dim=1, keepdim=True, out=self.bias_grad)
+        if self.k == 0:
+            return None
+        if self.transposed:
+            torch.bmm(self.weight, d_t, out=self.d_in_t)
+            self.d_in.copy_(self.d_in_t_t)
+        else:
+            torch.bmm(d_out, self.weight_t, out=self.d_in)
+        return _relu_backward(self.d_in, layer_input, 0.0, grad_input=self.d_in)
 
 
 class _UpdateBuffers:
@@ -369,54 +404,16 @@ class _UpdateBuffers:
 
     def __init__(self, learner: PopulationLearner, members: int, size: int) -> None:
         self.shape = (members, size)
-        network = learner.online
         self.squares = torch.empty_like(learner.optimizer.grads)
         self.blocks = []  # each parameter's [P, n] view of squares (FlatAdam's layout)
         offset = 0
         for p in learner.params:
             self.blocks.append(self.squares[offset : offset + p.numel()].view(len(p), -1))
             offset += p.numel()
-        sizes = network.sizes
-        last = len(network.layers) - 1
-        transposed = [k == last and network.transposed_output for k in range(last + 1)]
-        #: per layer: its transposed weight gradient's buffer if computed transposed, else None
-        self.transposed_grads = [
-            torch.empty(members, w.shape[2], w.shape[1]) if n else None
-            for (w, _), n in zip(network.layers, transposed, strict=True)
-        ]
-
-        def outputs(width: int, transposed: bool) -> torch.Tensor:
-            return torch.empty(members, *((width, size) if transposed else (size, width)))
-
-        layer_outputs = list(zip(sizes[1:], transposed, strict=True))
-        self.hidden = [outputs(width, n) for width, n in layer_outputs]
-        self.next_hidden = [outputs(width, n) for width, n in layer_outputs]
-        self.target_hidden = [outputs(width, n) for width, n in layer_outputs]
-        self.d_hidden = [outputs(width, False) for width in sizes[1:-1]]
-        # the gradient of layer k's input, computed transposed when layer k is
-        self.d_transposed_input = [
-            outputs(w, True) if n else None
-            for w, n in zip(sizes[1:-1], transposed[1:], strict=True)
-        ]
-        self.d_output = torch.empty(members, size, sizes[-1])
+        self.online = BufferedForward(learner.online, members, size)  # over s
+        self.online_next = BufferedForward(learner.online, members, size)  # over s'
+        self.target = BufferedForward(learner.target, members, size)  # over s'
+        self.d_output = torch.empty(members, size, learner.online.sizes[-1])
+        layers = range(len(learner.online.layers) - 1, -1, -1)
+        self.backward = [_BackwardLayer(learner, self, k) for k in layers]
         self.inverse_size = float(np.float32(1.0) / np.float32(size))
-
-    def forward(self, network: StackedMLP, x: torch.Tensor) -> list[torch.Tensor]:
-        """Every layer's output of ``network`` on ``x`` (the hidden ones after relu)."""
-        return _forward_into(network, x, self.hidden)
-
-    def forward_next(self, network: StackedMLP, x: torch.Tensor) -> torch.Tensor:
-        return _forward_into(network, x, self.next_hidden)[-1]
-
-    def forward_target(self, network: StackedMLP, x: torch.Tensor) -> torch.Tensor:
-        return _forward_into(network, x, self.target_hidden)[-1]
-
-
-def _forward_into(network: StackedMLP, x: torch.Tensor, outs: list[torch.Tensor]) -> list:
-    last, results = len(network.layers) - 1, []
-    for k, (w, b) in enumerate(network.layers):
-        x = affine(x, w, b, out=outs[k], transposed=k == last and network.transposed_output)
-        if k < last:
-            x.relu_()
-        results.append(x)
-    return results

@@ -47,6 +47,45 @@ def affine(
     return torch.baddbmm(bias, x, weight, out=out)
 
 
+class BufferedForward:
+    """``network``'s layers over ``[members, rows, in]`` inputs, into outputs made once, with
+    the transposed views of its operands made once too: the products of
+    :meth:`StackedMLP.forward_layers` (:func:`affine`'s, so the same bits), without a
+    population of one paying for four views and an allocation per layer at every call.
+    The outputs are overwritten by the next call; the network's parameters must keep
+    their storage (they are updated in place, as Adam and ``load_state_dict`` do)."""
+
+    def __init__(self, network: StackedMLP, members: int, rows: int) -> None:
+        self.shape = (members, rows)
+        last = len(network.layers) - 1
+        #: per layer: (bias, weight, its input's transposed view or None, out, transposed)
+        self.calls: list[tuple] = []
+        self.outputs: list[torch.Tensor] = []  # each layer's, as the next layer reads it
+        for k, (w, b) in enumerate(network.layers):
+            if k == last and network.transposed_output:  # (w^T x^T + b^T)^T
+                out = torch.empty(members, w.shape[2], rows)
+                previous = self.outputs[-1].transpose(1, 2) if k else None
+                self.calls.append((b.transpose(1, 2), w.transpose(1, 2), previous, out, True))
+                self.outputs.append(out.transpose(1, 2))
+            else:
+                out = torch.empty(members, rows, w.shape[2])
+                self.calls.append((b, w, None, out, False))
+                self.outputs.append(out)
+
+    def __call__(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Every layer's output on ``x`` (the hidden ones after relu); ``x`` is read, not kept."""
+        last = len(self.calls) - 1
+        for k, (b, w, previous, out, transposed) in enumerate(self.calls):
+            if transposed:
+                torch.baddbmm(b, w, x.transpose(1, 2) if previous is None else previous, out=out)
+            else:
+                torch.baddbmm(b, x, w, out=out)
+                if k < last:
+                    out.relu_()
+            x = self.outputs[k]
+        return self.outputs
+
+
 class _RowsFirstGradient(torch.autograd.Function):
     """The identity, whose gradient is made contiguous (rows first) on its way back.
 

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from iasa.interventions import tolerance_action
-from iasa.learning.network import StackedMLP
+from iasa.learning.network import BufferedForward, StackedMLP
 
 if TYPE_CHECKING:
     from iasa.learning.config import RunConfig
@@ -97,6 +97,11 @@ class NetworkPolicy:
         self.network = StackedMLP.from_states([state])
         self._capacity = 0
         self._repeated: list[tuple[torch.Tensor, torch.Tensor]] = []
+        self._alone: BufferedForward | None = None  # the forward of one row
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Without the one-row forward's buffers (views of the weights: made again)."""
+        return {**self.__dict__, "_alone": None}
 
     def q_values(self, observations: np.ndarray) -> torch.Tensor:
         """``[N, actions]`` Q-values of ``[N, obs]`` observations, each row as if alone.
@@ -124,6 +129,12 @@ class NetworkPolicy:
             return self.network.forward_layers(obs[:, None], layers)[:, 0]
 
     def __call__(self, observations: np.ndarray) -> np.ndarray:
+        if len(observations) == 1:  # a pilot of one environment: into buffers made once
+            if self._alone is None:
+                self._alone = BufferedForward(self.network, 1, 1)
+            obs = torch.from_numpy(np.ascontiguousarray(observations, dtype=np.float32))
+            with torch.no_grad():
+                return self._alone(obs[None])[-1][0].argmax(dim=1).numpy()
         return self.q_values(observations).argmax(dim=1).numpy()
 
 

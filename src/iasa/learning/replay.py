@@ -159,13 +159,14 @@ class PopulationReplay(MemberRows):
 
     def sample(self) -> Batch:
         """``batch_size`` transitions per member, uniformly from what it has stored."""
-        rows = torch.from_numpy(self._sampled_rows())
-        n = self.obs_size
+        rows, n, tensor = self._sampled_rows(), self.obs_size, torch.from_numpy
+        # fields sliced by NumPy, then shared: the same views as slicing a tensor six
+        # times, for a third of the cost (most of a sample's for a population of one)
         return Batch(
-            rows[:, :, :n],
-            rows[:, :, 2 * n].long(),
-            rows[:, :, 2 * n + 1],
-            rows[:, :, 2 * n + 2],
-            rows[:, :, n : 2 * n],
-            rows[:, :, 2 * n + 3],
+            tensor(rows[:, :, :n]),
+            tensor(rows[:, :, 2 * n].astype(np.int64)),
+            tensor(rows[:, :, 2 * n + 1]),
+            tensor(rows[:, :, 2 * n + 2]),
+            tensor(rows[:, :, n : 2 * n]),
+            tensor(rows[:, :, 2 * n + 3]),
         )

@@ -103,7 +103,7 @@ def _makespan(sizes: list[int], workers: int) -> int:
 
 
 def balance_units(
-    units: list[list[RunConfig]], workers: int, least_gain: float = 0.25, least_members: int = 8
+    units: list[list[RunConfig]], workers: int, least_gain: float = 0.2, least_members: int = 8
 ) -> list[list[RunConfig]]:
     """``units`` (each one population's runs), cut into chunks of an even share of the
     members when that shortens the busiest worker's load by at least ``least_gain``.
@@ -111,9 +111,11 @@ def balance_units(
     :func:`plan_units` keeps populations whole where it can, as a bigger population
     costs less per copilot; but populations of very different sizes leave a core idle for hours
     (continuous-quick: 64 penalty, adaptive and tolerance copilots in one population,
-    16 budget ones in the other). Cutting changes no number (members' streams depend
-    on their own seed only); a small gain is not worth the smaller populations, nor
-    are shares under ``least_members``.
+    16 budget ones in the other; quick: 40 tolerance, penalty and adaptive ones and 22
+    budget and random-pad ones, cut into 31 + 9 beside the 22, a fifth off the busiest
+    worker's load). Cutting changes no number (members' streams depend on their own
+    seed only); a small gain is not worth the smaller populations, nor are shares
+    under ``least_members``.
     """
     share = -(-sum(len(unit) for unit in units) // max(workers, 1))
     if workers < 2 or share < least_members:  # small sweeps are quick whichever way
