@@ -159,10 +159,11 @@ def test_presets_hold_the_grids_they_promise() -> None:
     main = quick()
     assert set(main.pilots) == {"noop", "laggy", "noisy", "sensor"}
     assert main.steps >= 300_000 and len(main.seeds) >= 2
-    # the paper's four methods, each at two settings or more; the penalty per lambda
+    # the paper's four methods; the penalty per lambda, at the one that reaches 200 for
+    # every pilot at 300k, the others at two settings each
     assert set(main.settings) == {"tolerance", "budget", "penalty", "adaptive"}
-    assert main.conditioned is None
-    assert all(len(v) >= 2 for v in main.settings.values())
+    assert main.conditioned is None and main.settings["penalty"] == (0.5,)
+    assert all(len(v) >= 2 for m, v in main.settings.items() if m != "penalty")
     figure3 = {m: v for m, v in FIGURE3_SETTINGS.items() if m not in ("penalty", CONDITIONED)}
     assert all(value in main.settings[m] for m, value in figure3.items())
     assert main.cross_eval is not None and main.cross_eval.seeds == main.seeds
