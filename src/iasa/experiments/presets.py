@@ -19,10 +19,10 @@ SIMULATED_PILOTS = ("noop", "laggy", "noisy", "sensor")
 #: cost for 4.2 less return on average, inside the noise (paired CI -18.6 to 5.7)
 QUICK_EVAL_EVERY = 20_000
 #: quick's separately trained fixed-penalty copilots, the paper's method: at 300k steps
-#: lambda 0.5 flew at 20-55% of steps and returned 224-237 for the laggy, noisy and noop
-#: pilots (the 2026-12-24 run with lambda 0.5 and 1: README, "The quick sweep"), below the
-#: rate at which any other method reaches 200 for each; lambda 1 added only noisy's 237
-#: at 14% for 2.4M more steps (the run took 53 min instead of the 45 asked)
+#: lambda 0.5 returned 224-237 at 20-55% of steps for the laggy, noisy and noop pilots and
+#: 205 at 57% for sensor (the 2026-12-24 run with lambda 0.5 and 1: README, "The quick
+#: sweep"), below the rate at which any other method reaches 200 for each; lambda 1 added
+#: only noisy's 237 at 14%, for 2.4M more steps (that run took 53 min, not the 45 asked)
 QUICK_PENALTIES = (0.5,)
 
 
