@@ -55,7 +55,7 @@ def paper() -> SweepConfig:
 
 
 def quick() -> SweepConfig:
-    """The main job: every pilot and method at 300k steps, 2 seeds (about 45 min on 2 cores).
+    """The main job: every pilot and method at 300k steps, 2 seeds (36-48 min on 2 cores).
 
     300k steps is the least the "main job" issue allows (the README says what the
     copilots reach by then, and what longer runs add). The penalty method is the

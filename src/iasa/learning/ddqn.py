@@ -15,7 +15,7 @@ import torch
 
 from iasa.interventions import penalised_reward
 from iasa.learning.config import DDQNConfig
-from iasa.learning.network import BufferedForward, StackedMLP, combined_values, penalty_of
+from iasa.learning.network import BufferedForward, StackedMLP, combined_values
 from iasa.learning.replay import Batch
 
 
@@ -253,8 +253,7 @@ class PopulationLearner:
         if acting is None or acting.shape != obs.shape[:2]:
             self._acting = acting = BufferedForward(self.online, *obs.shape[:2])
         with torch.no_grad():
-            values = acting(obs)[-1]
-            return combined_values(values, penalty_of(obs)) if self.decomposed else values
+            return self.online.action_values(acting(obs)[-1], obs)
 
     def update(self, batch: Batch, penalty: torch.Tensor) -> torch.Tensor:
         """One gradient step for every member; returns each member's TD loss ``[P]``."""

@@ -164,7 +164,11 @@ class StackedMLP(torch.nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``x``: ``[P, B, in]`` -> Q-values ``[P, B, out]`` (decomposed: ``out / 2``, the
         heads combined at each input's lambda)."""
-        outputs = self.forward_layers(x, self.layers)
+        return self.action_values(self.forward_layers(x, self.layers), x)
+
+    def action_values(self, outputs: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """What the copilot acts on from its output layer's ``outputs`` on inputs ``x``:
+        the outputs, or for a decomposed network its heads combined at each input's lambda."""
         return combined_values(outputs, penalty_of(x)) if self.decomposed else outputs
 
     def forward_layers(

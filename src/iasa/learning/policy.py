@@ -114,8 +114,10 @@ class NetworkPolicy:
         obs = torch.from_numpy(np.ascontiguousarray(observations, dtype=np.float32))
         rows = len(obs)
         with torch.no_grad():
-            if rows == 1:
-                return self.network.forward(obs[None])[0]
+            if rows == 1:  # a pilot of one environment: into buffers made once, copied out
+                if self._alone is None:
+                    self._alone = BufferedForward(self.network, 1, 1)
+                return self._alone(obs[None])[-1][0].clone()
             if rows > self._capacity:
                 self._capacity = max(rows, 2 * self._capacity)
                 self._repeated = [
@@ -129,12 +131,6 @@ class NetworkPolicy:
             return self.network.forward_layers(obs[:, None], layers)[:, 0]
 
     def __call__(self, observations: np.ndarray) -> np.ndarray:
-        if len(observations) == 1:  # a pilot of one environment: into buffers made once
-            if self._alone is None:
-                self._alone = BufferedForward(self.network, 1, 1)
-            obs = torch.from_numpy(np.ascontiguousarray(observations, dtype=np.float32))
-            with torch.no_grad():
-                return self._alone(obs[None])[-1][0].argmax(dim=1).numpy()
         return self.q_values(observations).argmax(dim=1).numpy()
 
 
