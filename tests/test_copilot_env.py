@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from env_checks import run_checkers
-from fake_lander import RAW_REWARD, FakeLander, cycling_pilot, pilot_action_in
+from fake_lander import RAW_REWARD, FakeLander, cycling_pilot, pilot_action_in, step_index_policy
 from gymnasium.envs.box2d.lunar_lander import SCALE, VIEWPORT_W
 
 import iasa
@@ -17,7 +17,7 @@ from iasa.errors import ConfigError
 from iasa.interventions import InterventionConfig
 from iasa.lander import OUTCOMES
 from iasa.pilot_factory import make_pilot
-from iasa.pilots import NoopPilot, pilot_rng
+from iasa.pilots import NoopPilot, PolicyPilot, pilot_rng
 from iasa.rollout import pilot_alone, run_episodes
 
 METHODS = {
@@ -527,6 +527,36 @@ def test_inactive_environments_are_not_stepped() -> None:
     assert landers[0].executed == [0] and landers[1].executed == []
     np.testing.assert_array_equal(batch.states[1], before)
     assert reward[1] == 0.0 and not terminated[1] and not truncated[1]
+
+
+class AskedPilot(PolicyPilot):
+    """The cycling pilot, noting which environments it is asked to act for."""
+
+    def __init__(self, num_envs: int) -> None:
+        super().__init__(step_index_policy, num_envs, name="asked")
+        self.asked: list[list[int]] = []
+
+    def act(self, observations: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
+        self.asked.append(list(range(self.num_envs)) if indices is None else list(indices))
+        return super().act(observations, indices)
+
+
+def test_an_idle_environments_pilot_does_not_act_until_its_next_episode() -> None:
+    pilot = AskedPilot(3)
+    batch = CopilotBatch(
+        3,
+        pilot,
+        InterventionConfig("penalty", penalty=0.5),
+        landers=[FakeLander(10) for _ in range(3)],
+    )
+    batch.reset([0, 1, 2])
+    before = batch.pilot_actions.copy()
+    pilot.asked.clear()
+    batch.step(np.array([0, 0, 0]), active=np.array([True, False, True]))
+    assert pilot.asked == [[0, 2]]
+    assert batch.pilot_actions[1] == before[1]  # the idle one keeps its last action
+    batch.step(np.array([0, 0, 0]))
+    assert pilot.asked[-1] == [0, 1, 2]
 
 
 def test_idle_environments_spend_no_budget_and_are_neither_charged_nor_counted() -> None:

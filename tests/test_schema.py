@@ -91,10 +91,10 @@ def test_a_sweep_folder_of_the_old_layout_is_refused_before_training(tmp_path: P
 
 
 def test_settings_and_methods_have_one_definition() -> None:
-    from iasa.experiments import sweep
+    from iasa.experiments import sweep_config
     from iasa.reporting import figures, results
 
-    assert sweep.FIGURE3_SETTINGS is FIGURE3_SETTINGS is figures.FIGURE3_SETTINGS
+    assert sweep_config.FIGURE3_SETTINGS is FIGURE3_SETTINGS is figures.FIGURE3_SETTINGS
     assert results.METHODS is METHODS
     assert set(FIGURE3_SETTINGS) == {*METHODS, CONDITIONED}  # the conditioned: penalty's lambda
     assert FIGURE3_SETTINGS[CONDITIONED] == FIGURE3_SETTINGS["penalty"]

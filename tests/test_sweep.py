@@ -231,6 +231,25 @@ def test_positions_are_recorded_for_figure3_settings_even_in_mixed_pilot_populat
     assert {"x", "y", "intervened"} <= set(positions)
 
 
+def test_without_figure3s_own_setting_positions_are_recorded_at_the_nearest_trained(
+    tmp_path: Path,
+) -> None:
+    # quick trains lambda 0.5, not Figure 3's 5: its figure draws 0.5 (and says so)
+    config = replace(tiny(), settings={"penalty": (0.1, 0.5), "budget": (20, 50)}, seeds=(0,))
+    assert config.figure3_settings() == {"penalty": 0.5, "budget": 50.0}
+    assert quick().figure3_settings() == {
+        "tolerance": 0.7,
+        "budget": 50.0,
+        "penalty": 0.5,
+        "adaptive": 0.7,
+    }
+    positions = run_sweep(config, tmp_path, workers=1, log=quiet)["positions"]
+    assert set(zip(positions["method"], positions["value"], strict=True)) == {
+        ("penalty", 0.5),
+        ("budget", 50.0),
+    }
+
+
 def test_cross_evaluation_tests_every_copilot_with_every_other_pilot(tmp_path: Path) -> None:
     from iasa.experiments.sweep_config import CrossEvalConfig
 

@@ -90,9 +90,12 @@ class ContinuousLaggyPilot(_Commands, LaggyPilot):
 class ContinuousNoisyPilot(_Commands, NoisyPilot):
     """The policy's command with uniformly random engine commands mixed in (see module)."""
 
-    def _corrupt_engines(self, action: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        corrupt = rng.random(2) < self.p
-        return np.where(corrupt, self._random_action(rng), action)
+    def _corrupt_engines(self, actions: np.ndarray, rngs: list[np.random.Generator]) -> np.ndarray:
+        corrupted = actions.copy()
+        for row, rng in enumerate(rngs):
+            corrupt = rng.random(2) < self.p
+            corrupted[row] = np.where(corrupt, self._random_action(rng), actions[row])
+        return corrupted
 
     def _random_action(self, rng: np.random.Generator) -> np.ndarray:
         return rng.uniform(-1.0, 1.0, size=2)

@@ -300,7 +300,8 @@ class CopilotBatch:
         ``infos`` holds one array per key. With an ``active`` mask, the other
         environments are idle, for envs whose results are no longer wanted: their
         physics is not stepped (reward 0, not done, state kept) and nothing of
-        theirs is counted (no intervention, charge, budget spent, step, or dual step).
+        theirs is counted (no intervention, charge, budget spent, step, or dual step), and
+        their pilot does not act (its action stays the last one).
         """
         if active is not None:
             active = np.asarray(active, dtype=bool)
@@ -318,7 +319,13 @@ class CopilotBatch:
             )
             self.states[i, : len(state)] = state
             outcomes[i] = info.get("outcome", "")
-        self.observe_pilot()
+        if active is None:
+            self.observe_pilot()
+        else:  # an idle environment's pilot does not act (it is reset, and acts afresh,
+            # when its environment starts an episode); a new array, as the unmasked path
+            # makes, so that ``infos["pilot_action"]`` keeps the actions of this step
+            self.pilot_actions = self.pilot_actions.copy()
+            self.observe_pilot(np.flatnonzero(active))
         reward = penalised_reward(raw, decision.charged, penalty_in_force)
         if self.adapt_penalty:
             self.rule.adapt(decision.intervened, active=active)

@@ -224,25 +224,31 @@ class NoisyPilot(Pilot):
 
     def act(self, observations: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
         actions = np.asarray(self.policy(observations), dtype=self.action_dtype).copy()
-        for row, i in enumerate(self._indices(indices)):
+        rows = self._indices(indices)
+        if self.mode == "independent":
+            return self._corrupt_engines(actions, [self.rngs[i] for i in rows])
+        for row, i in enumerate(rows):
             rng = self.rngs[i]
-            if self.mode == "independent":
-                actions[row] = self._corrupt_engines(actions[row], rng)
-            else:
-                switch = rng.random() < (self.burst_off if self.in_burst[i] else self.burst_on)
-                self.in_burst[i] ^= switch
-                random_action = self._random_action(rng)  # drawn every step, used in bursts
-                if self.in_burst[i]:
-                    actions[row] = random_action
+            switch = rng.random() < (self.burst_off if self.in_burst[i] else self.burst_on)
+            self.in_burst[i] ^= switch
+            random_action = self._random_action(rng)  # drawn every step, used in bursts
+            if self.in_burst[i]:
+                actions[row] = random_action
         return actions
 
-    def _corrupt_engines(self, action: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Each engine corrupted with probability ``p``: main flipped, lateral switched."""
-        flip_main, switch_lateral = rng.random(2) < self.p
-        shift = rng.integers(1, 3)  # one of the two other lateral values
-        main = main_engine(action) ^ int(flip_main)
-        lateral = (lateral_engine(action) + shift * int(switch_lateral)) % 3
-        return compose(main, lateral)
+    def _corrupt_engines(self, actions: np.ndarray, rngs: list[np.random.Generator]) -> np.ndarray:
+        """Each row's engines corrupted with probability ``p`` (row ``k`` draws from
+        ``rngs[k]``: two uniforms, then the lateral shift): main flipped, lateral switched
+        to one of its two other values."""
+        uniforms = np.empty((len(rngs), 2))
+        shift = np.empty(len(rngs), dtype=np.int64)
+        for row, rng in enumerate(rngs):
+            uniforms[row] = rng.random(2)
+            shift[row] = rng.integers(1, 3)
+        flip_main, switch_lateral = (uniforms < self.p).T
+        main = main_engine(actions) ^ flip_main
+        lateral = (lateral_engine(actions) + shift * switch_lateral) % 3
+        return compose(main, lateral).astype(self.action_dtype)
 
     def _random_action(self, rng: np.random.Generator) -> np.ndarray:
         """A uniformly random action."""

@@ -52,7 +52,6 @@ from iasa.schema import (
     CONDITIONED,
     CURVE_FILE,
     EVALUATION_FILE,
-    FIGURE3_SETTINGS,
     GROUP_COLUMNS,
     POSITIONS_FILE,
     RESULTS_LAYOUT,
@@ -114,6 +113,7 @@ def train_and_evaluate_unit(
     runs: list[RunConfig],
     eval_episodes: int,
     positions_for: list[str],
+    figure3: dict[str, float],
     cross_pilots: list[str],
     conditioned: ConditionedConfig | None,
     tensorboard: str | None,
@@ -142,9 +142,9 @@ def train_and_evaluate_unit(
     # a unit may hold copilots of both pads (random-pad ones beside budget or conditioned)
     record = any(run.pad == "center" and run.pilot in positions_for for run in runs)
     evaluation = evaluate_models(models, eval_episodes, EVAL_SEED, record_steps=record)
-    if evaluation.steps is not None:  # positions only at Figure 3's reference settings
+    if evaluation.steps is not None:  # positions only at Figure 3's settings (``figure3``)
         steps = evaluation.steps
-        reference = steps["value"] == steps["method"].map(FIGURE3_SETTINGS)
+        reference = steps["value"] == steps["method"].map(figure3)
         centre = steps["pad"] == "center"
         evaluation.steps = steps[reference & centre & steps["pilot"].isin(positions_for)]
     tables = [evaluation.episodes]
@@ -255,6 +255,7 @@ def run_sweep(
     args = (
         config.eval_episodes,
         list(config.positions_for),
+        config.figure3_settings(),
         cross,
         config.conditioned,
         tensorboard,

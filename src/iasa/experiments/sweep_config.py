@@ -42,6 +42,7 @@ from iasa.learning.checkpoint import check_evaluation_period
 from iasa.learning.config import ACTION_KINDS, DDQNConfig, RunConfig
 from iasa.learning.sac_config import SACConfig
 from iasa.pilots import canonical_pilot
+from iasa.schema import CONDITIONED, FIGURE3_SETTINGS
 from iasa.seeding import CALIBRATION_EPISODES
 
 
@@ -214,6 +215,20 @@ class SweepConfig:
                     "(change the cross_eval pilots, value or seeds, or the sweep's pad)"
                 )
             names.add(name)
+
+    def figure3_settings(self) -> dict[str, float]:
+        """Figure 3's setting of each method this sweep trains: the paper's
+        (:data:`~iasa.schema.FIGURE3_SETTINGS`), or the trained value nearest to it, which
+        the figure draws and says so (quick trains lambda 0.5, not 5). Evaluations record
+        positions at these settings."""
+        trained = dict(self.settings)
+        if self.conditioned is not None and self.conditioned.penalties:
+            trained[CONDITIONED] = self.conditioned.penalties
+        return {
+            method: min(sorted(values), key=lambda value: abs(value - FIGURE3_SETTINGS[method]))
+            for method, values in trained.items()
+            if values
+        }
 
     # -- expansion ---------------------------------------------------------------
     def runs(self) -> list[RunConfig]:
