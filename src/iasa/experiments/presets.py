@@ -66,7 +66,8 @@ def quick() -> SweepConfig:
     finding that the penalty reaches 200 at the lowest rate, and its evaluation at
     eight lambdas cost more than a lambda's copilots. The adaptive copilots use the
     default dual rule. Settings include Figure 3's (alpha 0.7, budget 50, target 0.7;
-    lambda 5 is not trained); tolerance alpha 1 and budget 0, which are the pilot
+    lambda 5 is not trained: its panel is lambda 0.5's, the nearest trained, and says
+    so); tolerance alpha 1 and budget 0, which are the pilot
     alone, are not trained. The cross-evaluation trains on the random pad with Reddy
     et al.'s three pilots, to compare with their diagonal.
     """
@@ -106,7 +107,8 @@ def tiny() -> SweepConfig:
 
 #: continuous-quick's settings per method, spread over the intervention-rate range; they
 #: hold Figure 3's reference settings (tolerance 0.7, budget 50, penalty 5, target 0.7),
-#: the only ones whose positions a sweep records, and the targets the continuous-control
+#: at which a sweep records positions (:meth:`SweepConfig.figure3_settings`), and the
+#: targets the continuous-control
 #: issue asks the adaptive copilot to meet (0.1, 0.3 and 0.5).
 CONTINUOUS_QUICK_SETTINGS = {
     "tolerance": (0.3, 0.7),
