@@ -55,9 +55,10 @@ def paper() -> SweepConfig:
 
 
 def quick() -> SweepConfig:
-    """The main job: every pilot and method at 300k steps, 2 seeds (36-48 min on 2 cores).
+    """The main job: every pilot and method at 300k steps, 2 seeds (44 min on 2 cores).
 
-    300k steps is the least the "main job" issue allows (the README says what the
+    44 min 10 s on 2026-12-24, a slow day (36-48 min before evaluations skipped their
+    idle pilots). 300k steps is the least the "main job" issue allows (the README says what the
     copilots reach by then, and what longer runs add). The penalty method is the
     paper's, a copilot trained per lambda (:data:`QUICK_PENALTIES`). The conditioned
     copilot (one network for every lambda) is not in it: at 300k it returned less than
