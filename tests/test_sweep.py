@@ -347,6 +347,22 @@ def test_a_sweep_trains_conditioned_copilots_and_flies_each_at_every_lambda_and_
     assert set(training["method"]) == {"adaptive", "conditioned"}
 
 
+def test_a_conditioned_copilots_positions_are_at_a_lambda_not_a_calibrated_target(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "dial.toml"
+    path.write_text(DIAL)
+    config = SweepConfig.from_toml(path)
+    dial = replace(config.conditioned, penalties=(0.3,), target_rates=(0.3,))
+    config = replace(config, seeds=(0,), settings={}, dual=None, conditioned=dial)
+    assert config.figure3_settings() == {"conditioned": 0.3}
+    positions = run_sweep(config, tmp_path / "s", workers=1, log=quiet)["positions"]
+    assert len(positions) > 0
+    assert set(zip(positions["method"], positions["parameter"], strict=True)) == {
+        ("conditioned", "penalty")
+    }
+
+
 @pytest.mark.parametrize(
     ("extra", "message"),
     [

@@ -145,6 +145,8 @@ def train_and_evaluate_unit(
     if evaluation.steps is not None:  # positions only at Figure 3's settings (``figure3``)
         steps = evaluation.steps
         reference = steps["value"] == steps["method"].map(figure3)
+        # a conditioned copilot's setting is a lambda, not the target it was calibrated to
+        reference &= ~((steps["method"] == CONDITIONED) & (steps["parameter"] == "target_rate"))
         centre = steps["pad"] == "center"
         evaluation.steps = steps[reference & centre & steps["pilot"].isin(positions_for)]
     tables = [evaluation.episodes]
