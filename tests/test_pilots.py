@@ -189,6 +189,23 @@ def test_noisy_pilot_corrupts_about_28_percent_of_steps_at_p_015() -> None:
     assert (shift[lateral_switched] == 1).mean() == pytest.approx(0.5, abs=0.05)
 
 
+def test_noisy_pilot_corrupts_each_row_by_its_own_draws_as_the_rule_says() -> None:
+    # the rule, one row at a time: two uniforms (main, lateral), then the lateral shift
+    policy = CyclingPolicy()
+    pilot = seeded(NoisyPilot(policy, num_envs=6, p=0.5), list(range(6)))
+    twins = [pilot_rng(seed) for seed in range(6)]
+    for t in range(50):
+        obs = states(6, seed=t)
+        acted = pilot.act(obs)
+        fresh = policy.last  # what the policy chose before the corruption
+        for row, rng in enumerate(twins):
+            flip_main, switch_lateral = rng.random(2) < 0.5
+            shift = rng.integers(1, 3)
+            main = main_engine(fresh[row]) ^ int(flip_main)
+            lateral = (lateral_engine(fresh[row]) + shift * int(switch_lateral)) % 3
+            assert acted[row] == 3 * main + lateral, (t, row)
+
+
 def test_noisy_pilot_p_is_configurable() -> None:
     policy = CyclingPolicy()
     pilot = seeded(make_pilot("noisy", num_envs=50, p=0.4), list(range(50)))

@@ -318,12 +318,17 @@ buffer_size = 1000
 """
 
 
+def dial_sweep(tmp_path: Path) -> SweepConfig:
+    """The sweep of :data:`DIAL`, read from a TOML file."""
+    path = tmp_path / "dial.toml"
+    path.write_text(DIAL)
+    return SweepConfig.from_toml(path)
+
+
 def test_a_sweep_trains_conditioned_copilots_and_flies_each_at_every_lambda_and_rate(
     tmp_path: Path,
 ) -> None:
-    path = tmp_path / "dial.toml"
-    path.write_text(DIAL)
-    config = SweepConfig.from_toml(path)
+    config = dial_sweep(tmp_path)
     assert SweepConfig.from_dict(config.to_dict()) == config
     names = {run.label for run in config.runs()}
     assert names == {
@@ -350,9 +355,7 @@ def test_a_sweep_trains_conditioned_copilots_and_flies_each_at_every_lambda_and_
 def test_a_conditioned_copilots_positions_are_at_a_lambda_not_a_calibrated_target(
     tmp_path: Path,
 ) -> None:
-    path = tmp_path / "dial.toml"
-    path.write_text(DIAL)
-    config = SweepConfig.from_toml(path)
+    config = dial_sweep(tmp_path)
     dial = replace(config.conditioned, penalties=(0.3,), target_rates=(0.3,))
     config = replace(config, seeds=(0,), settings={}, dual=None, conditioned=dial)
     assert config.figure3_settings() == {"conditioned": 0.3}

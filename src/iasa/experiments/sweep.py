@@ -34,6 +34,7 @@ from iasa.calibration import at_penalty, calibrated
 from iasa.errors import ConfigError, check_choice
 from iasa.evaluation import evaluate_models, evaluate_pilot_alone, per_seed
 from iasa.experiments.sweep_config import ConditionedConfig, SweepConfig
+from iasa.interventions import MAIN_PARAMETER
 from iasa.io import check_writable, remove_leftovers, write_atomic, write_files, write_json_atomic
 from iasa.learning.config import RunConfig
 from iasa.learning.runner import (
@@ -69,6 +70,9 @@ def _write_parquet(path: Path, table: pd.DataFrame) -> None:
 
 
 RUNS_FOLDER = "runs"
+#: the parameter each method's Figure 3 setting is a value of: its main one, and a
+#: conditioned copilot's lambda (not the target rates it is also calibrated to)
+FIGURE3_PARAMETER = {**MAIN_PARAMETER, CONDITIONED: "penalty"}
 
 
 def run_folder(out: Path, run: RunConfig) -> Path:
@@ -144,9 +148,8 @@ def train_and_evaluate_unit(
     evaluation = evaluate_models(models, eval_episodes, EVAL_SEED, record_steps=record)
     if evaluation.steps is not None:  # positions only at Figure 3's settings (``figure3``)
         steps = evaluation.steps
-        reference = steps["value"] == steps["method"].map(figure3)
-        # a conditioned copilot's setting is a lambda, not the target it was calibrated to
-        reference &= ~((steps["method"] == CONDITIONED) & (steps["parameter"] == "target_rate"))
+        setting = steps["method"].map(figure3), steps["method"].map(FIGURE3_PARAMETER)
+        reference = (steps["value"] == setting[0]) & (steps["parameter"] == setting[1])
         centre = steps["pad"] == "center"
         evaluation.steps = steps[reference & centre & steps["pilot"].isin(positions_for)]
     tables = [evaluation.episodes]
