@@ -23,7 +23,7 @@ from iasa.experiments.presets import (
 from iasa.experiments.sweep import pilot_baselines, run_folder, run_sweep
 from iasa.experiments.sweep_config import CrossEvalConfig, SweepConfig
 from iasa.learning.config import DDQNConfig
-from iasa.learning.runner import balance_units, plan_units
+from iasa.learning.runner import STEP_COST, balance_units, plan_units, unit_cost
 from iasa.learning.sac_config import SACConfig
 from iasa.models import load_model
 from iasa.reporting.report import build_report
@@ -172,14 +172,17 @@ def test_balance_units_cuts_lopsided_populations_and_keeps_even_ones() -> None:
     whole = sorted(populations.values(), key=len, reverse=True)  # kept whole: 72 and 16
     assert [len(u) for u in whole] == [72, 16]
     cut = balance_units(whole, workers=2)
-    assert [len(u) for u in cut] == [44, 28, 16]
+    # 46 (cost 49.6 member-steps per step, SAC's overhead 3.6) against 26 + 16 (29.6 + 19.6)
+    assert [len(u) for u in cut] == [46, 26, 16]
     assert plan_units(runs, workers=2) == cut  # the units a sweep or iasa train runs
     assert sorted(run.name for unit in cut for run in unit) == sorted(run.name for run in runs)
     assert all(len({run.population_key() for run in unit}) == 1 for unit in cut)
-    even = [whole[0][:32], whole[0][32:62]]  # the quick preset's before 2026-12-24
-    assert balance_units(even, workers=2) is even  # too small a gain
-    # the quick preset's 40 and 22: a fifth off the busiest worker's load (40 -> 31)
-    assert [len(u) for u in plan_units(quick().runs(), workers=2)] == [31, 22, 9]
+    even = [whole[0][:32], whole[0][32:62]]
+    assert balance_units(even, workers=2) is even  # any cut would leave one worker longer
+    # the quick preset's 40 and 22: 34 (40 with the overhead of 6) against 22 + 6 (28 + 12)
+    assert [len(u) for u in plan_units(quick().runs(), workers=2)] == [34, 22, 6]
+    overhead, member = STEP_COST["continuous"]
+    assert unit_cost(cut[0]) == pytest.approx(350_000 * member * (overhead + 46))
     assert balance_units(whole, workers=1) is whole
 
 

@@ -173,6 +173,28 @@ def test_clipping_scales_only_the_member_whose_norm_is_too_big() -> None:
     assert torch.equal(bias.grad[1], before_b[1])
 
 
+def test_clip_computes_pytorchs_norm_and_scale_bit_for_bit() -> None:
+    """The clip's per-member arithmetic (partly NumPy's) against the same operations in
+    PyTorch; a NumPy ``sqrt`` differed from PyTorch's by an ulp in a quarter of these."""
+    generator = torch.Generator().manual_seed(1)
+    shapes = [(8, 64), (1, 64), (64, 64), (1, 64), (64, 6), (1, 6)]
+    for draw in range(60):
+        members = 1 + draw % 3
+        size = 10.0 ** (draw / 20 - 1.5)  # norms from about 2 to 200: clipped and not
+        grads = [size * torch.randn(members, *shape, generator=generator) for shape in shapes]
+        total = grads[0].pow(2).flatten(1).sum(1)
+        for grad in grads[1:]:
+            total.add_(grad.pow(2).flatten(1).sum(1))
+        norms = total.sqrt_()
+        scale = torch.add(norms, 1e-6).reciprocal_().mul_(10.0).clamp_(max=1.0)
+        params = [torch.zeros(members, *shape, requires_grad=True) for shape in shapes]
+        for param, grad in zip(params, grads, strict=True):
+            param.grad = grad.clone()
+        assert torch.equal(clip_grad_norm_per_member(params, 10.0), norms)
+        for param, grad in zip(params, grads, strict=True):
+            assert torch.equal(param.grad, grad * scale.view(-1, 1, 1))
+
+
 # -- the optimizer ------------------------------------------------------------------
 def adam_trajectory(sizes: list[int], steps: int = 30) -> list[torch.Tensor]:
     """Final values of parameters of ``sizes`` after ``steps`` FlatAdam steps on fixed grads."""

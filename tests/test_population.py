@@ -30,7 +30,7 @@ from iasa.learning.population import (
     train,
     train_population,
 )
-from iasa.learning.runner import plan_units, train_runs
+from iasa.learning.runner import balance_units, plan_units, train_runs
 from iasa.models import load_model
 from iasa.seeding import RECHECK_SEED, TRAINING_EVAL_SEED
 
@@ -386,6 +386,20 @@ def test_plan_units_puts_the_members_of_one_pilot_next_to_each_other() -> None:
     runs = [copilot("penalty", s, pilot=p, penalty=0.1) for s in range(3) for p in pilots]
     (unit,) = plan_units(runs, workers=1)  # seed by seed -> pilot by pilot, seeds in order
     assert [(r.pilot, r.seed) for r in unit] == [(p, s) for p in sorted(pilots) for s in range(3)]
+
+
+def test_balance_units_cuts_where_the_busiest_worker_gains_counting_each_pieces_cost() -> None:
+    big = [copilot("penalty", seed=s, penalty=0.1) for s in range(40)]
+    small = [copilot("budget", seed=s, budget=3) for s in range(22)]
+    units = balance_units([big, small], workers=2)
+    # costs (overhead 6 + members): 46 and 28 whole; 34 (40) against 22 + 6 (28 + 12)
+    assert [len(u) for u in units] == [34, 22, 6]
+    assert units[2] + units[0] == big and units[1] == small  # the first of two equal cuts
+    nine = big[:9]
+    assert [len(u) for u in balance_units([nine], workers=2)] == [5, 4]  # 11 and 10, not 15
+    assert balance_units([nine], workers=2, least_members=5) == [nine]  # no two pieces of 5
+    assert balance_units([nine], workers=2, least_gain=0.3) == [nine]  # 15 -> 11 is 27%
+    assert balance_units([nine], workers=1) == [nine]
 
 
 def test_plan_units_splits_a_population_only_to_feed_every_worker() -> None:

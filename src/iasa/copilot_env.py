@@ -174,6 +174,7 @@ class CopilotBatch:
         self.pilot_actions = self._initial_pilot_actions(num_envs)
         self.episode_steps = np.zeros(num_envs, dtype=np.int64)
         self.episode_interventions = np.zeros(num_envs, dtype=np.int64)
+        self._no_outcomes = np.full(num_envs, "", dtype=object)  # copied at each step
 
     def _observation_layouts(self) -> list[tuple[np.ndarray, int, bool, int]]:
         """Environments observed alike: (rows, state length, extra input, width), one
@@ -311,7 +312,7 @@ class CopilotBatch:
         raw = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
-        outcomes = np.full(self.num_envs, "", dtype=object)
+        outcomes = self._no_outcomes.copy()
         stepped = range(self.num_envs) if active is None else np.flatnonzero(active)
         for i in stepped:
             state, raw[i], terminated[i], truncated[i], info = self.landers[i].step(
@@ -349,12 +350,8 @@ class CopilotBatch:
             "outcome": outcomes,
             "next_pilot_action": self.pilot_actions,
             "interventions": self.episode_interventions.copy(),
-            "intervention_rate": np.divide(  # 0 for an idle env not yet stepped this episode
-                self.episode_interventions,
-                self.episode_steps,
-                out=np.zeros(self.num_envs),
-                where=self.episode_steps > 0,
-            ),
+            # an idle env not yet stepped this episode: 0 / 1 (it has no interventions)
+            "intervention_rate": self.episode_interventions / np.maximum(self.episode_steps, 1),
         }
         if self.rule.uses_budget:
             infos["budget_left"] = self.rule.budget_left.copy()

@@ -55,10 +55,12 @@ def paper() -> SweepConfig:
 
 
 def quick() -> SweepConfig:
-    """The main job: every pilot and method at 300k steps, 2 seeds (44 min on 2 cores).
+    """The main job: every pilot and method at 300k steps, 2 seeds (38-44 min on 2 cores).
 
-    44 min 10 s on 2026-12-24, a slow day (36-48 min before evaluations skipped their
-    idle pilots). 300k steps is the least the "main job" issue allows (the README says what the
+    44 min 10 s and, later, 38 min 13 s on 2026-12-24: the first on a slow machine,
+    the second with the work cut by cost (:func:`~iasa.learning.runner.balance_units`)
+    on a faster one (36-48 min before evaluations skipped their idle pilots). 300k
+    steps is the least the "main job" issue allows (the README says what the
     copilots reach by then, and what longer runs add). The penalty method is the
     paper's, a copilot trained per lambda (:data:`QUICK_PENALTIES`). The conditioned
     copilot (one network for every lambda) is not in it: at 300k it returned less than
@@ -131,13 +133,13 @@ def continuous_quick() -> SweepConfig:
     Cost on 2 cores: about 9 hours of training, more than a working session, which is
     why trainings are snapshotted (a killed sweep resumes mid-way:
     :mod:`iasa.learning.snapshot`). Measured on 2026-12-22: about 480 copilot-steps/s
-    per process (960 on the two), so 44 x 350k / 480 = 32,000 s for each process;
+    per process (960 on the two), so 46 x 350k / 480 = 33,500 s for the busier process;
     evaluation (4,400 episodes) comes on top. The penalty, adaptive and tolerance
     copilots make one population of 72, the budget copilots (one input more) one of
-    16; the sweep cuts them into units of 44, 28 and 16
-    (:func:`~iasa.learning.runner.balance_units`), so each process trains 44
-    copilots (kept whole, the population of 72 would keep one core busy for 72 / 44
-    as long, the other idle for most of it).
+    16; the sweep cuts them into units of 46, 26 and 16
+    (:func:`~iasa.learning.runner.balance_units`), so one process trains 46 copilots
+    and the other 26 and then 16 in about as long (kept whole, the population of 72
+    would keep one core busy for about half as long again, the other idle for most of it).
     """
     settings = dict(CONTINUOUS_QUICK_SETTINGS)
     return SweepConfig(

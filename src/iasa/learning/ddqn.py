@@ -15,7 +15,7 @@ import torch
 
 from iasa.interventions import penalised_reward
 from iasa.learning.config import DDQNConfig
-from iasa.learning.network import BufferedForward, StackedMLP, combined_values
+from iasa.learning.network import BufferedForward, StackedMLP, combined_values, without_grad
 from iasa.learning.replay import Batch
 
 
@@ -46,11 +46,15 @@ def learning_rewards(
 ) -> torch.Tensor:
     """:func:`~iasa.interventions.penalised_reward` of sampled transitions, as float32 tensors.
 
-    It computes in float64; rounding that to float32 gives the float32 difference
-    exactly (a double holds more than twice a float's digits), so learning is
-    bit-identical to subtracting in float32.
+    That function computes in float64; rounding its result to float32 gives the
+    float32 difference exactly (a double holds more than twice a float's digits, and
+    ``penalty * charged`` is exact, ``charged`` being 0 or 1), so float32 operands are
+    subtracted in float32 here, by NumPy (cheaper than ATen for a population of one).
     """
-    rewards = penalised_reward(raw_rewards.numpy(), charged.numpy(), penalty.numpy())
+    raw, flags, lam = raw_rewards.numpy(), charged.numpy(), penalty.numpy()
+    if raw.dtype == flags.dtype == lam.dtype == np.float32:
+        return torch.from_numpy(raw - lam * flags)
+    rewards = penalised_reward(raw, flags, lam)
     return torch.from_numpy(np.asarray(rewards, dtype=np.float32))
 
 
@@ -61,20 +65,25 @@ def clip_grad_norm_per_member(
 
     ``squares``, if given, holds every parameter's gradient squared, as ``[P, n]``
     views (:class:`_UpdateBuffers` keeps them over one buffer, to skip the slicing).
-    The operations are PyTorch's ``sum``, ``sqrt``, ``+ 1e-6`` and ``max_norm / x``
-    (which is ``x.reciprocal() * max_norm``), in place where they can be: the same bits.
+    The operations are PyTorch's ``sum`` of each parameter's squares and ``sqrt`` of
+    their total, and ``+``, ``+ 1e-6``, ``max_norm / x`` (which is ``x.reciprocal() *
+    max_norm``) and ``min(x, 1)`` over the ``[P]`` per-member numbers, which NumPy
+    computes: its float32 ``+``, ``/``, ``*`` and ``min`` round as PyTorch's do (IEEE), so
+    the bits are the same, for a fifth of the cost of as many tensor operations
+    (PyTorch's ``sqrt`` is SLEEF's, within half an ulp, not NumPy's: it stays).
     """
     if squares is None:
         squares = [p.grad.pow(2).flatten(1) for p in params]
-    total = squares[0].sum(1)
+    total = squares[0].sum(1).numpy()
     for square in squares[1:]:
-        total.add_(square.sum(1))
-    norms = total.sqrt_()
-    scale = torch.add(norms, 1e-6).reciprocal_().mul_(max_norm).clamp_(max=1.0)
-    if float(scale.min()) < 1.0:  # scaling by exactly 1 changes nothing: skip it
+        total += square.sum(1).numpy()
+    norms = torch.from_numpy(total).sqrt_().numpy()  # ATen's sqrt (SLEEF's, within 0.5 ulp)
+    scale = np.minimum(np.reciprocal(norms + np.float32(1e-6)) * np.float32(max_norm), 1.0)
+    if scale.min() < 1.0:  # scaling by exactly 1 changes nothing: skip it
+        factors = torch.from_numpy(scale.astype(np.float32, copy=False))
         for p in params:
-            p.grad.mul_(scale.view(-1, *([1] * (p.grad.dim() - 1))))
-    return norms
+            p.grad.mul_(factors.view(-1, *([1] * (p.grad.dim() - 1))))
+    return torch.from_numpy(norms)
 
 
 def trained_copies(tensors: list[torch.Tensor]) -> list[torch.Tensor]:
@@ -252,7 +261,7 @@ class PopulationLearner:
         acting = self._acting
         if acting is None or acting.shape != obs.shape[:2]:
             self._acting = acting = BufferedForward(self.online, *obs.shape[:2])
-        with torch.no_grad():
+        with without_grad():
             return self.online.action_values(acting(obs)[-1], obs)
 
     def update(self, batch: Batch, penalty: torch.Tensor) -> torch.Tensor:
@@ -261,7 +270,7 @@ class PopulationLearner:
         if self._buffers is None or self._buffers.shape != (members, size):
             self._buffers = _UpdateBuffers(self, members, size)
         buffers = self._buffers
-        with denormals_flushed(), torch.no_grad():
+        with denormals_flushed(), without_grad():
             # s and s' in separate products: a matrix product's bits may depend on its
             # row count (MKL's kernels for 6 outputs do on some CPUs), so each is computed
             # with autograd's shapes
@@ -279,7 +288,7 @@ class PopulationLearner:
             else:
                 rewards = learning_rewards(batch.raw_rewards, batch.charged, penalty)
                 heads = ((hidden[-1], next_values, rewards),)
-            continues = torch.rsub(batch.terminated, 1.0).mul_(self.config.gamma)
+            continues = torch.from_numpy(_continues(batch.terminated.numpy(), self.config.gamma))
             actions = batch.actions.unsqueeze(2)
             d_out = buffers.d_output.zero_()
             losses = None
@@ -315,7 +324,8 @@ class PopulationLearner:
     def non_finite(self, losses: torch.Tensor) -> tuple[str, int] | None:
         """``(what, member)`` of the first NaN or infinity in the last update's ``losses``
         ``[P]`` (``"loss"``) or gradient norms (``"gradient"``), or ``None``."""
-        if math.isfinite(float(losses.sum() + self.grad_norms.sum())):  # one check when all are
+        grad_total = float(self.grad_norms.numpy().sum())  # the norms are NumPy's (the clip)
+        if math.isfinite(float(losses.sum())) and math.isfinite(grad_total):  # all finite
             return None
         for what, values in (("loss", losses), ("gradient", self.grad_norms)):
             member = first_non_finite(values)
@@ -344,6 +354,13 @@ def _argmax_actions(q: torch.Tensor) -> torch.Tensor:
     if q.stride(2) == 1:
         return q.argmax(dim=2, keepdim=True)
     return q.transpose(1, 2).max(dim=1).indices.unsqueeze(2)
+
+
+def _continues(terminated: np.ndarray, gamma: float) -> np.ndarray:
+    """``gamma * (1 - terminated)`` in float32, as ``torch.rsub(t, 1.0).mul_(gamma)`` computes
+    it (each step rounded to float32; ``terminated`` is 0 or 1, so it is exact), by NumPy:
+    two small tensor operations cost a population of one several times as much."""
+    return np.multiply(np.subtract(np.float32(1.0), terminated), np.float32(gamma))
 
 
 _threshold_backward = torch.ops.aten.threshold_backward.grad_input  # what autograd calls for relu

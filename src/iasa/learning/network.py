@@ -20,6 +20,21 @@ def layer_sizes(state: dict[str, np.ndarray], prefix: str = "") -> list[int]:
     ]
 
 
+class without_grad:  # noqa: N801 (used like a function: ``with without_grad():``)
+    """``torch.no_grad()`` for the hot paths (an update, a step's forward): the same switch,
+    without ``no_grad``'s decorator machinery, which cost a population of one several
+    microseconds per use (its ``__new__``, ``__init__``, ``__enter__`` and ``__exit__``)."""
+
+    __slots__ = ("enabled",)
+
+    def __enter__(self) -> None:
+        self.enabled = torch.is_grad_enabled()
+        torch._C._set_grad_enabled(False)
+
+    def __exit__(self, *exc: object) -> None:
+        torch._C._set_grad_enabled(self.enabled)
+
+
 #: an output layer with fewer outputs than this is computed transposed (see :func:`affine`)
 NARROW_OUTPUTS = 16
 

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from iasa.interventions import tolerance_action
-from iasa.learning.network import BufferedForward, StackedMLP
+from iasa.learning.network import BufferedForward, StackedMLP, without_grad
 
 if TYPE_CHECKING:
     from iasa.learning.config import RunConfig
@@ -77,7 +77,7 @@ class PopulationPolicy:
         """``[P * k, 6]`` Q-values, each row from its own member's network."""
         members = self.network.members
         obs = torch.from_numpy(np.ascontiguousarray(observations, dtype=np.float32))
-        with torch.no_grad():
+        with without_grad():
             q = self.network(obs.view(members, self.envs_per_member, -1))
         return q.reshape(members * self.envs_per_member, -1).numpy()
 
@@ -113,7 +113,7 @@ class NetworkPolicy:
         """
         obs = torch.from_numpy(np.ascontiguousarray(observations, dtype=np.float32))
         rows = len(obs)
-        with torch.no_grad():
+        with without_grad():
             if rows == 1:  # a pilot of one environment: into buffers made once, copied out
                 if self._alone is None:
                     self._alone = BufferedForward(self.network, 1, 1)

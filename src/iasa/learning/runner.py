@@ -63,10 +63,11 @@ RunFiles = dict[str, bytes]  # file name (may hold a subfolder) -> bytes
 def plan_units(
     runs: list[RunConfig], workers: int = 2, max_members: int = 64
 ) -> list[list[RunConfig]]:
-    """Work units: populations of compatible runs of at most ``max_members``, largest first.
+    """Work units: populations of compatible runs of at most ``max_members``, costliest first.
 
-    A population is split only to give every worker a unit: a bigger
-    population costs less per copilot, so splitting beyond that is a loss.
+    A population is split to give every worker a unit, and where
+    :func:`balance_units` finds that a cut shortens the busiest worker's load;
+    otherwise not: a bigger population costs less per copilot.
     Each population's runs are ordered by pilot and pad (otherwise as given), so
     that the members one pilot flies for are neighbours: the batch runs one pilot
     per block of neighbours (:func:`~iasa.pilots.group_pilots`), one network
@@ -86,45 +87,75 @@ def plan_units(
             break
         half = -(-len(unit) // 2)
         units[largest : largest + 1] = [unit[:half], unit[half:]]
-    balanced = balance_units(sorted(units, key=len, reverse=True), workers)
+    balanced = balance_units(sorted(units, key=unit_cost, reverse=True), workers)
     capped = [
         unit[i : i + max_members] for unit in balanced for i in range(0, len(unit), max_members)
-    ]  # after balancing: a cut of a population of 72 is 44 + 28, not 64 + 8 cut again
-    return sorted(capped, key=len, reverse=True)  # longest first
+    ]  # after balancing: a cut of a population of 72 is 46 + 26, not 64 + 8 cut again
+    return sorted(capped, key=unit_cost, reverse=True)  # costliest first
 
 
-def _makespan(sizes: list[int], workers: int) -> int:
-    """Members trained by the busiest worker when units run longest first, each on the
-    first free worker (as the process pool runs them)."""
-    loads = [0] * workers
-    for size in sorted(sizes, reverse=True):
-        loads[loads.index(min(loads))] += size
+#: what a training step of a population of ``P`` costs, per kind of copilot: about
+#: ``(overhead + P) * member`` seconds, as ``(overhead, member)``. Measured on this
+#: machine: Double DQN on pieces of 1-40 of the quick preset's population
+#: (``benchmarks/population_cost.py``, 2026-12-24: overhead 5.4 and 6.1, 0.144 and 0.130 ms
+#: per member, in two runs), SAC from the throughput benchmark (2026-12-22: one copilot
+#: at 199.6 steps/s, 16 at 747.6 copilot-steps/s: overhead 3.6, 1.09 ms per member).
+STEP_COST = {"discrete": (6.0, 0.13e-3), "continuous": (3.6, 1.09e-3)}
+
+
+def unit_cost(unit: list[RunConfig]) -> float:
+    """About how many seconds training ``unit`` (one population's runs) takes on one core
+    here: ``steps * member * (overhead + P)`` (:data:`STEP_COST`)."""
+    overhead, member = STEP_COST[unit[0].actions]
+    return unit[0].steps * member * (overhead + len(unit))
+
+
+def _makespan(costs: list[float], workers: int) -> float:
+    """The busiest worker's load when units run costliest first, each on the first free
+    worker (as the process pool runs them)."""
+    loads = [0.0] * workers
+    for cost in sorted(costs, reverse=True):
+        loads[loads.index(min(loads))] += cost
     return max(loads)
 
 
 def balance_units(
-    units: list[list[RunConfig]], workers: int, least_gain: float = 0.2, least_members: int = 8
+    units: list[list[RunConfig]], workers: int, least_gain: float = 0.03, least_members: int = 4
 ) -> list[list[RunConfig]]:
-    """``units`` (each one population's runs), cut into chunks of an even share of the
-    members when that shortens the busiest worker's load by at least ``least_gain``.
+    """``units`` (each one population's runs) cut in two, one cut at a time, where that
+    shortens the busiest worker's load (:func:`unit_cost`) most, while a cut shortens it
+    by at least ``least_gain``; no piece has fewer than ``least_members``. Costliest
+    first (``units`` itself when nothing is cut).
 
     :func:`plan_units` keeps populations whole where it can, as a bigger population
-    costs less per copilot; but populations of very different sizes leave a core idle for hours
-    (continuous-quick: 64 penalty, adaptive and tolerance copilots in one population,
-    16 budget ones in the other; quick: 40 tolerance, penalty and adaptive ones and 22
-    budget and random-pad ones, cut into 31 + 9 beside the 22, a fifth off the busiest
-    worker's load). Cutting changes no number (members' streams depend on their own
-    seed only); a small gain is not worth the smaller populations, nor are shares
-    under ``least_members``.
+    costs less per copilot; but populations of very different sizes leave a core idle
+    for hours (continuous-quick: 72 penalty, adaptive and tolerance copilots in one
+    population, 16 budget ones in the other: cut into 46 + 26 beside the 16; quick: 40
+    tolerance, penalty and adaptive ones and 22 budget and random-pad ones: 34 + 6
+    beside the 22). Each piece pays a population's overhead, which the cost counts: the
+    quick preset's even cut before 2026-12-24, 31 + 9 beside the 22, left one core idle
+    for the last 5 minutes. Cutting changes no number (members' streams depend on
+    their own seed only).
     """
-    share = -(-sum(len(unit) for unit in units) // max(workers, 1))
-    if workers < 2 or share < least_members:  # small sweeps are quick whichever way
+    if workers < 2:
         return units
-    cut = [unit[i : i + share] for unit in units for i in range(0, len(unit), share)]
-    before = _makespan([len(unit) for unit in units], workers)
-    if _makespan([len(unit) for unit in cut], workers) > (1 - least_gain) * before:
-        return units
-    return sorted(cut, key=len, reverse=True)
+    costs = [unit_cost(unit) for unit in units]
+    best, given = _makespan(costs, workers), units
+    while True:
+        trials = []
+        for i, unit in enumerate(units):
+            rest = costs[:i] + costs[i + 1 :]
+            for k in range(least_members, len(unit) - least_members + 1):
+                pieces = [unit_cost(unit[:k]), unit_cost(unit[k:])]
+                trials.append((_makespan(rest + pieces, workers), i, k))
+        if not trials:
+            break
+        span, i, k = min(trials)  # among equals the first unit, the first cut
+        if span > (1 - least_gain) * best:
+            break
+        units = [*units[:i], units[i][:k], units[i][k:], *units[i + 1 :]]
+        costs, best = [unit_cost(unit) for unit in units], span
+    return given if units is given else sorted(units, key=unit_cost, reverse=True)
 
 
 def check_unique(runs: list[RunConfig]) -> None:
