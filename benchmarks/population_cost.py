@@ -24,9 +24,7 @@ def population_pieces(sizes: list[int]) -> dict[int, list]:
     from iasa.experiments.presets import quick
     from iasa.learning.runner import plan_units
 
-    (whole,) = plan_units(
-        [r for r in quick().runs() if r.pad == "center" and r.method != "budget"], workers=1
-    )
+    whole = max(plan_units(quick().runs(), workers=1), key=len)
     return {size: whole[:size] for size in sizes if size <= len(whole)}
 
 

@@ -172,7 +172,7 @@ def test_balance_units_cuts_lopsided_populations_and_keeps_even_ones() -> None:
     whole = sorted(populations.values(), key=len, reverse=True)  # kept whole: 72 and 16
     assert [len(u) for u in whole] == [72, 16]
     cut = balance_units(whole, workers=2)
-    # 46 (cost 49.6 member-steps per step, SAC's overhead 3.6) against 26 + 16 (29.6 + 19.6)
+    # 46 (49.6 members' shares a step, SAC's overhead 3.6) against 26 + 16 (29.6 + 19.6)
     assert [len(u) for u in cut] == [46, 26, 16]
     assert plan_units(runs, workers=2) == cut  # the units a sweep or iasa train runs
     assert sorted(run.name for unit in cut for run in unit) == sorted(run.name for run in runs)

@@ -95,6 +95,11 @@ def test_learning_rewards_are_the_envs_penalised_reward_bit_for_bit() -> None:
         assert rewards.dtype == torch.float32 and torch.equal(rewards, expected)
         same = penalised_reward(raw, charged, penalty.numpy()).astype(np.float32)
         np.testing.assert_array_equal(rewards.numpy(), same)
+        wide = penalty.double() * 1.001  # a float64 lambda: subtracted in float64, rounded
+        rewards = learning_rewards(torch.from_numpy(raw), torch.from_numpy(charged), wide)
+        same = penalised_reward(raw, charged, wide.numpy()).astype(np.float32)
+        assert rewards.dtype == torch.float32
+        np.testing.assert_array_equal(rewards.numpy(), same)
 
 
 def test_double_dqn_target_uses_online_argmax_valued_by_target_network() -> None:

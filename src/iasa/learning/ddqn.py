@@ -13,7 +13,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from iasa.interventions import penalised_reward
 from iasa.learning.config import DDQNConfig
 from iasa.learning.network import BufferedForward, StackedMLP, combined_values, without_grad
 from iasa.learning.replay import Batch
@@ -49,13 +48,11 @@ def learning_rewards(
     That function computes in float64; rounding its result to float32 gives the
     float32 difference exactly (a double holds more than twice a float's digits, and
     ``penalty * charged`` is exact, ``charged`` being 0 or 1), so float32 operands are
-    subtracted in float32 here, by NumPy (cheaper than ATen for a population of one).
+    subtracted in float32 here, by NumPy (cheaper than ATen for a population of one);
+    a float64 ``penalty`` is subtracted in float64 and rounded, as that function does.
     """
-    raw, flags, lam = raw_rewards.numpy(), charged.numpy(), penalty.numpy()
-    if raw.dtype == flags.dtype == lam.dtype == np.float32:
-        return torch.from_numpy(raw - lam * flags)
-    rewards = penalised_reward(raw, flags, lam)
-    return torch.from_numpy(np.asarray(rewards, dtype=np.float32))
+    rewards = raw_rewards.numpy() - penalty.numpy() * charged.numpy()
+    return torch.from_numpy(rewards.astype(np.float32, copy=False))
 
 
 def clip_grad_norm_per_member(
@@ -80,7 +77,7 @@ def clip_grad_norm_per_member(
     norms = torch.from_numpy(total).sqrt_().numpy()  # ATen's sqrt (SLEEF's, within 0.5 ulp)
     scale = np.minimum(np.reciprocal(norms + np.float32(1e-6)) * np.float32(max_norm), 1.0)
     if scale.min() < 1.0:  # scaling by exactly 1 changes nothing: skip it
-        factors = torch.from_numpy(scale.astype(np.float32, copy=False))
+        factors = torch.from_numpy(scale)
         for p in params:
             p.grad.mul_(factors.view(-1, *([1] * (p.grad.dim() - 1))))
     return torch.from_numpy(norms)
