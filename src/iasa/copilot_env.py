@@ -22,22 +22,18 @@ from gymnasium.vector import AutoresetMode
 
 from iasa.actions import NUM_ACTIONS, one_hot
 from iasa.errors import ConfigError, check_choice
-from iasa.interventions import Decision, InterventionConfig, InterventionRule, penalised_reward
+from iasa.interventions import (
+    PARAMETERS,
+    Decision,
+    InterventionConfig,
+    InterventionRule,
+    penalised_reward,
+)
 from iasa.lander import MAX_EPISODE_STEPS, PAD_MODES, make_lander, observation_size
 from iasa.pilot_factory import make_pilot, make_pilots
 from iasa.pilots import Pilot, pilot_rng
 
-_INTERVENTION_KEYS = (
-    "alpha",
-    "budget",
-    "penalty",
-    "target_rate",
-    "dual_lr",
-    "initial_penalty",
-    "exhausted_penalty",
-    "dual",
-    "penalty_range",
-)
+_INTERVENTION_KEYS = (*PARAMETERS, "dual", "penalty_range")  # the env's method keywords
 
 
 MIXED_PADS = "mixed"  # CopilotBatch.pad of a batch with landers of both pads

@@ -67,7 +67,8 @@ EXTRA_PARAMETERS: dict[str, dict[str, float]] = {
     "penalty": {},
     "adaptive": {"dual_lr": 0.01, "initial_penalty": 1.0},
 }
-_ALL_PARAMETERS = (
+#: Every method's numeric parameters (each belongs to the methods that name it above).
+PARAMETERS = (
     "alpha",
     "budget",
     "penalty",
@@ -110,7 +111,7 @@ class InterventionConfig:
         check_choice("method", self.method, METHODS)
         main = MAIN_PARAMETER[self.method]
         allowed = (main, *EXTRA_PARAMETERS[self.method])
-        for name in _ALL_PARAMETERS:
+        for name in PARAMETERS:
             value = getattr(self, name)
             if value is not None and name not in allowed:
                 raise ConfigError(

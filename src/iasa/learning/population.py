@@ -198,6 +198,35 @@ def non_finite_lambda(penalty: np.ndarray) -> tuple[str, int] | None:
     return None if finite.all() else ("lambda", int(np.flatnonzero(~finite)[0]))
 
 
+def finish_step(
+    loop: Any,
+    obs: np.ndarray,
+    actions: np.ndarray,
+    step_result: tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]],
+    step: int,
+    settled: bool,
+    callbacks: list[Callback],
+) -> None:
+    """The end of a training loop's step (Double DQN or SAC), after ``batch.step``: each
+    member's transition stored in its replay (``actions``: what its copilot chose), the
+    rewards added to the episodes' sums, every finished episode ended
+    (``loop._end_episode``, which resets it) and ``loop.obs`` set to what to act on next
+    (a new episode's first observation, with its pilot's first action, where one ended)."""
+    batch = loop.batch
+    reward, terminated, truncated, info = step_result
+    next_obs = batch.observations()
+    loop.replay.add(obs, actions, info["raw_reward"], info["charged"], next_obs, terminated)
+    loop.penalised_returns += reward
+    loop.returns += info["raw_reward"]
+    done = np.flatnonzero(terminated | truncated)
+    for index in done:
+        loop._end_episode(int(index), step, info, settled, callbacks)
+    if len(done):
+        batch.observe_pilot(done)
+        next_obs = batch.observations()
+    loop.obs = next_obs
+
+
 def end_member_episode(
     loop: Any,
     index: int,
@@ -294,19 +323,9 @@ class TrainingLoop:
         explore_u, random_actions = self.exploration.draws()
         explore = self.explores & (explore_u < self.epsilon)
         actions = np.where(explore, random_actions, greedy)
-        reward, terminated, truncated, info = batch.step(actions)
-        next_obs = batch.observations()
-        self.replay.add(obs, actions, info["raw_reward"], info["charged"], next_obs, terminated)
-        self.penalised_returns += reward
-        self.returns += info["raw_reward"]
-        done = np.flatnonzero(terminated | truncated)
-        for index in done:
-            self._end_episode(int(index), step, info, settled, callbacks)
-        if len(done):
-            batch.observe_pilot(done)
-            next_obs = batch.observations()
-        self.obs = next_obs
-        return info, greedy_intervened
+        result = batch.step(actions)  # reward, terminated, truncated, info
+        finish_step(self, obs, actions, result, step, settled, callbacks)
+        return result[3], greedy_intervened
 
     def _end_episode(
         self,

@@ -104,6 +104,7 @@ from iasa.learning.population import (
     end_member_episode,
     env_seed,
     evaluation_penalties,
+    finish_step,
     non_finite_lambda,
 )
 from iasa.learning.sac import MemberDraws, PopulationSAC
@@ -326,22 +327,10 @@ class SACTrainingLoop:
         """Act, step the environments, store, end finished episodes."""
         batch, obs = self.batch, self.obs
         actions, greedy = self._act(settled)
-        reward, terminated, truncated, info = batch.step(actions)
-        next_obs = batch.observations()
-        self.replay.add(
-            obs, info["copilot_action"], info["raw_reward"], info["charged"], next_obs, terminated
-        )
-        self.returns += info["raw_reward"]
-        self.penalised_returns += reward
-        self.greedy_counts += greedy
-        done = np.flatnonzero(terminated | truncated)
-        for index in done:
-            self._end_episode(int(index), step, info, settled, callbacks)
-        if len(done):
-            batch.observe_pilot(done)
-            next_obs = batch.observations()
-        self.obs = next_obs
-        return info, greedy
+        result = batch.step(actions)  # reward, terminated, truncated, info
+        self.greedy_counts += greedy  # before an episode's end reads it
+        finish_step(self, obs, result[3]["copilot_action"], result, step, settled, callbacks)
+        return result[3], greedy
 
     def _end_episode(
         self,
