@@ -90,6 +90,65 @@ def weights_equal(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
     return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
 
 
+#: steps of an episode of the fake landers the learner tests fly
+FAKE_EPISODE_LENGTH = 10
+
+
+def fake_learner(copilot: str | Path, outcome: str = "crash", seed: int = 0, **config):
+    """An online learner (``OnlineConfig(**config)``) with ``copilot``, flying one fake
+    lander of 10-step episodes: for a Double DQN copilot the fake lander (ending in
+    ``outcome``) with the cycling pilot under penalty 0.5, for a SAC one the fake
+    continuous lander with the stepping pilot under the model's own rule."""
+    from fake_continuous_lander import FakeContinuousLander, stepping_pilot
+    from fake_lander import FakeLander, cycling_pilot
+
+    from iasa.continuous_env import ContinuousCopilotBatch
+    from iasa.copilot_env import CopilotBatch
+    from iasa.interventions import InterventionConfig
+    from iasa.learning.online import OnlineConfig, OnlineLearner
+    from iasa.models import load_model
+
+    model = load_model(copilot)
+    if model.run.actions == "continuous":
+        batch = ContinuousCopilotBatch(
+            1,
+            stepping_pilot(),
+            model.run.intervention,
+            adapt_penalty=False,
+            landers=[FakeContinuousLander(FAKE_EPISODE_LENGTH)],
+        )
+    else:
+        batch = CopilotBatch(
+            1,
+            cycling_pilot(),
+            InterventionConfig("penalty", penalty=0.5),
+            adapt_penalty=False,
+            landers=[FakeLander(FAKE_EPISODE_LENGTH, outcome=outcome)],
+        )
+    return OnlineLearner(model, batch.rule, OnlineConfig(**config), seed), batch
+
+
+def fly_steps(learner, batch, steps: int, learning: bool = True, work: bool = True, after=None):
+    """Start an episode (``learning`` or frozen) and fly ``steps`` steps of it with the
+    learner's policy, recording each (reward 0.5, with the step's charge and
+    termination) and, with ``work``, making the updates owed after each; ``after(made)``
+    is called with the number made. Returns the updates made after each step."""
+    learner.start_episode(0, learning=learning)
+    batch.reset_one(0, 0)
+    batch.observe_pilot()
+    made = []
+    for _ in range(steps):
+        obs = batch.observations()
+        action = learner.policy(obs, batch.pilot_actions)
+        _, terminated, _, info = batch.step(action)
+        chosen = action[0] if action.ndim > 1 else int(action[0])
+        learner.record(obs, chosen, 0.5, bool(info["charged"][0]), bool(terminated[0]))
+        made.append(learner.work(None) if work else 0)
+        if after is not None:
+            after(made[-1])
+    return made
+
+
 def read_xvfb_screen(path: str | Path) -> np.ndarray:
     """The ``[height, width, 3]`` RGB picture of an Xvfb screen written with ``-fbdir``.
 

@@ -7,34 +7,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fake_lander import FakeLander, cycling_pilot
-from play_helpers import save_random_copilot
+from play_helpers import FAKE_EPISODE_LENGTH, fake_learner, fly_steps, save_random_copilot
 
-from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError
-from iasa.interventions import InterventionConfig
 from iasa.learning.online import OnlineConfig, OnlineLearner, fly_episode
 from iasa.models import load_model
 
-EPISODE_LENGTH = 10
+EPISODE_LENGTH = FAKE_EPISODE_LENGTH
 
 
 @pytest.fixture(scope="module")
 def copilot(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An untrained penalty copilot (centre pad: 8 state + 6 one-hot inputs)."""
     return save_random_copilot(tmp_path_factory.mktemp("models") / "penalty", "penalty")
-
-
-def fake_learner(copilot: Path, seed: int = 0, **config) -> tuple[OnlineLearner, CopilotBatch]:
-    """A learner flying the fake lander (episodes of 10 steps) with the cycling pilot."""
-    batch = CopilotBatch(
-        1,
-        cycling_pilot(),
-        InterventionConfig("penalty", penalty=0.5),
-        adapt_penalty=False,
-        landers=[FakeLander(EPISODE_LENGTH)],
-    )
-    return OnlineLearner(load_model(copilot), batch.rule, OnlineConfig(**config), seed), batch
 
 
 def state_equal(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
@@ -68,16 +53,12 @@ def test_the_target_network_is_copied_every_target_update_updates(copilot: Path)
     learner, batch = fake_learner(copilot, learning_starts=1, target_update=4)
     online, target = learner.learner.online, learner.learner.target
     copies = []
-    learner.start_episode(0, learning=True)
-    batch.reset_one(0, 0)
-    batch.observe_pilot()
-    for _ in range(EPISODE_LENGTH):
-        obs = batch.observations()
-        action = learner.policy(obs, batch.pilot_actions)
-        _, terminated, _, info = batch.step(action)
-        learner.record(obs, int(action[0]), 0.5, bool(info["charged"][0]), bool(terminated[0]))
-        if learner.work(None):
+
+    def after(made: int) -> None:
+        if made:
             copies.append(state_equal(online.member_state(0), target.member_state(0)))
+
+    fly_steps(learner, batch, EPISODE_LENGTH, after=after)
     assert copies == [(k + 1) % 4 == 0 for k in range(EPISODE_LENGTH - 1)]
 
 
@@ -106,7 +87,7 @@ def test_a_small_epsilon_explores_about_that_often(copilot: Path) -> None:
 def test_learning_with_exploration_is_deterministic_per_seed(copilot: Path) -> None:
     def session(seed: int) -> OnlineLearner:
         learner, batch = fake_learner(
-            copilot, seed, epsilon=0.3, learning_starts=4, learning_rate=3e-4, target_update=5
+            copilot, seed=seed, epsilon=0.3, learning_starts=4, learning_rate=3e-4, target_update=5
         )
         for episode in range(3):
             fly_episode(batch, learner, seed=episode, episode=episode)

@@ -20,6 +20,9 @@ import pytest
 import typer
 from fake_lander import FakeLander, cycling_pilot
 from play_helpers import (
+    FAKE_EPISODE_LENGTH,
+    fake_learner,
+    fly_steps,
     kill_mid_episode,
     learning_person,
     save_random_copilot,
@@ -31,7 +34,6 @@ from typer.testing import CliRunner
 
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError
-from iasa.interventions import InterventionConfig
 from iasa.learning.online import (
     LEARNER_FILE,
     OnlineConfig,
@@ -48,28 +50,13 @@ from iasa.play.session import load_session, read_meta, summarize_session
 
 TESTS = Path(__file__).parent
 SRC = TESTS.parent / "src"
-EPISODE_LENGTH = 10
+EPISODE_LENGTH = FAKE_EPISODE_LENGTH
 
 
 @pytest.fixture(scope="module")
 def copilot(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An untrained penalty copilot (centre pad: 8 state + 6 one-hot inputs)."""
     return save_random_copilot(tmp_path_factory.mktemp("models") / "penalty", "penalty")
-
-
-def fake_learner(
-    copilot: Path, outcome: str = "crash", **config
-) -> tuple[OnlineLearner, CopilotBatch]:
-    """A learner flying the fake lander (episodes of 10 steps) with the cycling pilot."""
-    batch = CopilotBatch(
-        1,
-        cycling_pilot(),
-        InterventionConfig("penalty", penalty=0.5),
-        adapt_penalty=False,
-        landers=[FakeLander(EPISODE_LENGTH, outcome=outcome)],
-    )
-    model = load_model(copilot)
-    return OnlineLearner(model, batch.rule, OnlineConfig(**config), seed=0), batch
 
 
 # -- the online learner, no window -----------------------------------------------------
@@ -116,15 +103,7 @@ def test_the_model_ratio_is_the_default(copilot: Path) -> None:
 def test_frozen_episodes_store_and_learn_nothing(copilot: Path) -> None:
     learner, batch = fake_learner(copilot, learning_starts=1)
     before = learner.state()
-    learner.start_episode(0, learning=False)
-    batch.reset_one(0, 0)
-    batch.observe_pilot()
-    for _ in range(EPISODE_LENGTH):
-        obs = batch.observations()
-        action = learner.policy(obs, batch.pilot_actions)
-        _, terminated, _, info = batch.step(action)
-        learner.record(obs, int(action[0]), 0.5, bool(info["charged"][0]), bool(terminated[0]))
-        learner.work(None)
+    fly_steps(learner, batch, EPISODE_LENGTH, learning=False)
     assert not learner.end_episode(batch.observations())
     assert learner.replay.size == learner.updates == 0 and learner.learned_from == []
     assert weights_equal(before, learner.state())
@@ -132,14 +111,7 @@ def test_frozen_episodes_store_and_learn_nothing(copilot: Path) -> None:
 
 def test_a_deadline_defers_updates_without_dropping_them(copilot: Path) -> None:
     learner, batch = fake_learner(copilot, learning_starts=1)
-    learner.start_episode(0, learning=True)
-    batch.reset_one(0, 0)
-    batch.observe_pilot()
-    for _ in range(5):
-        obs = batch.observations()
-        action = learner.policy(obs, batch.pilot_actions)
-        batch.step(action)
-        learner.record(obs, int(action[0]), 0.5, False, False)
+    fly_steps(learner, batch, 5, work=False)
     assert learner.work(deadline=time.perf_counter() - 1.0) == 0  # no time left this frame
     assert learner.owed == 4.0  # the fifth transition waits for its successor
     assert learner.worst_frame_seconds == learner.worst_catch_up_seconds == 0.0

@@ -12,10 +12,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fake_continuous_lander import FakeContinuousLander, stepping_pilot
-from play_helpers import learning_person, save_sac_copilot, weights_equal
+from play_helpers import (
+    FAKE_EPISODE_LENGTH,
+    fake_learner,
+    fly_steps,
+    learning_person,
+    save_sac_copilot,
+    weights_equal,
+)
 
-from iasa.continuous_env import ContinuousCopilotBatch
 from iasa.errors import ConfigError
 from iasa.learning.continuous_policy import DeterministicActorPolicy
 from iasa.learning.online import (
@@ -30,7 +35,7 @@ from iasa.models import STATE_NAMES, load_model
 from iasa.play.app import PlayApp, PlayConfig
 from iasa.play.session import load_session
 
-EPISODE_LENGTH = 10
+EPISODE_LENGTH = FAKE_EPISODE_LENGTH
 COPILOT = ["copilot_main", "copilot_lateral", "copilot_gate"]
 
 
@@ -38,19 +43,6 @@ COPILOT = ["copilot_main", "copilot_lateral", "copilot_gate"]
 def copilot(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An untrained SAC penalty copilot (centre pad: 8 state + 2 command inputs)."""
     return save_sac_copilot(tmp_path_factory.mktemp("models") / "sac")
-
-
-def fake_learner(copilot: Path, **config) -> tuple[OnlineLearner, ContinuousCopilotBatch]:
-    """A learner flying the fake continuous lander (episodes of 10 steps), stepping pilot."""
-    model = load_model(copilot)
-    batch = ContinuousCopilotBatch(
-        1,
-        stepping_pilot(),
-        model.run.intervention,
-        adapt_penalty=False,
-        landers=[FakeContinuousLander(EPISODE_LENGTH)],
-    )
-    return OnlineLearner(model, batch.rule, OnlineConfig(**config), seed=0), batch
 
 
 def stored(learner: OnlineLearner, name: str) -> np.ndarray:
@@ -108,14 +100,7 @@ def test_the_models_sac_settings_are_the_default(copilot: Path) -> None:
 
 def test_a_deadline_defers_updates_without_dropping_them(copilot: Path) -> None:
     learner, batch = fake_learner(copilot, learning_starts=1)
-    learner.start_episode(0, learning=True)
-    batch.reset_one(0, 0)
-    batch.observe_pilot()
-    for _ in range(5):
-        obs = batch.observations()
-        action = learner.policy(obs, batch.pilot_actions)
-        batch.step(action)
-        learner.record(obs, action[0], 0.5, False, False)
+    fly_steps(learner, batch, 5, work=False)
     assert learner.work(deadline=time.perf_counter() - 1.0) == 0  # no time left this frame
     assert learner.owed == 4.0  # the fifth transition waits for its successor
     assert learner.work(None) == 4 and learner.updates == 4 and learner.owed == 0.0
@@ -124,15 +109,7 @@ def test_a_deadline_defers_updates_without_dropping_them(copilot: Path) -> None:
 def test_frozen_episodes_store_and_learn_nothing(copilot: Path) -> None:
     learner, batch = fake_learner(copilot, learning_starts=1)
     before = learner.state()
-    learner.start_episode(0, learning=False)
-    batch.reset_one(0, 0)
-    batch.observe_pilot()
-    for _ in range(EPISODE_LENGTH):
-        obs = batch.observations()
-        action = learner.policy(obs, batch.pilot_actions)
-        _, terminated, _, info = batch.step(action)
-        learner.record(obs, action[0], 0.5, bool(info["charged"][0]), bool(terminated[0]))
-        learner.work(None)
+    fly_steps(learner, batch, EPISODE_LENGTH, learning=False)
     assert not learner.end_episode(batch.observations())
     assert learner.replay.size == learner.updates == 0 and learner.learned_from == []
     assert weights_equal(before, learner.state())

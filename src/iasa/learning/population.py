@@ -210,8 +210,9 @@ def finish_step(
     """The end of a training loop's step (Double DQN or SAC), after ``batch.step``: each
     member's transition stored in its replay (``actions``: what its copilot chose), the
     rewards added to the episodes' sums, every finished episode ended
-    (``loop._end_episode``, which resets it) and ``loop.obs`` set to what to act on next
-    (a new episode's first observation, with its pilot's first action, where one ended)."""
+    (:func:`end_member_episode`, with the loop's ``episode_columns(member)`` in its curve
+    row; the lander is reset) and ``loop.obs`` set to what to act on next (a new
+    episode's first observation, with its pilot's first action, where one ended)."""
     batch = loop.batch
     reward, terminated, truncated, info = step_result
     next_obs = batch.observations()
@@ -220,7 +221,8 @@ def finish_step(
     loop.returns += info["raw_reward"]
     done = np.flatnonzero(terminated | truncated)
     for index in done:
-        loop._end_episode(int(index), step, info, settled, callbacks)
+        extra = loop.episode_columns(int(index))
+        end_member_episode(loop, int(index), step, info, settled, callbacks, **extra)
     if len(done):
         batch.observe_pilot(done)
         next_obs = batch.observations()
@@ -327,15 +329,9 @@ class TrainingLoop:
         finish_step(self, obs, actions, result, step, settled, callbacks)
         return result[3], greedy_intervened
 
-    def _end_episode(
-        self,
-        index: int,
-        step: int,
-        info: dict[str, np.ndarray],
-        settled: bool,
-        callbacks: list[Callback],
-    ) -> None:
-        end_member_episode(self, index, step, info, settled, callbacks, epsilon=self.epsilon)
+    def episode_columns(self, index: int) -> dict[str, float]:
+        """What a training curve's row records beyond the episode (see :func:`finish_step`)."""
+        return {"epsilon": self.epsilon}
 
     def _learn(
         self, step: int, info: dict[str, np.ndarray], greedy_intervened: np.ndarray, settled: bool

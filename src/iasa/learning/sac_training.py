@@ -101,7 +101,6 @@ from iasa.learning.learning_terms import LearningTerms
 from iasa.learning.population import (
     TrainResult,
     check_population,
-    end_member_episode,
     env_seed,
     evaluation_penalties,
     finish_step,
@@ -332,16 +331,9 @@ class SACTrainingLoop:
         finish_step(self, obs, result[3]["copilot_action"], result, step, settled, callbacks)
         return result[3], greedy
 
-    def _end_episode(
-        self,
-        index: int,
-        step: int,
-        info: dict[str, np.ndarray],
-        settled: bool,
-        callbacks: list[Callback],
-    ) -> None:
-        alpha = float(self.learner.alpha[index])
-        end_member_episode(self, index, step, info, settled, callbacks, alpha=alpha)
+    def episode_columns(self, index: int) -> dict[str, float]:
+        """What a training curve's row records beyond the episode (see :func:`finish_step`)."""
+        return {"alpha": float(self.learner.alpha[index])}
 
     def _stop_if(self, found: tuple[str, int] | None, step: int) -> None:
         _stop_if(found, step, self.steps, self.seeds)
