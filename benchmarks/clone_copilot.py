@@ -7,15 +7,21 @@ heuristic with a strong left bias, none of the built-in pilots. This script
    (:func:`iasa.cloning.best_clone`: the classifier ``iasa train-pilot
    --from-sessions`` trains; the episodes are flown here, not recorded through
    ``iasa play``, which the play tests cover);
-2. trains adaptive copilots (``--target``, the default dual rule, ``--steps``
+2. trains adaptive copilots (``--targets``, the default dual rule, ``--steps``
    steps, ``--seeds``) against the clone ``bc:PATH`` and against each built-in
-   pilot, so that all of them aim at the same intervention rate;
+   pilot of ``--pilots``, so that all of them aim at the same intervention rates;
 3. flies every copilot with the person on ``--eval-episodes`` held-out
    episodes (:data:`iasa.seeding.EVAL_SEED` + k) and prints the means over
-   seeds with 95% bootstrap intervals.
+   seeds with 95% bootstrap intervals; with several targets, also each
+   built-in pilot's copilots against the clone's at the same rate *with the
+   person* (the clone-trained curve of return against rate, interpolated at
+   the other copilots' mean rates), since copilots aiming at one target
+   intervene at different rates with a person they were not trained with.
 
     python benchmarks/clone_copilot.py --out results/clone-copilot   # ~25 min on one core
     python benchmarks/clone_copilot.py --out results/clone-copilot --seeds 0 1 2 3 4 5  # ~1 h
+    python benchmarks/clone_copilot.py --out results/clone-curves --targets 0.1 0.3 0.5 \
+        --pilots laggy noisy --workers 2      # 27 copilots, not run yet
 
 Training is resumable: finished copilots in ``--out`` are read back.
 """
@@ -75,7 +81,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--bias", type=float, default=0.5)
     parser.add_argument("--demo-episodes", type=int, default=40)
-    parser.add_argument("--target", type=float, default=0.3)
+    parser.add_argument("--targets", type=float, nargs="+", default=[0.3])
+    parser.add_argument("--pilots", nargs="+", default=list(BUILT_IN), choices=BUILT_IN)
     parser.add_argument("--steps", type=int, default=300_000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--eval-episodes", type=int, default=100)
@@ -100,11 +107,16 @@ def main() -> None:
     )
     print(fidelity(demos, spec).to_string(index=False))
 
-    intervention = InterventionConfig("adaptive", target_rate=args.target)
-    pilots = [spec, *BUILT_IN]
+    pilots = [spec, *args.pilots]
     runs = [
-        RunConfig(pilot=pilot, intervention=intervention, seed=seed, steps=args.steps)
+        RunConfig(
+            pilot=pilot,
+            intervention=InterventionConfig("adaptive", target_rate=target),
+            seed=seed,
+            steps=args.steps,
+        )
         for pilot in pilots
+        for target in args.targets
         for seed in args.seeds
     ]
     train_runs(runs, args.out / "copilots", workers=args.workers, log=print)
@@ -125,6 +137,7 @@ def main() -> None:
         rows.append(
             {
                 "trained with": "clone" if run.pilot.startswith("bc:") else run.pilot,
+                "target": run.intervention.target_rate,
                 "seed": run.seed,
                 "return": table["return"].mean(),
                 "success": (table["outcome"] == "success").mean(),
@@ -137,13 +150,43 @@ def main() -> None:
     print(
         f"\nwith the person, {args.eval_episodes} held-out episodes each; mean over seeds [95% CI]"
     )
-    for name, group in results.groupby("trained with", sort=False):
+    for (name, target), group in results.groupby(["trained with", "target"], sort=False):
         print(
-            f"  {name:8s} return {interval(group['return'].tolist())}  success "
-            f"{share_interval(group['success'].tolist())}  interventions "
+            f"  {name:8s} target {target:g}  return {interval(group['return'].tolist())}  "
+            f"success {share_interval(group['success'].tolist())}  interventions "
             f"{share_interval(group['intervention_rate'].tolist())}"
         )
+    if len(args.targets) > 1:
+        print("\nat the same rate with the person (the clone-trained curve interpolated):")
+        for line in same_rate(results):
+            print(f"  {line}")
     print(f"({time.perf_counter() - started:.0f} s)")
+
+
+def same_rate(results: pd.DataFrame) -> list[str]:
+    """Each built-in pilot's copilots (per target, mean over seeds) beside the clone-trained
+    curve of mean return against mean rate with the person, at the same rate (linear
+    between its targets' points; outside its range, nothing)."""
+    means = results.groupby(["trained with", "target"], sort=False)[
+        ["return", "success", "intervention_rate"]
+    ].mean()
+    clone = means.loc["clone"].sort_values("intervention_rate")
+    rates, returns = clone["intervention_rate"].to_numpy(), clone["return"].to_numpy()
+    lines = []
+    for (name, target), row in means.iterrows():
+        if name == "clone":
+            continue
+        rate = row["intervention_rate"]
+        if not rates[0] <= rate <= rates[-1]:
+            verdict = f"outside the clone curve's rates ({rates[0]:.2f}-{rates[-1]:.2f})"
+        else:
+            at = float(np.interp(rate, rates, returns))
+            better = "above" if at > row["return"] else "not above"
+            verdict = f"clone-trained at this rate {at:.1f} ({better})"
+        lines.append(
+            f"{name:8s} target {target:g}: rate {rate:.2f}, return {row['return']:.1f}; {verdict}"
+        )
+    return lines
 
 
 if __name__ == "__main__":
