@@ -171,8 +171,8 @@ def test_a_killed_sac_population_resumes_from_its_snapshot_as_if_never_stopped(
         assert b.resumed_at == (2 * CHECK,)  # after SAC's first updates (from step 300)
 
 
-def test_a_snapshot_of_other_runs_or_a_broken_one_is_ignored(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+def test_a_snapshot_of_other_runs_or_code_or_a_broken_one_is_ignored(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     runs = dqn_runs()
     store = SnapshotStore(tmp_path / "unit.pkl", runs)
@@ -181,6 +181,10 @@ def test_a_snapshot_of_other_runs_or_a_broken_one_is_ignored(
     assert store.load() == {"loop": "anything"}
     other = SnapshotStore(tmp_path / "unit.pkl", [runs[0]])  # same file, other runs
     assert other.load() is None and "other runs" in other.ignored
+    with monkeypatch.context() as patch:  # the same version's sources, edited since
+        patch.setattr(snapshot_module, "source_digest", lambda: "an edited checkout")
+        assert store.load() is None and "other code" in store.ignored
+    assert store.load() == {"loop": "anything"}
     store.path.write_bytes(store.path.read_bytes()[:-20])  # cut short
     assert store.load() is None and "unreadable" in store.ignored
     store.path.write_bytes(b"not a pickle")

@@ -18,14 +18,16 @@ store, the first signal only asks for a snapshot, which is taken at the end of
 the step in progress, and then the command stops as it would have
 (:func:`snapshot_on_interrupt`); a second Ctrl-C stops at once.
 
-A snapshot is read back only by the same package version, torch version and
-runs (same settings, seeds and steps); any other, or one that cannot be read,
-is ignored and training starts over. It is not a format to keep: it holds
-Python objects, and code changed in between could read it differently.
+A snapshot is read back only by the same code (the package version, a digest of
+its Python sources, so an edited checkout of one version counts as other code),
+torch version and runs (same settings, seeds and steps); any other, or one that
+cannot be read, is ignored and training starts over. It is not a format to keep:
+it holds Python objects, and code changed in between could read it differently.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import pickle
@@ -47,6 +49,18 @@ from iasa.schema import SNAPSHOT_EVERY
 
 CHECK_EVERY = 1000  # steps between looks at the clock
 FORMAT = 1
+
+
+@functools.cache
+def source_digest() -> str:
+    """A digest of the ``iasa`` package's Python sources (paths and bytes), the code a
+    snapshot was made by: one version's checkout edited in between is other code."""
+    package = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256()
+    for path in sorted(package.rglob("*.py")):
+        digest.update(path.relative_to(package).as_posix().encode() + b"\0")
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
 
 
 def snapshot_path(folder: str | Path, names: list[str]) -> Path:
@@ -90,6 +104,7 @@ class SnapshotStore:
         return {
             "format": FORMAT,
             "iasa": __version__,
+            "code": source_digest(),
             "torch": torch.__version__,
             "runs": [run.to_dict() for run in self.runs],
         }
@@ -113,7 +128,7 @@ class SnapshotStore:
             with open(self.path, "rb") as file:
                 header = pickle.load(file)
                 if header != self._header():
-                    self.ignored = "made by other runs or another version"
+                    self.ignored = "made by other runs or other code"
                     return None
                 return pickle.load(file)
         except Exception as error:  # a broken snapshot costs only a restart
