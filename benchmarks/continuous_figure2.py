@@ -43,6 +43,8 @@ RATE_TOLERANCE = 0.05
 
 def read_copilots(path: Path, csv_method: str = "penalty") -> pd.DataFrame:
     """A sweep's ``copilots.parquet``, or a ``sac_quality.py`` ``copilots.csv`` in its layout."""
+    if not path.is_file():
+        raise SystemExit(f"{path}: no such file (give copilots.parquet or copilots.csv tables)")
     if path.suffix == ".csv":
         table = pd.read_csv(path)
         table = table.assign(
