@@ -4,6 +4,7 @@ work (as a non-root user), interrupts that stop at once and say how to resume.""
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -183,6 +184,64 @@ def test_an_output_that_cannot_be_written_is_refused_before_any_work(
     assert len(result.stderr.strip().splitlines()) == 1
     assert list((shared_dir / "ro").iterdir()) == []
     assert time.perf_counter() - started < 60  # refused up front, not after training
+
+
+# -- one command per folder -----------------------------------------------------------------
+
+
+HOLD = """
+import sys, time
+from iasa.io import FolderLock
+FolderLock(sys.argv[1]).__enter__()
+print("held", flush=True)
+time.sleep(120)
+"""
+
+
+def test_a_folder_in_use_is_refused_untouched_and_freed_when_its_holder_is_killed(
+    tmp_path: Path,
+) -> None:
+    from iasa.experiments.presets import tiny
+    from iasa.experiments.sweep import run_sweep
+    from iasa.io import LOCK_FILE, FolderLock
+
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD, str(tmp_path)], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        leftover = tmp_path / ".episodes.parquet.x.tmp"  # the holder's write in progress
+        leftover.write_bytes(b"half")
+        said = f"{tmp_path} is in use by another iasa command (process {holder.pid})"
+        with pytest.raises(ConfigError, match=re.escape(said)):
+            run_sweep(tiny(), tmp_path, workers=1, log=lambda _: None)
+        with pytest.raises(ConfigError, match="in use"):
+            train_runs([run(0)], tmp_path, workers=1, tensorboard=False)
+        assert leftover.read_bytes() == b"half"  # not removed as a killed write's
+        assert not (tmp_path / "sweep.json").exists()  # nothing written
+    finally:
+        holder.kill()  # SIGKILL: the holder cannot release anything itself
+        holder.wait()
+    # the system released it; a second holder is refused, even in one process
+    with FolderLock(tmp_path), pytest.raises(ConfigError, match=f"process {os.getpid()}"):
+        FolderLock(tmp_path).__enter__()
+    with FolderLock(tmp_path):  # and released again on leaving, its file removed
+        assert (tmp_path / LOCK_FILE).read_text() == f"{os.getpid()}\n"
+    assert not (tmp_path / LOCK_FILE).exists()
+
+
+def test_a_sweep_starts_in_a_folder_holding_only_a_dead_holders_lock(tmp_path: Path) -> None:
+    from iasa.experiments.presets import tiny
+    from iasa.experiments.sweep import run_sweep
+    from iasa.io import LOCK_FILE
+
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / LOCK_FILE).write_text("12345\n")  # left by a holder killed with -9
+    tables = run_sweep(tiny(), tmp_path / "s", workers=1, log=lambda _: None)
+    assert len(tables["copilots"]) > 0 and (tmp_path / "s" / "sweep.json").is_file()
+    (trained,) = train_runs([run(0)], tmp_path / "t", workers=1, tensorboard=False)
+    assert (tmp_path / "t" / trained.run.name / "model.json").is_file()
+    assert not (tmp_path / "s" / LOCK_FILE).exists() and not (tmp_path / "t" / LOCK_FILE).exists()
 
 
 # -- interrupts -----------------------------------------------------------------------------

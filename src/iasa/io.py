@@ -73,6 +73,72 @@ def check_writable_file(path: str | Path, what: str = "out") -> Path:
     return path
 
 
+#: The file in an output folder whose lock a command holds while it writes there.
+LOCK_FILE = ".iasa.lock"
+
+
+class FolderLock:
+    """An output folder held by this process (``with FolderLock(folder):``): a second
+    command given the same folder while this one runs is refused with a
+    :class:`ConfigError` naming the process that holds it, instead of deleting this
+    one's temporary files (:func:`remove_leftovers`) and training the same runs again.
+
+    An advisory ``flock`` on :data:`LOCK_FILE`, which holds the holder's process id
+    and is removed when the holder leaves. The operating system releases the lock
+    when the holder ends, however it ends (``kill -9`` included), so a file left by
+    a killed holder never blocks: the next command takes it over. Where ``fcntl`` is
+    missing (Windows) nothing is locked.
+    """
+
+    def __init__(self, folder: str | Path, what: str = "out") -> None:
+        self.folder, self.what = Path(folder), what
+        self.path = self.folder / LOCK_FILE
+        self._fd: int | None = None
+
+    def __enter__(self) -> FolderLock:
+        try:
+            import fcntl
+        except ImportError:  # not POSIX: no locking
+            return self
+        while self._fd is None:
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as error:  # e.g. another user's lock file
+                raise ConfigError(
+                    f"{self.what}: cannot open {self.path} ({error.strerror})"
+                ) from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                holder = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
+                os.close(fd)
+                raise ConfigError(
+                    f"{self.what}: {self.folder} is in use by another iasa command (process "
+                    f"{holder}); wait for it to finish or stop it, or give another folder"
+                ) from None
+            if _same_file(fd, self.path):
+                self._fd = fd
+            else:  # its holder removed it between our open and our lock: open it anew
+                os.close(fd)
+        os.ftruncate(self._fd, 0)
+        os.write(self._fd, f"{os.getpid()}\n".encode())
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._fd is not None:
+            self.path.unlink(missing_ok=True)  # before the lock goes: see _same_file
+            os.close(self._fd)  # closing releases the lock
+            self._fd = None
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    """Whether ``path`` still names the file open as ``fd`` (not removed or replaced)."""
+    try:
+        return os.stat(path).st_ino == os.fstat(fd).st_ino
+    except FileNotFoundError:
+        return False
+
+
 def remove_leftovers(folder: str | Path) -> list[Path]:
     """Delete the temporary files of writes that were killed (``.NAME.*.tmp``) under ``folder``."""
     folder = Path(folder)

@@ -35,7 +35,15 @@ from iasa.errors import ConfigError, check_choice
 from iasa.evaluation import evaluate_models, evaluate_pilot_alone, per_seed
 from iasa.experiments.sweep_config import ConditionedConfig, SweepConfig
 from iasa.interventions import MAIN_PARAMETER
-from iasa.io import check_writable, remove_leftovers, write_atomic, write_files, write_json_atomic
+from iasa.io import (
+    LOCK_FILE,
+    FolderLock,
+    check_writable,
+    remove_leftovers,
+    write_atomic,
+    write_files,
+    write_json_atomic,
+)
 from iasa.learning.config import RunConfig
 from iasa.learning.runner import (
     EXECUTORS,
@@ -204,7 +212,7 @@ def check_or_write_config(out: Path, config: SweepConfig) -> None:
                 "use another --out folder or the same config"
             )
         return
-    if out.exists() and any(out.iterdir()):
+    if out.exists() and any(p.name != LOCK_FILE for p in out.iterdir()):  # this one's lock
         raise ConfigError(f"sweep folder {out}: exists, is not empty and holds no {SWEEP_FILE}")
     write_json_atomic(
         path,
@@ -241,9 +249,24 @@ def run_sweep(
     killed sweep resumes mid-training (:mod:`iasa.learning.snapshot`).
     """
     out = Path(out)
-    started = time.perf_counter()
     check_choice("executor", executor, EXECUTORS)
     check_writable(out)
+    with FolderLock(out):
+        return _run_sweep(config, out, workers, executor, address, log, progress, snapshot_every)
+
+
+def _run_sweep(
+    config: SweepConfig,
+    out: Path,
+    workers: int,
+    executor: str,
+    address: str | None,
+    log: Callable[[str], None],
+    progress: ProgressFn | None,
+    snapshot_every: float | None,
+) -> dict[str, pd.DataFrame]:
+    """:func:`run_sweep` in a writable folder this process holds."""
+    started = time.perf_counter()
     check_or_write_config(out, config)
     remove_leftovers(out)
     runs = config.runs()
