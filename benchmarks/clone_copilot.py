@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from assistance_figure import interpolate_return
 from finetune_scripted import LeftBiasedPilot, evaluate, interval, person_batch, share_interval
 
 from iasa.cloning import CloneConfig, Demonstrations, best_clone, fidelity, save_clone
@@ -170,17 +171,17 @@ def same_rate(results: pd.DataFrame) -> list[str]:
     means = results.groupby(["trained with", "target"], sort=False)[
         ["return", "success", "intervention_rate"]
     ].mean()
-    clone = means.loc["clone"].sort_values("intervention_rate")
-    rates, returns = clone["intervention_rate"].to_numpy(), clone["return"].to_numpy()
+    clone = means.loc["clone"]
+    low, high = clone["intervention_rate"].min(), clone["intervention_rate"].max()
     lines = []
     for (name, target), row in means.iterrows():
         if name == "clone":
             continue
         rate = row["intervention_rate"]
-        if not rates[0] <= rate <= rates[-1]:
-            verdict = f"outside the clone curve's rates ({rates[0]:.2f}-{rates[-1]:.2f})"
+        at = interpolate_return(clone, rate)
+        if np.isnan(at):
+            verdict = f"outside the clone curve's rates ({low:.2f}-{high:.2f})"
         else:
-            at = float(np.interp(rate, rates, returns))
             better = "above" if at > row["return"] else "not above"
             verdict = f"clone-trained at this rate {at:.1f} ({better})"
         lines.append(
