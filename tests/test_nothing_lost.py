@@ -313,6 +313,26 @@ def test_play_refuses_a_session_folder_it_cannot_write_before_any_window(tmp_pat
         PlayApp(PlayConfig(out=str(tmp_path / "afile" / "session")))
 
 
+def test_play_refuses_a_session_folder_held_by_another_session(tmp_path: Path) -> None:
+    from iasa.io import LOCK_FILE
+    from iasa.play.app import PlayApp, PlayConfig
+    from iasa.play.session import SESSION_FILE
+
+    out = tmp_path / "session"
+    settings = dict(out=str(out), episodes=1, fps=0, end_pause=0, scale=0.5, max_episode_steps=5)
+    first = PlayApp(PlayConfig(**settings))  # set up, window not yet open: it holds the folder
+    with pytest.raises(ConfigError, match=f"{out} is in use by another iasa command"):
+        PlayApp(PlayConfig(**settings))
+    assert (out / LOCK_FILE).read_text() == f"{os.getpid()}\n"
+    assert not (out / SESSION_FILE).exists()  # the refused one wrote nothing
+    first.run()  # flies its episode and releases the folder
+    assert not (out / LOCK_FILE).exists()
+    assert (out / SESSION_FILE).exists()
+    with pytest.raises(ConfigError, match="holds a finished session"):  # free again: read
+        PlayApp(PlayConfig(**settings))
+    assert not (out / LOCK_FILE).exists()  # released when setting up failed
+
+
 def _sigint_disposition(answers) -> None:
     """In a spawned process, before anything of ours runs: how SIGINT is handled."""
     answers.put(signal.getsignal(signal.SIGINT) == signal.SIG_IGN)

@@ -52,7 +52,7 @@ from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError, check_choice, check_range, renamed
 from iasa.evaluation import _config_columns
 from iasa.interventions import InterventionConfig
-from iasa.io import check_writable
+from iasa.io import FolderLock, check_writable
 from iasa.lander import MAX_EPISODE_STEPS, PAD_MODES
 from iasa.learning.config import ACTION_KINDS
 from iasa.learning.continuous_policy import copilot_policy
@@ -373,10 +373,22 @@ class PlayApp:
         self.frame_number = 0
         self.quit_requested = False
         self.folder = Path(config.out or f"sessions/play-{datetime.now():%Y%m%d-%H%M%S}")
+        check_writable(self.folder)  # before the window opens, not at the first episode
+        # one session per folder: a second ``iasa play`` given it is refused before it
+        # reads the session (released when run() ends, or here if setting up fails)
+        self._lock: FolderLock | None = FolderLock(self.folder).__enter__()
+        try:
+            self._open_session()
+        except BaseException:
+            self.close()
+            raise
+
+    def _open_session(self) -> None:
+        """Read where the session in the folder stands (if any) and set up learning."""
+        config = self.config
         self.resumed = (self.folder / SESSION_FILE).exists()
         if self.resumed:
             check_resumable(self.folder, read_meta(self.folder), self.session_meta())
-        check_writable(self.folder)  # before the window opens, not at the first episode
         self.position, self.next_number, self.time_offset, finished = self._progress()
         self._finished: list[str] = finished
         self.learner: OnlineLearner | None = None
@@ -386,6 +398,12 @@ class PlayApp:
                 self.folder, flight.model, flight.batch.rule, config.online(), config.seed
             )
             flight.policy = self.learner.policy  # it flies with the weights it learns
+
+    def close(self) -> None:
+        """Release the session folder (:meth:`run` does when it ends)."""
+        if self._lock is not None:
+            self._lock.__exit__()
+            self._lock = None
 
     def _progress(self) -> tuple[int, int, float, list[str]]:
         """Where a resumed session stands: the plan position (episodes finished by the
@@ -645,8 +663,8 @@ class PlayApp:
 
     def run(self) -> Path:
         """Open the window, fly the plan, record it; returns the session folder."""
-        self.screen = open_window(self.config.window_size(), self.config.title)
         try:
+            self.screen = open_window(self.config.window_size(), self.config.title)
             self.hud = Hud(self.screen.get_size())
             self.keyboard = KeyboardControls()
             self.gamepads = GamepadControls()
@@ -669,6 +687,7 @@ class PlayApp:
                 flight.batch.landers[0].close()
             pygame.joystick.quit()
             pygame.display.quit()
+            self.close()
         return self.folder
 
 
