@@ -21,7 +21,7 @@ heuristic with a strong left bias, none of the built-in pilots. This script
     python benchmarks/clone_copilot.py --out results/clone-copilot   # ~25 min on one core
     python benchmarks/clone_copilot.py --out results/clone-copilot --seeds 0 1 2 3 4 5  # ~1 h
     python benchmarks/clone_copilot.py --out results/clone-curves --targets 0.1 0.3 0.5 \
-        --pilots laggy noisy --workers 2      # 27 copilots, not run yet
+        --pilots laggy noisy --workers 2      # 27 copilots, 48 min on 2 cores (README)
 
 Training is resumable: finished copilots in ``--out`` are read back.
 """
