@@ -64,6 +64,15 @@ ROWS: list[tuple[list[str], str]] = [
     (["report", "no-results"], "results: no-results is not a folder"),
     (["train-pilot", "--from-sessions", "s", "--pad", "random"], "--pad: not used with"),
     (["train-pilot", "--max-epochs", "5"], "--max-epochs: only used with --from-sessions"),
+    # what the command-line parser refuses before any of ours runs, in one line too
+    (["train", "--steps", "1e3"], "--steps: '1e3' is not allowed: Input should be a valid integer"),
+    (["train", "--steps=abc"], "--steps: 'abc' is not allowed"),
+    (["sweep", "--preset", "tiny", "--workers", "1.5"], "--workers: '1.5' is not allowed"),
+    (["play", "--fps", "fast"], "--fps: 'fast' is not allowed"),
+    (["train", "--nope"], "No such option: --nope (see 'iasa train --help')"),
+    (["train", "--pilot"], "Option '--pilot' requires an argument (see 'iasa train --help')"),
+    (["evaluate"], "Missing argument 'models' (see 'iasa evaluate --help')"),
+    (["fly"], "No such command 'fly' (see 'iasa --help')"),
 ]
 
 

@@ -13,10 +13,12 @@ from iasa import __version__
 from iasa.console import (
     USER_ERROR,
     Interrupted,
+    click_errors,
     console,
     handle_interrupts,
     print_error,
     print_interrupted,
+    usage_line,
 )
 from iasa.errors import ConfigError, check_choice
 from iasa.interventions import InterventionConfig, parse_penalty_range
@@ -909,12 +911,27 @@ def main() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     handle_interrupts()
     try:
-        app()
+        # not standalone: click's own mistakes (a value of the wrong type, an unknown
+        # option) come here to be said in one line, as ours are
+        status = app(prog_name="iasa", standalone_mode=False)
+    except click_errors.NoArgsIsHelpError as error:  # `iasa` or a group alone: its help
+        error.show()
+        sys.exit(error.exit_code)
+    except click_errors.UsageError as error:
+        print_error(usage_line(error, sys.argv[1:]))
+        sys.exit(USER_ERROR)
+    except click_errors.ClickException as error:
+        error.show()
+        sys.exit(error.exit_code)
+    except typer.Abort:
+        sys.exit(1)
     except ConfigError as error:
         print_error(error)
         sys.exit(USER_ERROR)
     except Interrupted as interrupt:
         sys.exit(print_interrupted(interrupt.signum))
+    if isinstance(status, int) and not isinstance(status, bool):  # typer.Exit's status
+        sys.exit(status)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import signal
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from functools import wraps
 from typing import Any
 
@@ -18,6 +18,11 @@ import typer
 from rich.console import Console
 
 from iasa.errors import ConfigError
+
+try:  # recent typer parses with its own copy of click, raising its own exceptions
+    from typer._click import exceptions as click_errors
+except ImportError:  # older typer: click itself
+    from click import exceptions as click_errors
 
 USER_ERROR = 2  # exit status of a user mistake
 INTERRUPTED = {signal.SIGINT: 130, signal.SIGTERM: 143}  # exit status by signal (128 + number)
@@ -34,6 +39,40 @@ def print_error(error: BaseException | str) -> None:
 def print_notice(message: str) -> None:
     """One line on stderr, as is: what a command does while it stops."""
     Console(stderr=True, soft_wrap=True).print(message, markup=False, highlight=False)
+
+
+def usage_line(error: click_errors.UsageError, args: Sequence[str]) -> str:
+    """A command-line parsing mistake caught by click (a value of the wrong type, an
+    unknown option, a missing argument) as one line naming the option, the value given
+    and what is allowed, with where to read the options."""
+    if error.ctx is not None:
+        command = error.ctx.command_path
+    else:  # a mistake found before the command's context was made
+        command = " ".join(["iasa", *args[:1]]) if args and not args[0].startswith("-") else "iasa"
+    where = f"(see '{command} --help')"
+    wrong_value = isinstance(error, click_errors.BadParameter) and not isinstance(
+        error,
+        click_errors.MissingParameter,  # whose message is in format_message()
+    )
+    if wrong_value and error.param is not None:
+        names = [*getattr(error.param, "opts", ()), *getattr(error.param, "secondary_opts", ())]
+        hint = error.param_hint or (names[0] if names else error.param.name)
+        given = _given(args, names)
+        value = f"{given!r} is not allowed: " if given is not None else ""
+        return f"{hint}: {value}{error.message.rstrip('.')} {where}"
+    return f"{error.format_message().rstrip('.')} {where}"
+
+
+def _given(args: Sequence[str], names: Sequence[str]) -> str | None:
+    """The value given to the last of an option's ``names`` in ``args``, if any."""
+    given = None
+    for index, arg in enumerate(args):
+        for name in names:
+            if arg == name and index + 1 < len(args):
+                given = args[index + 1]
+            elif arg.startswith(f"{name}="):
+                given = arg[len(name) + 1 :]
+    return given
 
 
 def reported(command: Callable[..., Any]) -> Callable[..., Any]:
