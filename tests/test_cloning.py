@@ -253,6 +253,42 @@ def test_a_population_trains_copilots_against_a_clone_and_a_builtin(clone: Path)
     assert [result.run.pilot for result in results] == [f"bc:{clone}", "heuristic"]
 
 
+def test_a_clone_trained_again_is_another_pilot_to_snapshots_and_kept_runs(
+    clone: Path, tmp_path: Path
+) -> None:
+    import shutil
+
+    from iasa.experiments.sweep import is_finished, run_folder
+    from iasa.learning.runner import train_runs
+    from iasa.learning.snapshot import SnapshotStore
+    from iasa.schema import EVALUATION_FILE
+
+    copy = tmp_path / "p01"
+    shutil.copytree(clone, copy)
+    ddqn = DDQNConfig(learning_starts=50, buffer_size=500, checkpoint="final")
+    runs = [
+        RunConfig(f"bc:{copy}", InterventionConfig("penalty", penalty=0.1), steps=100, ddqn=ddqn)
+    ]
+    store = SnapshotStore(tmp_path / "unit.pkl", runs)
+    store.save({"loop": "anything"})
+    assert store.load() == {"loop": "anything"}
+    train_runs(runs, tmp_path / "runs", workers=1, tensorboard=False)
+    train_runs(runs, tmp_path / "runs", workers=1, tensorboard=False)  # kept: the same pilot
+    sweep_run = run_folder(tmp_path / "sweep", runs[0])  # as a sweep finishes it
+    shutil.copytree(tmp_path / "runs" / runs[0].name, sweep_run)
+    (sweep_run / EVALUATION_FILE).write_bytes(b"")
+    assert is_finished(tmp_path / "sweep", runs[0])
+    weights = copy / "model.safetensors"
+    weights.write_bytes(weights.read_bytes()[:-4] + b"\x00\x00\x00\x00")  # other weights
+    same = RunConfig(f"bc:{copy}", InterventionConfig("penalty", penalty=0.1), steps=100, ddqn=ddqn)
+    assert same == runs[0]  # the config cannot tell
+    assert store.load() is None and "other pilot weights" in store.ignored
+    with pytest.raises(ConfigError, match="trained with other pilot weights"):
+        train_runs(runs, tmp_path / "runs", workers=1, tensorboard=False)
+    with pytest.raises(ConfigError, match="trained with other pilot weights"):
+        is_finished(tmp_path / "sweep", runs[0])
+
+
 def test_a_clone_flies_only_its_own_pad(clone: Path) -> None:
     with pytest.raises(ConfigError, match="cloned from center-pad sessions"):
         make_pilot(f"bc:{clone}", pad="random")

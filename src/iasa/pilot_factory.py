@@ -9,7 +9,10 @@ optimal pilot is a trained SAC agent (:func:`continuous_optimal_policy`, used by
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
+from collections.abc import Iterable
 from importlib.resources import files
 from pathlib import Path
 from typing import Any
@@ -63,6 +66,32 @@ from iasa.pilots import (
 _OPTIMAL_CACHE: dict[str, Policy] = {}
 _CONTINUOUS_CACHE: dict[str, Policy] = {}
 _CONTINUOUS_MARKS = (FORMAT, FORMAT_VERSION, "pilot", "continuous")  # a SAC pilot's sidecar
+
+
+def pilot_weights_digest(specs: Iterable[str | None]) -> str:
+    """A digest of the pilot weights that pilots ``specs`` fly with: the shipped pilots'
+    (``iasa/pilot_models``) and each cloned pilot's (``bc:PATH``, canonical). A clone
+    trained again at the same path, or a shipped pilot replaced, is another pilot,
+    which the same run configs would not show (snapshots and kept runs check it)."""
+    folders = [Path(str(files("iasa") / "pilot_models"))]
+    folders += sorted({Path(spec[3:]) for spec in specs if spec and spec.startswith("bc:")})
+    digest = hashlib.sha256()
+    for folder in folders:
+        for path in sorted(folder.rglob("*")) if folder.is_dir() else []:
+            if path.is_file():
+                name = path.relative_to(folder).as_posix()  # not where iasa is installed
+                stat = path.stat()
+                digest.update(
+                    f"{name}\0{_file_digest(str(path), stat.st_mtime_ns, stat.st_size)}".encode()
+                )
+    return digest.hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=256)
+def _file_digest(path: str, mtime_ns: int, size: int) -> str:
+    """A file's bytes' digest, read again only when its time or size changes (a sweep
+    asks for every run's pilots)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def optimal_policy(pad: str = "center") -> Policy:

@@ -48,6 +48,7 @@ from iasa.learning.config import RunConfig
 from iasa.learning.runner import (
     EXECUTORS,
     ProgressFn,
+    check_pilot_weights,
     never_updated,
     plan_units,
     result_files,
@@ -88,7 +89,13 @@ def run_folder(out: Path, run: RunConfig) -> Path:
 
 
 def is_finished(out: Path, run: RunConfig) -> bool:
-    return (run_folder(out, run) / EVALUATION_FILE).is_file()
+    """Whether ``run`` is trained and evaluated in the sweep folder ``out`` (refused if
+    it was trained with other pilot weights than its pilot has now)."""
+    folder = run_folder(out, run)
+    if not (folder / EVALUATION_FILE).is_file():
+        return False
+    check_pilot_weights(folder, run)
+    return True
 
 
 def _parquet_bytes(table: pd.DataFrame) -> bytes:

@@ -44,6 +44,7 @@ from iasa.learning.config import RunConfig
 from iasa.learning.population import TrainResult, train_population
 from iasa.learning.snapshot import Snapshots, SnapshotStore, mark_worker
 from iasa.models import SIDECAR_FILE, load_model, model_files, model_meta
+from iasa.pilot_factory import pilot_weights_digest
 from iasa.schema import (
     CHECKPOINT_EVALUATIONS_FILE,
     CURVE_FILE,
@@ -263,6 +264,8 @@ def result_files(result: TrainResult) -> RunFiles:
         "resumed_at": list(result.resumed_at),  # steps at which a snapshot was resumed
     }
     meta = model_meta(result.run, result.state, result.penalty, score)
+    if result.run.pilot is not None:  # a copilot's (a pilot's own training flies none)
+        meta[PILOT_WEIGHTS_KEY] = pilot_weights_digest([result.run.pilot])
     return {
         CURVE_FILE: result.curve.to_csv(index=False).encode(),
         CHECKPOINT_EVALUATIONS_FILE: result.evaluations.to_csv(index=False).encode(),
@@ -273,6 +276,10 @@ def result_files(result: TrainResult) -> RunFiles:
 def save_result(out: Path, result: TrainResult) -> Path:
     """Write one run's model, training curve and evaluations under ``out/{run.name}``."""
     return write_files(out / result.run.name, result_files(result))
+
+
+#: the sidecar key of the digest of the pilot weights a run was trained with
+PILOT_WEIGHTS_KEY = "pilot_weights"
 
 
 def recorded_run(folder: Path) -> RunConfig | None:
@@ -308,7 +315,24 @@ def check_folder(folder: Path, run: RunConfig, overwrite: bool = False) -> bool:
             f"out: {folder} holds a different run ({found.label}, {found.steps} steps); "
             "choose another --out folder, or pass --overwrite to replace it"
         )
+    check_pilot_weights(folder, run)
     return True
+
+
+def check_pilot_weights(folder: Path, run: RunConfig) -> None:
+    """Refuse a finished ``run`` in ``folder`` whose sidecar records other pilot weights
+    than its pilot has now (a clone trained again at the same path): the same config,
+    another pilot. Sidecars without the digest (older runs) are not checked."""
+    try:
+        recorded = json.loads((folder / SIDECAR_FILE).read_text()).get(PILOT_WEIGHTS_KEY)
+    except (OSError, ValueError, AttributeError):
+        return
+    if recorded is not None and recorded != pilot_weights_digest([run.pilot]):
+        raise ConfigError(
+            f"out: {folder} holds this run trained with other pilot weights (pilot "
+            f"{run.pilot}: a clone trained again, or other shipped pilots); give another "
+            "output folder, or delete that run's folder to train it again"
+        )
 
 
 def load_result(folder: Path) -> TrainResult:

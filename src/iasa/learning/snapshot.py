@@ -45,6 +45,7 @@ from iasa.console import Interrupted, console
 from iasa.io import write_atomic
 from iasa.learning.callbacks import Callback
 from iasa.learning.config import RunConfig
+from iasa.pilot_factory import pilot_weights_digest
 from iasa.schema import SNAPSHOT_EVERY
 
 CHECK_EVERY = 1000  # steps between looks at the clock
@@ -105,6 +106,7 @@ class SnapshotStore:
             "format": FORMAT,
             "iasa": __version__,
             "code": source_digest(),
+            "pilots": pilot_weights_digest(run.pilot for run in self.runs),
             "torch": torch.__version__,
             "runs": [run.to_dict() for run in self.runs],
         }
@@ -128,7 +130,7 @@ class SnapshotStore:
             with open(self.path, "rb") as file:
                 header = pickle.load(file)
                 if header != self._header():
-                    self.ignored = "made by other runs or other code"
+                    self.ignored = "made by other runs, other code or other pilot weights"
                     return None
                 return pickle.load(file)
         except Exception as error:  # a broken snapshot costs only a restart
