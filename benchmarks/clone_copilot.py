@@ -44,26 +44,36 @@ from iasa.lander import MAX_EPISODE_STEPS
 from iasa.learning.config import RunConfig
 from iasa.learning.policy import PopulationPolicy
 from iasa.learning.runner import train_runs
-from iasa.models import load_model
+from iasa.models import Model, load_model
 from iasa.rollout import run_episodes
 
 DEMO_SEED = 7_000_000  # the person's solo episodes: disjoint from training and evaluation seeds
+ASSISTED_SEED = 7_100_000  # its episodes with the clone-trained copilots, disjoint too
 BUILT_IN = ("noop", "laggy", "noisy", "sensor")
 
 
-def demonstrations(bias: float, episodes: int) -> Demonstrations:
-    """The person's solo episodes, step by step (the state it saw and its action)."""
-    batch = CopilotBatch(
-        1, LeftBiasedPilot(bias), InterventionConfig.pilot_alone(), adapt_penalty=False
-    )
+def demonstrations(
+    bias: float, episodes: int, copilot: Model | None = None, seed: int = DEMO_SEED
+) -> Demonstrations:
+    """The person's episodes, step by step (the state it saw and its own action): flown
+    alone, or with ``copilot`` assisting (its action executed where it intervenes; the
+    person's is recorded at every step, as ``iasa play`` records it)."""
+    if copilot is None:
+        batch = CopilotBatch(
+            1, LeftBiasedPilot(bias), InterventionConfig.pilot_alone(), adapt_penalty=False
+        )
+        policy = None
+    else:
+        batch, policy = person_batch(copilot, bias), PopulationPolicy.from_models([copilot])
     states, actions = [], []
 
-    def alone(obs: np.ndarray, pilot_actions: np.ndarray) -> np.ndarray:
+    def record(obs: np.ndarray, pilot_actions: np.ndarray) -> np.ndarray:
         states.append(batch.states[0].copy())
         actions.append(int(pilot_actions[0]))
-        return pilot_actions
+        return pilot_actions if policy is None else policy(obs, pilot_actions)
 
-    table = run_episodes(batch, alone, episodes, DEMO_SEED).episodes.reset_index(drop=True)
+    table = run_episodes(batch, record, episodes, seed).episodes.reset_index(drop=True)
+    how = "alone" if copilot is None else f"assisted by {copilot.path}"
     return Demonstrations(
         observations=np.asarray(states, dtype=np.float32),
         actions=np.asarray(actions, dtype=np.int64),
@@ -72,9 +82,46 @@ def demonstrations(bias: float, episodes: int) -> Demonstrations:
         pad="center",
         max_episode_steps=MAX_EPISODE_STEPS,
         sessions=[
-            {"session": f"scripted left-biased heuristic, bias {bias}", "solo_episodes": episodes}
+            {
+                "session": f"scripted left-biased heuristic, bias {bias}, {how}",
+                "episodes": episodes,
+            }
         ],
     )
+
+
+def pooled(parts: list[Demonstrations]) -> Demonstrations:
+    """Several sets of demonstrations as one (episodes renumbered in order)."""
+    offsets = np.cumsum([0, *(part.episode_count for part in parts[:-1])])
+    return Demonstrations(
+        observations=np.concatenate([part.observations for part in parts]),
+        actions=np.concatenate([part.actions for part in parts]),
+        episode=np.concatenate([part.episode + o for part, o in zip(parts, offsets, strict=True)]),
+        episodes=pd.concat([part.episodes for part in parts], ignore_index=True),
+        pad=parts[0].pad,
+        max_episode_steps=parts[0].max_episode_steps,
+        sessions=[entry for part in parts for entry in part.sessions],
+    )
+
+
+def cloned(path: Path, demos: Demonstrations) -> str:
+    """``bc:PATH`` of the clone of ``demos`` at ``path`` (trained unless already there)."""
+    if not (path / "model.json").exists():
+        best, _ = best_clone(demos, CloneConfig(), seeds=[0, 1, 2])
+        save_clone(path, demos, best, "benchmarks/clone_copilot.py")
+    metrics = load_model(path).meta["clone"]["metrics"]
+    print(
+        f"clone {path.name} of {demos.episode_count} episodes ({len(demos.actions)} steps): "
+        f"held-out accuracy {metrics['validation_accuracy']:.1%} (majority "
+        f"{metrics['majority_accuracy']:.1%}), log-likelihood "
+        f"{metrics['validation_log_likelihood']:.3f} "
+        f"(uniform {metrics['uniform_log_likelihood']:.3f})"
+    )
+    return f"bc:{path.resolve()}"  # as a run names it (RunConfig resolves the path)
+
+
+def label(run: RunConfig, clones: dict[str, str]) -> str:
+    return clones.get(run.pilot, run.pilot)
 
 
 def main() -> None:
@@ -88,28 +135,61 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--eval-episodes", type=int, default=100)
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument(
+        "--assisted-episodes",
+        type=int,
+        default=0,
+        help="then fly the person this many episodes with each clone-trained copilot, clone "
+        "its solo and assisted episodes together, and train and compare copilots against "
+        "that clone too (one round of DAgger: the states a copilot leads the person into)",
+    )
     args = parser.parse_args()
     started = time.perf_counter()
 
-    clone_path = args.out / "clone"
     demos = demonstrations(args.bias, args.demo_episodes)
-    if not (clone_path / "model.json").exists():
-        best, _ = best_clone(demos, CloneConfig(), seeds=[0, 1, 2])
-        save_clone(clone_path, demos, best, "benchmarks/clone_copilot.py")
-    clone = load_model(clone_path)
-    spec = f"bc:{clone_path}"
-    metrics = clone.meta["clone"]["metrics"]
-    print(
-        f"clone of {demos.episode_count} episodes ({len(demos.actions)} steps): held-out "
-        f"accuracy {metrics['validation_accuracy']:.1%} (majority "
-        f"{metrics['majority_accuracy']:.1%}), log-likelihood "
-        f"{metrics['validation_log_likelihood']:.3f} "
-        f"(uniform {metrics['uniform_log_likelihood']:.3f})"
-    )
+    spec = cloned(args.out / "clone", demos)
     print(fidelity(demos, spec).to_string(index=False))
+    clones = {spec: "clone"}
+    runs = plan(args, [spec, *args.pilots])
+    train_runs(runs, args.out / "copilots", workers=args.workers, log=print)
+    if args.assisted_episodes:
+        parts = [demos]
+        for k, run in enumerate(r for r in runs if r.pilot == spec):
+            copilot = load_model(args.out / "copilots" / run.name)
+            seed = ASSISTED_SEED + k * args.assisted_episodes
+            parts.append(demonstrations(args.bias, args.assisted_episodes, copilot, seed))
+        assisted = cloned(args.out / "clone-assisted", pooled(parts))
+        clones[assisted] = "clone+assisted"
+        more = plan(args, [assisted])
+        train_runs(more, args.out / "copilots", workers=args.workers, log=print)
+        runs += more
 
-    pilots = [spec, *args.pilots]
-    runs = [
+    alone = evaluate(person_batch(None, args.bias), lambda o, p: p, args.eval_episodes)
+    print(
+        f"\nperson alone: return {alone['return'].mean():.1f}, success "
+        f"{(alone['outcome'] == 'success').mean():.0%} ({args.eval_episodes} episodes)"
+    )
+    results = with_person(runs, clones, args)
+    print(
+        f"\nwith the person, {args.eval_episodes} held-out episodes each; mean over seeds [95% CI]"
+    )
+    for (name, target), group in results.groupby(["trained with", "target"], sort=False):
+        print(
+            f"  {name:14s} target {target:g}  return {interval(group['return'].tolist())}  "
+            f"success {share_interval(group['success'].tolist())}  interventions "
+            f"{share_interval(group['intervention_rate'].tolist())}"
+        )
+    if len(args.targets) > 1:
+        for name in clones.values():
+            print(f"\nat the same rate with the person (the {name}-trained curve interpolated):")
+            for line in same_rate(results, name):
+                print(f"  {line}")
+    print(f"({time.perf_counter() - started:.0f} s)")
+
+
+def plan(args: argparse.Namespace, pilots: list[str]) -> list[RunConfig]:
+    """Adaptive copilots at every target and seed, against each of ``pilots``."""
+    return [
         RunConfig(
             pilot=pilot,
             intervention=InterventionConfig("adaptive", target_rate=target),
@@ -120,15 +200,20 @@ def main() -> None:
         for target in args.targets
         for seed in args.seeds
     ]
-    train_runs(runs, args.out / "copilots", workers=args.workers, log=print)
 
-    alone = evaluate(person_batch(None, args.bias), lambda o, p: p, args.eval_episodes)
-    print(
-        f"\nperson alone: return {alone['return'].mean():.1f}, success "
-        f"{(alone['outcome'] == 'success').mean():.0%} ({args.eval_episodes} episodes)"
-    )
+
+def with_person(runs: list[RunConfig], clones: dict[str, str], args) -> pd.DataFrame:
+    """Every copilot flown with the person on held-out episodes, one row each; the rows of
+    ``with-person.csv`` in ``--out`` are read back rather than flown again."""
+    path = args.out / "with-person.csv"
+    records = pd.read_csv(path).to_dict("records") if path.exists() else []
+    done = {(r["trained with"], float(r["target"]), int(r["seed"])): r for r in records}
     rows = []
     for run in runs:
+        key = (label(run, clones), run.intervention.target_rate, run.seed)
+        if key in done:
+            rows.append(done[key])
+            continue
         model = load_model(args.out / "copilots" / run.name)
         table = evaluate(
             person_batch(model, args.bias),
@@ -137,9 +222,9 @@ def main() -> None:
         )
         rows.append(
             {
-                "trained with": "clone" if run.pilot.startswith("bc:") else run.pilot,
-                "target": run.intervention.target_rate,
-                "seed": run.seed,
+                "trained with": key[0],
+                "target": key[1],
+                "seed": key[2],
                 "return": table["return"].mean(),
                 "success": (table["outcome"] == "success").mean(),
                 "crash": (table["outcome"] == "crash").mean(),
@@ -147,35 +232,22 @@ def main() -> None:
             }
         )
     results = pd.DataFrame(rows)
-    results.to_csv(args.out / "with-person.csv", index=False)
-    print(
-        f"\nwith the person, {args.eval_episodes} held-out episodes each; mean over seeds [95% CI]"
-    )
-    for (name, target), group in results.groupby(["trained with", "target"], sort=False):
-        print(
-            f"  {name:8s} target {target:g}  return {interval(group['return'].tolist())}  "
-            f"success {share_interval(group['success'].tolist())}  interventions "
-            f"{share_interval(group['intervention_rate'].tolist())}"
-        )
-    if len(args.targets) > 1:
-        print("\nat the same rate with the person (the clone-trained curve interpolated):")
-        for line in same_rate(results):
-            print(f"  {line}")
-    print(f"({time.perf_counter() - started:.0f} s)")
+    results.to_csv(path, index=False)
+    return results
 
 
-def same_rate(results: pd.DataFrame) -> list[str]:
+def same_rate(results: pd.DataFrame, clone_name: str = "clone") -> list[str]:
     """Each built-in pilot's copilots (per target, mean over seeds) beside the clone-trained
     curve of mean return against mean rate with the person, at the same rate (linear
     between its targets' points; outside its range, nothing)."""
     means = results.groupby(["trained with", "target"], sort=False)[
         ["return", "success", "intervention_rate"]
     ].mean()
-    clone = means.loc["clone"]
+    clone = means.loc[clone_name]
     low, high = clone["intervention_rate"].min(), clone["intervention_rate"].max()
     lines = []
     for (name, target), row in means.iterrows():
-        if name == "clone":
+        if name.startswith("clone"):
             continue
         rate = row["intervention_rate"]
         at = interpolate_return(clone, rate)
