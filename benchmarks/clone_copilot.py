@@ -22,6 +22,8 @@ heuristic with a strong left bias, none of the built-in pilots. This script
     python benchmarks/clone_copilot.py --out results/clone-copilot --seeds 0 1 2 3 4 5  # ~1 h
     python benchmarks/clone_copilot.py --out results/clone-curves --targets 0.1 0.3 0.5 \
         --pilots laggy noisy --workers 2      # 27 copilots, 48 min on 2 cores (README)
+    python benchmarks/clone_copilot.py --out results/clone-curves --targets 0.1 0.3 0.5 \
+        --pilots laggy noisy --assisted-episodes 5   # + one round of DAgger: 9 more copilots
 
 Training is resumable: finished copilots in ``--out`` are read back.
 """
@@ -35,10 +37,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from assistance_figure import interpolate_return
-from finetune_scripted import LeftBiasedPilot, evaluate, interval, person_batch, share_interval
+from finetune_scripted import evaluate, interval, person_batch, share_interval
 
 from iasa.cloning import CloneConfig, Demonstrations, best_clone, fidelity, save_clone
-from iasa.copilot_env import CopilotBatch
 from iasa.interventions import InterventionConfig
 from iasa.lander import MAX_EPISODE_STEPS
 from iasa.learning.config import RunConfig
@@ -58,13 +59,8 @@ def demonstrations(
     """The person's episodes, step by step (the state it saw and its own action): flown
     alone, or with ``copilot`` assisting (its action executed where it intervenes; the
     person's is recorded at every step, as ``iasa play`` records it)."""
-    if copilot is None:
-        batch = CopilotBatch(
-            1, LeftBiasedPilot(bias), InterventionConfig.pilot_alone(), adapt_penalty=False
-        )
-        policy = None
-    else:
-        batch, policy = person_batch(copilot, bias), PopulationPolicy.from_models([copilot])
+    batch = person_batch(copilot, bias)
+    policy = None if copilot is None else PopulationPolicy.from_models([copilot])
     states, actions = [], []
 
     def record(obs: np.ndarray, pilot_actions: np.ndarray) -> np.ndarray:
