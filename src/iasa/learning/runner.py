@@ -677,38 +677,58 @@ def train_runs(
     if out_path is not None:
         check_writable(out_path)
     with FolderLock(out_path) if out_path is not None else contextlib.nullcontext():
-        by_name: dict[str, TrainResult] = {}
-        if out_path is not None:
-            remove_leftovers(out_path)
-            for run in runs:
-                if check_folder(out_path / run.name, run, overwrite):
-                    by_name[run.name] = load_result(out_path / run.name)
-            if by_name and log is not None:
-                log(f"{len(by_name)} of {len(runs)} runs already trained in {out_path}: kept")
-        pending = [run for run in runs if run.name not in by_name]
-        live = "" if executor == "ray" or out_path is None else str(out_path)
+        return _train_runs(
+            runs, out_path, workers, progress, tensorboard, max_members, executor, address,
+            log, overwrite, snapshot_every,
+        )  # fmt: skip
 
-        snapshots = None
-        if live and snapshot_every is not None:
-            snapshots = Snapshots(str(out_path / SNAPSHOT_FOLDER), snapshot_every)
 
-        def save(pairs: list[tuple[TrainResult, RunFiles]]) -> list[str]:
-            for result, logs in pairs:
-                by_name[result.run.name] = result
-                if out_path is not None:
-                    files = result_files(result)
-                    if live == "":  # TensorBoard files came back as bytes: write them first
-                        files = {**logs, **files}
-                    write_files(out_path / result.run.name, files)
-            names = [result.run.name for result, _ in pairs]
-            if snapshots is not None:
-                snapshots.forget(names)
-            return names
+def _train_runs(
+    runs: list[RunConfig],
+    out_path: Path | None,
+    workers: int,
+    progress: ProgressFn | None,
+    tensorboard: bool,
+    max_members: int,
+    executor: str,
+    address: str | None,
+    log: Callable[[str], None] | None,
+    overwrite: bool,
+    snapshot_every: float | None,
+) -> list[TrainResult]:
+    """:func:`train_runs` (with ``out_path``: in a writable folder this process holds)."""
+    by_name: dict[str, TrainResult] = {}
+    if out_path is not None:
+        remove_leftovers(out_path)
+        for run in runs:
+            if check_folder(out_path / run.name, run, overwrite):
+                by_name[run.name] = load_result(out_path / run.name)
+        if by_name and log is not None:
+            log(f"{len(by_name)} of {len(runs)} runs already trained in {out_path}: kept")
+    pending = [run for run in runs if run.name not in by_name]
+    live = "" if executor == "ray" or out_path is None else str(out_path)
 
-        units = plan_units(pending, workers, max_members)
-        if overwrite and snapshots is not None:  # retrain means from the start
-            for unit in units:
-                snapshots.forget([run.name for run in unit])
-        args = (live if tensorboard else None, snapshots)
-        run_units(units, train_unit, args, save, executor, workers, address, log, progress)
-        return [by_name[run.name] for run in runs]
+    snapshots = None
+    if live and snapshot_every is not None:
+        snapshots = Snapshots(str(out_path / SNAPSHOT_FOLDER), snapshot_every)
+
+    def save(pairs: list[tuple[TrainResult, RunFiles]]) -> list[str]:
+        for result, logs in pairs:
+            by_name[result.run.name] = result
+            if out_path is not None:
+                files = result_files(result)
+                if live == "":  # TensorBoard files came back as bytes: write them first
+                    files = {**logs, **files}
+                write_files(out_path / result.run.name, files)
+        names = [result.run.name for result, _ in pairs]
+        if snapshots is not None:
+            snapshots.forget(names)
+        return names
+
+    units = plan_units(pending, workers, max_members)
+    if overwrite and snapshots is not None:  # retrain means from the start
+        for unit in units:
+            snapshots.forget([run.name for run in unit])
+    args = (live if tensorboard else None, snapshots)
+    run_units(units, train_unit, args, save, executor, workers, address, log, progress)
+    return [by_name[run.name] for run in runs]
