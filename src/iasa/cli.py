@@ -95,6 +95,7 @@ def intervention_config(
     relabel: bool | None = None,
     normalise: bool | None = None,
     decompose: bool | None = None,
+    relabel_pilot: bool | None = None,
 ) -> InterventionConfig:
     """The validated method configuration from command-line options."""
     return InterventionConfig(
@@ -111,6 +112,7 @@ def intervention_config(
         relabel=relabel,
         normalise=normalise,
         decompose=decompose,
+        relabel_pilot=relabel_pilot,
     )
 
 
@@ -240,6 +242,15 @@ def train(
             "--decompose",
             help="With --penalty-range: learn the task's values and the interventions' "
             "apart (two value heads) and act on Q_task - lambda * Q_charged.",
+        ),
+    ] = False,
+    relabel_pilot: Annotated[
+        bool,
+        typer.Option(
+            "--relabel-pilot",
+            help="Learn each sampled transition as if the pilot had proposed a random "
+            "action (its charge recomputed), so the copilot also knows pilots it was not "
+            "trained with, e.g. after a noop pilot (not budget; discrete only).",
         ),
     ] = False,
     target_rate: Annotated[str | None, typer.Option(help="Target rate(s), e.g. 0.1,0.3.")] = None,
@@ -389,6 +400,7 @@ def train(
             relabel=relabel or None,
             normalise=normalise or None,
             decompose=decompose or None,
+            relabel_pilot=relabel_pilot or None,
         )
         runs += [
             RunConfig(

@@ -106,6 +106,10 @@ class InterventionConfig:
     # conditioned: two value heads, the task's and the interventions', combined as
     # Q = Q_task - lambda * Q_charged (iasa.learning.ddqn); False is stored as None
     decompose: bool | None = None
+    # Double DQN: learn each sampled transition as if the pilot had proposed a uniformly
+    # random action, its charge recomputed (hindsight pilot actions,
+    # iasa.learning.learning_terms.PilotRelabel); not budget; False is stored as None
+    relabel_pilot: bool | None = None
 
     def __post_init__(self) -> None:
         check_choice("method", self.method, METHODS)
@@ -119,6 +123,7 @@ class InterventionConfig:
                     f"its parameters are {', '.join(allowed)}"
                 )
         self._check_dual()
+        self._check_relabel_pilot()
         if self._check_penalty_range():
             allowed = ()
         elif getattr(self, main) is None:
@@ -140,6 +145,20 @@ class InterventionConfig:
         if self.dual is None:
             object.__setattr__(self, "dual", DEFAULT_DUAL)
         check_choice("dual", self.dual, DUAL_RULES)
+
+    def _check_relabel_pilot(self) -> None:
+        if self.relabel_pilot is None:
+            return
+        check_flag("relabel_pilot", self.relabel_pilot)
+        if not self.relabel_pilot:
+            object.__setattr__(self, "relabel_pilot", None)  # one spelling of "off"
+        elif self.method == "budget":
+            raise ConfigError(
+                "relabel_pilot: true does not belong to method 'budget'; a budget copilot's "
+                "remaining budget depends on which past actions were interventions, so its "
+                "transitions cannot be learned with another pilot action (tolerance, "
+                "penalty and adaptive can)"
+            )
 
     def _check_penalty_range(self) -> bool:
         """Validate ``penalty_range`` (and its flags, :data:`CONDITIONED_FLAGS`); whether
@@ -211,13 +230,16 @@ class InterventionConfig:
 
     @property
     def label(self) -> str:
-        """The setting in a run's name: ``{method}-{value}`` (adaptive: ``-{dual rule}`` too)."""
+        """The setting in a run's name: ``{method}-{value}`` (adaptive: ``-{dual rule}`` too;
+        ``-relabel-pilot`` last when it learns with hindsight pilot actions)."""
         if self.conditioned:
             low, high = self.penalty_range
             flags = "".join(f"-{flag}" for flag in CONDITIONED_FLAGS if getattr(self, flag))
-            return f"penalty-{low:g}to{high:g}{flags}"
-        label = f"{self.method}-{self.parameter:g}"
-        return label if self.dual is None else f"{label}-{self.dual}"
+            label = f"penalty-{low:g}to{high:g}{flags}"
+        else:
+            label = f"{self.method}-{self.parameter:g}"
+            label = label if self.dual is None else f"{label}-{self.dual}"
+        return f"{label}-relabel-pilot" if self.relabel_pilot else label
 
     def to_dict(self) -> dict[str, Any]:
         """The set fields only (round-trips through :meth:`from_dict`)."""

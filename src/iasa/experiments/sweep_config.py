@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import tomllib
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -135,6 +135,8 @@ class SweepConfig:
     #: steps between the periodic evaluations that keep each copilot's weights (0: the
     #: default schedule, :data:`~iasa.learning.checkpoint.CHECKPOINT_EVAL_EVERY`)
     eval_every: int = 0
+    #: every copilot learns with hindsight pilot actions (``--relabel-pilot``; not budget)
+    relabel_pilot: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -146,6 +148,7 @@ class SweepConfig:
         for name in ("steps", "eval_episodes"):
             object.__setattr__(self, name, check_whole(name, getattr(self, name), 1))
         object.__setattr__(self, "eval_every", check_whole("eval_every", self.eval_every, 0))
+        check_flag("relabel_pilot", self.relabel_pilot)
         check_choice("pad", self.pad, PAD_MODES)
         check_instance("ddqn", self.ddqn, DDQNConfig)
         check_instance("cross_eval", self.cross_eval, CrossEvalConfig, optional=True)
@@ -260,6 +263,8 @@ class SweepConfig:
     ) -> RunConfig:
         """One copilot of the sweep, with the sweep's steps, pad and learner."""
         learner = {"actions": "continuous", "sac": self.sac} if self.continuous else {}
+        if self.relabel_pilot:
+            intervention = replace(intervention, relabel_pilot=True)
         return RunConfig(
             pilot=pilot,
             intervention=intervention,
@@ -289,6 +294,8 @@ class SweepConfig:
                 del data[key]
         if not self.eval_every:  # likewise
             del data["eval_every"]
+        if not self.relabel_pilot:  # likewise
+            del data["relabel_pilot"]
         for flag in CONDITIONED_FLAGS if "conditioned" in data else ():
             if not data["conditioned"][flag]:
                 del data["conditioned"][flag]  # likewise

@@ -188,6 +188,12 @@ class RunConfig:
                 "decompose: True is for Double DQN copilots (six discrete actions); a SAC "
                 "copilot's critic has one value head"
             )
+        if self.intervention.relabel_pilot:
+            raise ConfigError(
+                "relabel_pilot: true is for Double DQN copilots (six discrete actions); a "
+                "SAC copilot's gate executes the pilot's own command when closed, so the next "
+                "state depends on it"
+            )
 
     def _check_pilot(self) -> None:
         """The pilot as its canonical spec (``noisy:p=0.25``): parameters given in

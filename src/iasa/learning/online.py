@@ -278,7 +278,8 @@ class OnlineLearner:
         """How sampled transitions are learned, as in training (a relabelling stream that
         derives from the seed and the updates so far, as the replay's does)."""
         stream = f"online-relabel-{self.updates}"
-        return LearningTerms([self.model.run.intervention], [self.seed], stream)
+        run = self.model.run
+        return LearningTerms([run.intervention], [self.seed], stream, pads=[run.pad])
 
     def _new_replay(self, transitions: int) -> MemberRows:
         """A replay whose sampling stream derives from the seed and the transitions so far."""

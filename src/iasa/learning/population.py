@@ -278,7 +278,8 @@ class TrainingLoop:
         self.batch = make_batch(runs)
         if self.batch.rule.is_conditioned.any():
             self.batch.rule.sample_penalties_by_seed(seeds)
-        self.terms = LearningTerms([run.intervention for run in runs], seeds)
+        interventions, pads = [run.intervention for run in runs], [run.pad for run in runs]
+        self.terms = LearningTerms(interventions, seeds, pads=pads)
         obs_size = self.batch.observation_space.shape[0]
         heads = first.value_heads
         self.learner = PopulationLearner(
