@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from iasa.actions import NUM_ACTIONS
-from iasa.interventions import InterventionConfig
+from iasa.interventions import CHARGING_METHODS, InterventionConfig
 from iasa.lander import observation_size
 from iasa.learning.network import penalty_of
 from iasa.learning.replay import Batch
@@ -126,7 +126,7 @@ class PilotRelabel:
             (torch.from_numpy(self.chosen[offsets == o]), np.flatnonzero(offsets == o), int(o))
             for o in np.unique(offsets)
         ]
-        charges = np.array([interventions[m].method != "tolerance" for m in self.chosen])
+        charges = np.array([interventions[m].method in CHARGING_METHODS for m in self.chosen])
         self.charged_members = torch.from_numpy(self.chosen[charges])
         self.charged_rows = torch.from_numpy(np.flatnonzero(charges))
 
