@@ -21,15 +21,13 @@ from __future__ import annotations
 
 import argparse
 
-import numpy as np
 import pandas as pd
-from finetune_scripted import evaluate, person_batch, summary
+from finetune_scripted import evaluate, interval, person_batch, share_interval, summary
 
 from iasa.evaluation import evaluate_models
 from iasa.io import write_atomic
 from iasa.learning.policy import PopulationPolicy
 from iasa.models import Model, load_model
-from iasa.stats import bootstrap_ci
 
 PERSON = "left-biased person"
 
@@ -43,13 +41,6 @@ def flown(models: list[Model], pilot: str, episodes: int, bias: float) -> list[d
         ]
     table = evaluate_models(models, episodes, pilot=pilot).episodes
     return [summary(table[table["model"] == str(m.path)]) for m in models]
-
-
-def interval(values: np.ndarray, share: bool = False) -> str:
-    low, high = bootstrap_ci(values)
-    if share:
-        return f"{values.mean():4.0%} [{low:4.0%}, {high:4.0%}]"
-    return f"{values.mean():6.1f} [{low:6.1f}, {high:6.1f}]"
 
 
 def main() -> None:
@@ -85,13 +76,13 @@ def main() -> None:
             part = mine[mine["set"] == name].sort_values("seed")
             columns[name] = part
             print(f"  {name:10s} return {interval(part['return'].to_numpy())}  success "
-                  f"{interval(part['success'].to_numpy(), True)}  interventions "
+                  f"{share_interval(part['success'].to_numpy())}  interventions "
                   f"{part['intervention_rate'].mean():4.0%}")  # fmt: skip
         gain = columns["relabelled"]["return"].to_numpy() - columns["plain"]["return"].to_numpy()
         landed = (
             columns["relabelled"]["success"].to_numpy() - columns["plain"]["success"].to_numpy()
         )
-        print(f"  {'paired':10s} return {interval(gain)}  success {interval(landed, True)}")
+        print(f"  {'paired':10s} return {interval(gain)}  success {share_interval(landed)}")
 
 
 if __name__ == "__main__":

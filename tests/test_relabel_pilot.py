@@ -180,6 +180,9 @@ def test_a_relabelled_member_trains_like_its_solo_run() -> None:
     solo = population.train(runs[0])
     for name in solo.state:
         np.testing.assert_array_equal(members[0].state[name], solo.state[name])
+    plain = replace(runs[0], intervention=replace(runs[0].intervention, relabel_pilot=None))
+    unrelabelled = population.train(plain).state["layers.0.weight"]  # relabelling did act
+    assert not np.array_equal(solo.state["layers.0.weight"], unrelabelled)
 
 
 def test_a_relabelled_copilot_learning_during_play_relabels_as_in_training(

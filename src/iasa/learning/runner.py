@@ -246,6 +246,10 @@ class RunLogger:
         }
 
 
+#: the sidecar key of the digest of the pilot weights a run was trained with
+PILOT_WEIGHTS_KEY = "pilot_weights"
+
+
 def result_files(result: TrainResult) -> RunFiles:
     """One run's files: training curve, periodic evaluations, then the model."""
     curve = result.curve.tail(100)
@@ -276,10 +280,6 @@ def result_files(result: TrainResult) -> RunFiles:
 def save_result(out: Path, result: TrainResult) -> Path:
     """Write one run's model, training curve and evaluations under ``out/{run.name}``."""
     return write_files(out / result.run.name, result_files(result))
-
-
-#: the sidecar key of the digest of the pilot weights a run was trained with
-PILOT_WEIGHTS_KEY = "pilot_weights"
 
 
 def recorded_run(folder: Path) -> RunConfig | None:
