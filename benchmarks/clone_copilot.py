@@ -83,6 +83,7 @@ def demonstrations(
                 "episodes": episodes,
             }
         ],
+        assisted=np.full(len(table), copilot is not None),
     )
 
 
@@ -97,6 +98,7 @@ def pooled(parts: list[Demonstrations]) -> Demonstrations:
         pad=parts[0].pad,
         max_episode_steps=parts[0].max_episode_steps,
         sessions=[entry for part in parts for entry in part.sessions],
+        assisted=np.concatenate([part.assisted for part in parts]),
     )
 
 

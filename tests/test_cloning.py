@@ -25,7 +25,7 @@ from iasa.cloning import (
     fidelity,
     fold_standardisation,
     save_clone,
-    solo_demonstrations,
+    session_demonstrations,
     train_clone,
     validation_episodes,
 )
@@ -40,7 +40,7 @@ from iasa.learning.population import train_population
 from iasa.models import load_clone, load_model
 from iasa.pilot_factory import make_pilot, make_pilots
 from iasa.pilots import PilotGroup, canonical_pilot, pilot_label, pilot_rng
-from iasa.play.session import SessionWriter, state_fields
+from iasa.play.session import SessionWriter, load_session, state_fields
 
 PERSON_EPISODES = 20
 
@@ -52,15 +52,19 @@ def record_solo_session(
     seed: int = 0,
     max_episode_steps: int = 1000,
     restarted: tuple[int, ...] = (),
+    assisted: tuple[int, ...] = (),
 ) -> Path:
     """A solo session of a scripted pilot, written by the play session writer; episodes in
-    ``restarted`` are abandoned after 20 steps, as with the restart key."""
+    ``restarted`` are abandoned after 20 steps, as with the restart key; episodes in
+    ``assisted`` are flown with a "copilot" that always executes noop (the pilot's action
+    is recorded at every step, as ``iasa play`` records the person's keys)."""
     pad = "center"
     pilot_alone = InterventionConfig.pilot_alone()
     batch = CopilotBatch(
         1, pilot, pilot_alone, adapt_penalty=False, max_episode_steps=max_episode_steps
     )
-    plan = [{"condition": "solo", "seed": seed + k, "block": 0} for k in range(episodes)]
+    conditions = ["assisted" if k in assisted else "solo" for k in range(episodes)]
+    plan = [{"condition": c, "seed": seed + k, "block": 0} for k, c in enumerate(conditions)]
     meta = {
         "pilot": "human",
         "pad": pad,
@@ -76,20 +80,22 @@ def record_solo_session(
         for step in range(max_episode_steps):
             batch.observe_pilot()
             state = batch.states[0].tolist()
-            reward, terminated, truncated, info = batch.step(batch.pilot_actions.copy())
+            proposed = np.zeros(1, np.int64) if episode in assisted else batch.pilot_actions
+            reward, terminated, truncated, info = batch.step(proposed.copy())
             action = int(info["pilot_action"][0])
+            executed = int(info["executed_action"][0])
             writer.record(
                 {
                     "time": 0.0,
                     "episode": episode,
                     "episode_seed": seed + episode,
-                    "condition": "solo",
+                    "condition": conditions[episode],
                     "step": step,
                     **dict(zip(state_fields(pad), state, strict=True)),
                     "pilot_action": action,
-                    "copilot_action": action,
-                    "executed_action": int(info["executed_action"][0]),
-                    "intervened": 0,
+                    "copilot_action": int(proposed[0]),
+                    "executed_action": executed,
+                    "intervened": int(executed != action),
                     "charged": 0,
                     "reward": float(reward[0]),
                     "raw_reward": float(info["raw_reward"][0]),
@@ -117,7 +123,7 @@ def person(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def clone(person: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    demos = solo_demonstrations([person])
+    demos = session_demonstrations([person])
     folder = tmp_path_factory.mktemp("models") / "clone-p01"
     return save_clone(folder, demos, train_clone(demos), command="test")
 
@@ -135,7 +141,7 @@ def test_the_clone_agrees_with_the_person_on_held_out_episodes(clone: Path) -> N
 
 
 def test_the_same_seed_trains_the_same_clone(person: Path) -> None:
-    demos = solo_demonstrations([person])
+    demos = session_demonstrations([person])
     config = CloneConfig(max_epochs=3, seed=5)
     first, second = train_clone(demos, config), train_clone(demos, config)
     other = train_clone(demos, CloneConfig(max_epochs=3, seed=6))
@@ -167,13 +173,13 @@ def test_folding_the_standardisation_keeps_the_predictions() -> None:
 
 def test_only_finished_solo_episodes_are_learned_from(tmp_path: Path) -> None:
     session = record_solo_session(tmp_path / "s", "heuristic", 3, restarted=(1,))
-    demos = solo_demonstrations([session])
+    demos = session_demonstrations([session])
     assert demos.episode_count == 2
     assert demos.sessions[0]["left_out"] == {"assisted": 0, "partial": 1}
     assert set(demos.episodes["episode"]) == {0, 2}
     assert len(demos.actions) == len(demos.observations) == demos.episodes["steps"].sum()
     with pytest.raises(ConfigError, match="needs at least 2"):
-        solo_demonstrations([record_solo_session(tmp_path / "one", "heuristic", 1)])
+        session_demonstrations([record_solo_session(tmp_path / "one", "heuristic", 1)])
 
 
 # -- the bc:PATH pilot ----------------------------------------------------------------------
@@ -308,7 +314,7 @@ def test_a_sweep_file_takes_a_clone(clone: Path, tmp_path: Path) -> None:
 
 
 def test_the_clone_flies_like_the_person(clone: Path, person: Path) -> None:
-    demos = solo_demonstrations([person])
+    demos = session_demonstrations([person])
     spec = canonical_pilot(f"bc:{clone}")
     table = fidelity(demos, spec).set_index("pilot")
     you, it = table.loc["person"], table.loc[spec]
@@ -348,3 +354,46 @@ def test_train_pilot_from_sessions_then_rollout_with_bc(person: Path, tmp_path: 
     assert "bc:p01 alone" in flown.stdout
     bad = run_wide("rollout", "--pilot", f"bc:{person}", cwd=tmp_path)
     assert bad.returncode == 2 and "holds no model" in bad.stderr
+
+
+def test_assisted_episodes_are_learned_from_only_when_asked(tmp_path: Path) -> None:
+    session = record_solo_session(tmp_path / "s", "heuristic", 4, assisted=(1, 3))
+    solo = session_demonstrations([session])
+    both = session_demonstrations([session], assisted=True)
+    assert solo.episode_count == 2 and both.episode_count == 4
+    assert solo.sessions[0]["left_out"] == {"assisted": 2, "partial": 0}
+    assert both.sessions[0]["left_out"] == {"assisted": 0, "partial": 0}
+    assert both.sessions[0]["assisted_episodes"] == 2 and both.sessions[0]["solo_episodes"] == 2
+    assert both.assisted.tolist() == [False, True, False, True]
+    # an assisted step teaches the person's own keys, not the action the copilot executed
+    steps = load_session(session)[1]
+    flown = steps[steps["condition"] == "assisted"]
+    assert (flown["executed_action"] == 0).all() and (flown["pilot_action"] != 0).any()
+    learned = both.actions[both.assisted[both.episode]]
+    np.testing.assert_array_equal(learned, flown["pilot_action"].to_numpy())
+    alone = both.solo()  # what fidelity compares the clone with
+    np.testing.assert_array_equal(alone.observations, solo.observations)
+    np.testing.assert_array_equal(alone.episode, solo.episode)
+    assert alone.episodes["episode"].tolist() == [0, 2]
+    only_assisted = record_solo_session(tmp_path / "a", "heuristic", 2, assisted=(0, 1))
+    with pytest.raises(ConfigError, match="0 finished solo episode"):
+        session_demonstrations([only_assisted])
+    demos = session_demonstrations([only_assisted], assisted=True)
+    with pytest.raises(ConfigError, match="no solo episode"):
+        fidelity(demos, "heuristic")
+
+
+def test_train_pilot_assisted_clones_assisted_episodes(tmp_path: Path) -> None:
+    session = record_solo_session(tmp_path / "s", "heuristic", 3, assisted=(0, 1, 2))
+    args = ("train-pilot", "--from-sessions", str(session), "--seeds", "0", "--out", "c")
+    done = run_wide(*args, "--assisted", "--max-epochs", "3", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "cloning 0 solo and 3 assisted episode(s)" in done.stdout
+    assert "no solo episode to measure its fidelity on" in done.stdout
+    meta = json.loads((tmp_path / "c" / "model.json").read_text())
+    assert meta["clone"]["assisted_episodes"] == 3 and meta["clone"]["episodes"] == 3
+    assert not (tmp_path / "c" / FIDELITY_FILE).exists()
+    refused = run_wide(*args, "--max-epochs", "3", cwd=tmp_path)  # solo only: none
+    assert refused.returncode == 2 and "0 finished solo episode(s)" in refused.stderr
+    bare = run_wide("train-pilot", "--assisted", cwd=tmp_path)
+    assert bare.returncode == 2 and "--assisted: only used with --from-sessions" in bare.stderr

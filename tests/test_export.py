@@ -111,11 +111,11 @@ def test_iasa_export_writes_a_dataset_and_refuses_to_overwrite(
 def test_a_clone_learns_from_a_dataset_what_it_learns_from_the_session(
     sessions: dict[str, Path], tmp_path: Path
 ) -> None:
-    from iasa.cloning import solo_demonstrations
+    from iasa.cloning import session_demonstrations
 
     dataset = export_session(sessions["solo"], tmp_path / "ds")
-    from_session = solo_demonstrations([sessions["solo"]])
-    from_dataset = solo_demonstrations([dataset])
+    from_session = session_demonstrations([sessions["solo"]])
+    from_dataset = session_demonstrations([dataset])
     np.testing.assert_allclose(from_dataset.observations, from_session.observations, atol=1e-6)
     np.testing.assert_array_equal(from_dataset.actions, from_session.actions)
     np.testing.assert_array_equal(from_dataset.episode, from_session.episode)

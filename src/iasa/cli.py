@@ -670,13 +670,22 @@ def train_pilot(
         list[str] | None,
         typer.Option(
             "--from-sessions",
-            help="Clone a person instead: their solo episodes in these session folders "
-            "(repeat the option or separate by commas); fly the clone as --pilot bc:OUT.",
+            help="Clone a person instead: their solo episodes in these session folders or "
+            "Minari datasets (repeat the option or separate by commas); fly the clone as "
+            "--pilot bc:OUT.",
         ),
     ] = None,
     max_epochs: Annotated[
         int, typer.Option(help="Clone: most epochs (early stopping ends sooner).", min=1)
     ] = 300,
+    assisted: Annotated[
+        bool,
+        typer.Option(
+            "--assisted",
+            help="Clone: learn from assisted episodes too (the person's own keys at every "
+            "step while a copilot flew with them: the states it leads them into).",
+        ),
+    ] = False,
     actions: Annotated[
         str,
         typer.Option(
@@ -687,7 +696,8 @@ def train_pilot(
 ) -> None:
     """Train the optimal pilot (Double DQN on the full state) and keep the best checkpoint,
     or with --actions continuous a SAC pilot for the continuous lander, or with
-    --from-sessions a pilot cloned from a person's recorded solo episodes."""
+    --from-sessions a pilot cloned from a person's recorded solo (and, --assisted,
+    assisted) episodes."""
     seed_list = parse_seeds("--seeds", seeds)
     command = "iasa " + " ".join(sys.argv[1:])
     given = {name for name in ctx.params if ctx.get_parameter_source(name).name == "COMMANDLINE"}
@@ -707,12 +717,14 @@ def train_pilot(
             f"{names}: not used with --from-sessions (a clone takes the pad and step limit "
             "of its sessions); leave them out"
         )
-    if not from_sessions and "max_epochs" in given:
-        raise ConfigError("--max-epochs: only used with --from-sessions (cloning a person)")
+    clone_only = {"max_epochs", "assisted"} & given
+    if not from_sessions and clone_only:
+        names = ", ".join(f"--{n.replace('_', '-')}" for n in sorted(clone_only))
+        raise ConfigError(f"{names}: only used with --from-sessions (cloning a person)")
     if from_sessions:
         folders = [part.strip() for item in from_sessions for part in item.split(",")]
         folders = [folder for folder in folders if folder]
-        clone_pilot(folders, seed_list, out or "runs/clone", max_epochs, command)
+        clone_pilot(folders, seed_list, out or "runs/clone", max_epochs, assisted, command)
         return
     from iasa.learning.pilot_training import train_pilots
 
@@ -741,7 +753,7 @@ def train_continuous_pilot(
     command: str,
 ) -> None:
     """``train-pilot --actions continuous``: SAC pilots flying alone, the best saved."""
-    unused = {"workers", "from_sessions", "max_epochs"} & given
+    unused = {"workers", "from_sessions", "max_epochs", "assisted"} & given
     if unused:
         names = ", ".join(f"--{n.replace('_', '-')}" for n in sorted(unused))
         raise ConfigError(
@@ -774,21 +786,26 @@ def train_continuous_pilot(
     )
 
 
-def clone_pilot(folders: list[str], seeds: list[int], out: str, epochs: int, command: str) -> None:
-    """Train a clone per seed on the sessions' solo episodes, keep the best, report its fidelity."""
+def clone_pilot(
+    folders: list[str], seeds: list[int], out: str, epochs: int, assisted: bool, command: str
+) -> None:
+    """Train a clone per seed on the sessions' solo (and ``assisted``) episodes, keep the
+    best, report its fidelity."""
     from iasa.cloning import (
         FIDELITY_FILE,
         CloneConfig,
         best_clone,
         fidelity,
         save_clone,
-        solo_demonstrations,
+        session_demonstrations,
     )
     from iasa.pilots import canonical_pilot
 
-    demos = solo_demonstrations(folders)
+    demos = session_demonstrations(folders, assisted)
+    solo = demos.solo()
     console.print(
-        f"cloning {demos.episode_count} solo episode(s), {len(demos.actions)} steps, "
+        f"cloning {solo.episode_count} solo and {demos.episode_count - solo.episode_count} "
+        f"assisted episode(s), {len(demos.actions)} steps, "
         f"pad={demos.pad}, {len(seeds)} seed(s) -> {out}"
     )
     best, _ = best_clone(demos, CloneConfig(max_epochs=epochs), seeds)
@@ -801,7 +818,10 @@ def clone_pilot(folders: list[str], seeds: list[int], out: str, epochs: int, com
         f"(uniform {m['uniform_log_likelihood']:.3f}) on {len(best.validation_episodes)} "
         "held-out episode(s)"
     )
-    table = fidelity(demos, canonical_pilot(f"bc:{out}"))
+    if not solo.episode_count:
+        console.print(f"fly it as --pilot bc:{out} (no solo episode to measure its fidelity on)")
+        return
+    table = fidelity(solo, canonical_pilot(f"bc:{out}"))
     write_table(table, os.path.join(out, FIDELITY_FILE))
     show_fidelity(table, "fidelity: the person's solo episodes and the clone on the same seeds")
     console.print(f"fly it as --pilot bc:{out} (fidelity table: {out}/{FIDELITY_FILE})")

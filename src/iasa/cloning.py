@@ -37,7 +37,7 @@ FIDELITY_FILE = "fidelity.csv"
 
 @dataclass(frozen=True)
 class Demonstrations:
-    """The person's finished solo episodes: one row per step, and where they came from."""
+    """The person's finished episodes: one row per step, and where they came from."""
 
     observations: np.ndarray  # [N, obs] float32: the state seen before acting
     actions: np.ndarray  # [N] int64: the person's action (their keys)
@@ -45,11 +45,26 @@ class Demonstrations:
     episodes: pd.DataFrame  # the session episode table's rows, in order
     pad: str
     max_episode_steps: int
-    sessions: list[dict[str, Any]]  # per session: path, solo episodes used, left out
+    sessions: list[dict[str, Any]]  # per session: path, episodes used, left out
+    assisted: np.ndarray  # [episodes] bool: flown with a copilot (the person's keys recorded)
 
     @property
     def episode_count(self) -> int:
         return len(self.episodes)
+
+    def solo(self) -> Demonstrations:
+        """Only the episodes the person flew alone (renumbered in order)."""
+        keep = ~self.assisted
+        rows = keep[self.episode]
+        renumbered = np.cumsum(keep) - 1
+        return replace(
+            self,
+            observations=self.observations[rows],
+            actions=self.actions[rows],
+            episode=renumbered[self.episode[rows]],
+            episodes=self.episodes[keep].reset_index(drop=True),
+            assisted=self.assisted[keep],
+        )
 
 
 def _session_tables(folder: str | Path) -> tuple[dict, pd.DataFrame, pd.DataFrame]:
@@ -63,9 +78,12 @@ def _session_tables(folder: str | Path) -> tuple[dict, pd.DataFrame, pd.DataFram
     return (read_meta(folder), *load_session(folder))
 
 
-def solo_demonstrations(folders: Sequence[str | Path]) -> Demonstrations:
-    """The finished solo episodes of sessions (restarted, quit or assisted ones are left out);
-    each folder a session or a Minari dataset exported from one.
+def session_demonstrations(folders: Sequence[str | Path], assisted: bool = False) -> Demonstrations:
+    """The finished solo episodes of sessions, each folder a session or a Minari dataset
+    exported from one; with ``assisted`` also the finished assisted episodes, whose
+    pilot actions are the person's own keys at every step while a copilot flew with
+    them (the states a copilot leads them into, which solo flight may never reach: the
+    data of a DAgger round). Restarted and quit episodes are left out.
 
     The sessions must share a pad and an episode step limit (the clone flies that
     environment).
@@ -75,24 +93,26 @@ def solo_demonstrations(folders: Sequence[str | Path]) -> Demonstrations:
     if not folders:
         raise ConfigError("from-sessions: give at least one session folder")
     episode_tables, step_tables, provenance, settings = [], [], [], set()
+    conditions = ["solo", "assisted"] if assisted else ["solo"]
     for folder in folders:
         meta, episodes, steps = _session_tables(folder)
         require_discrete(meta, folder, "from-sessions")  # a clone acts with six actions
-        solo = episodes["condition"] == "solo"
-        used = episodes[solo & ~episodes["partial"]]
+        chosen = episodes["condition"].isin(conditions)
+        used = episodes[chosen & ~episodes["partial"]]
         settings.add((meta["pad"], int(meta["max_episode_steps"])))
         path = str(Path(folder).resolve())
         provenance.append(
             {
                 "session": path,
-                "solo_episodes": len(used),
+                "solo_episodes": int((used["condition"] == "solo").sum()),
+                "assisted_episodes": int((used["condition"] == "assisted").sum()),
                 "left_out": {
-                    "assisted": int((~solo).sum()),
-                    "partial": int((solo & episodes["partial"]).sum()),
+                    "assisted": int((~chosen).sum()),
+                    "partial": int((chosen & episodes["partial"]).sum()),
                 },
             }
         )
-        keep = steps["condition"].eq("solo") & ~steps["partial"]
+        keep = steps["condition"].isin(conditions) & ~steps["partial"]
         episode_tables.append(used.assign(session_path=path))
         step_tables.append(steps[keep].assign(session_path=path))
     if len(settings) > 1:
@@ -103,8 +123,9 @@ def solo_demonstrations(folders: Sequence[str | Path]) -> Demonstrations:
     episodes = pd.concat(episode_tables, ignore_index=True)
     steps = pd.concat(step_tables, ignore_index=True)
     if len(episodes) < 2:
+        which = "solo or assisted" if assisted else "solo"
         raise ConfigError(
-            f"from-sessions: {len(episodes)} finished solo episode(s) in "
+            f"from-sessions: {len(episodes)} finished {which} episode(s) in "
             f"{', '.join(map(str, folders))}; a clone needs at least 2 (one to train on, "
             "one to validate)"
         )
@@ -118,6 +139,7 @@ def solo_demonstrations(folders: Sequence[str | Path]) -> Demonstrations:
         pad=pad,
         max_episode_steps=max_steps,
         sessions=provenance,
+        assisted=(episodes["condition"] == "assisted").to_numpy(),
     )
 
 
@@ -276,6 +298,7 @@ def save_clone(
         "sessions": demos.sessions,
         "episodes": demos.episode_count,
         "steps": len(demos.actions),
+        "assisted_episodes": int(demos.assisted.sum()),
         "validation_episodes": len(result.validation_episodes),
         "max_episode_steps": demos.max_episode_steps,
         "training": {**asdict(result.config), "hidden": list(result.config.hidden)},
@@ -300,7 +323,11 @@ def action_shares(actions: np.ndarray) -> dict[str, float]:
 
 def fidelity(demos: Demonstrations, spec: str, envs: int = 8) -> pd.DataFrame:
     """The person's recorded solo episodes beside the clone ``spec`` flying the same episode
-    seeds: one row each with return, outcome rates, steps and action shares."""
+    seeds: one row each with return, outcome rates, steps and action shares (assisted
+    episodes are left out: their returns are the copilot's as much as the person's)."""
+    demos = demos.solo()
+    if not demos.episode_count:
+        raise ConfigError("fidelity: no solo episode to compare the clone with")
     from iasa.copilot_env import CopilotBatch
     from iasa.interventions import InterventionConfig
     from iasa.rollout import pilot_alone, run_episodes, summarize
