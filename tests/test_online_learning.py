@@ -171,3 +171,28 @@ def test_defer_proposes_the_persons_action_in_learning_episodes_only(copilot: Pa
     assert 0.4 < agrees.mean() < 0.8  # half deferred, and the greedy choice agrees sometimes
     with pytest.raises(ConfigError, match=r"defer: 1\.5 is not allowed"):
         OnlineConfig(defer=1.5)
+
+
+def test_a_learning_penalty_changes_only_the_lambda_learned_with(
+    copilot: Path, tmp_path: Path
+) -> None:
+    """``penalty``: the reward learned from is ``raw - penalty * charged`` with that lambda
+    (the rule it flies with keeps its own)."""
+
+    def session(**config) -> OnlineLearner:
+        learner, batch = fake_learner(copilot, learning_starts=4, **config)
+        for episode in range(3):
+            fly_episode(batch, learner, seed=episode, episode=episode)
+        return learner
+
+    plain, same, lower = session(), session(penalty=0.5), session(penalty=0.0)
+    assert np.array_equal(same.learning_penalty, plain.rule.penalty)  # the rule's: 0.5
+    assert np.array_equal(lower.learning_penalty, np.zeros(1)) and lower.rule.penalty[0] == 0.5
+    assert plain.replay.charged[0, : plain.replay.size].numpy().any()  # something to charge
+    assert state_equal(plain.state(), same.state())
+    assert not state_equal(plain.state(), lower.state())
+    tolerance = save_random_copilot(tmp_path / "tolerance", "tolerance")
+    with pytest.raises(ConfigError, match="a learning penalty is for penalty and adaptive"):
+        fake_learner(tolerance, penalty=0.1)
+    with pytest.raises(ConfigError, match=r"penalty: -1\.0 is not allowed"):
+        OnlineConfig(penalty=-1.0)

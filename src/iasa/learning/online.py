@@ -90,7 +90,7 @@ from iasa.actions import NUM_ACTIONS
 from iasa.continuous_interventions import GATE
 from iasa.copilot_env import CopilotBatch
 from iasa.errors import ConfigError, check_number, check_whole
-from iasa.interventions import InterventionRule
+from iasa.interventions import CHARGING_METHODS, InterventionRule
 from iasa.learning.config import DDQNConfig, RunConfig
 from iasa.learning.continuous_policy import DeterministicActorPolicy, intervention_alphas
 from iasa.learning.continuous_replay import ContinuousReplay
@@ -129,6 +129,9 @@ class OnlineConfig:
     # Double DQN: transitions of the copilot flown with its own training pilot, put in the
     # replay before the person's (0: none); they keep what it learned in view while it adapts
     rehearsal: int = 0
+    # the lambda the copilot learns with, ``raw - penalty * charged`` (penalty and adaptive
+    # copilots; None: the one it flies with). Lower asks it to help more than it was trained to
+    penalty: float | None = None
 
     def __post_init__(self) -> None:
         if self.updates_per_step is not None:
@@ -144,6 +147,9 @@ class OnlineConfig:
         object.__setattr__(self, "frame_share", value)
         object.__setattr__(self, "epsilon", check_number("epsilon", self.epsilon, 0, 1))
         object.__setattr__(self, "defer", check_number("defer", self.defer, 0, 1))
+        if self.penalty is not None:
+            value = check_number("penalty", self.penalty, 0)
+            object.__setattr__(self, "penalty", value)
 
 
 class OnlineLearner:
@@ -180,6 +186,13 @@ class OnlineLearner:
         self.model, self.rule = model, rule
         self.config = config or OnlineConfig()
         self._check(self.config)
+        if self.config.penalty is not None and (
+            run.intervention.method not in CHARGING_METHODS or model.conditioned
+        ):
+            raise ConfigError(
+                f"penalty: {model.path} is a {run.intervention.label} copilot; a learning "
+                "penalty is for penalty and adaptive copilots (a conditioned one is dialled)"
+            )
         settings = self._settings(run)
         self.ratio = self.config.updates_per_step or 1.0 / settings.train_freq
         self.learning_starts = self.config.learning_starts
@@ -368,6 +381,13 @@ class OnlineLearner:
             self.owed += self.ratio
 
     # -- updates ---------------------------------------------------------------------
+    @property
+    def learning_penalty(self) -> np.ndarray:
+        """Each step's lambda in the learning reward: the rule's, or ``config.penalty``."""
+        if self.config.penalty is None:
+            return self.rule.penalty
+        return np.full_like(self.rule.penalty, self.config.penalty)
+
     def work(self, deadline: float | None = None) -> int:
         """Make owed updates; with a ``deadline`` (``time.perf_counter()`` seconds) only
         while one more is expected to end before it. Returns the updates made."""
@@ -390,7 +410,7 @@ class OnlineLearner:
 
     def _update(self) -> None:
         """One update as in training (then :meth:`_after_update`)."""
-        sample, penalty = self.terms(self.replay.sample(), self.rule.penalty)
+        sample, penalty = self.terms(self.replay.sample(), self.learning_penalty)
         losses = self.learner.update(sample, penalty)
         found = self.learner.non_finite(losses) or self.learner.non_finite_weights()
         if found is not None:
