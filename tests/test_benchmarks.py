@@ -1,0 +1,127 @@
+"""The benchmark scripts still run against the package: each starts (``--help``), and the
+person-in-the-loop ones fly tiny budgets with untrained copilots and write their tables.
+
+What they measure is not tested here (a benchmark's numbers are its own output); that
+they import, parse and write what their docstrings say is.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from play_helpers import save_random_copilot
+
+BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
+SCRIPTS = sorted(BENCHMARKS.glob("*.py"))
+TIMEOUT = 300
+
+
+def run_script(script: str, *args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, str(BENCHMARKS / script), *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT,
+        check=False,
+    )
+
+
+def test_every_benchmark_script_starts(tmp_path: Path) -> None:
+    """One process imports each script as ``__main__`` with ``--help`` (argparse exits 0):
+    a name a script imports from ``iasa`` that no longer exists fails here."""
+    code = (
+        "import runpy, sys\n"
+        f"sys.path.insert(0, {str(BENCHMARKS)!r})\n"
+        "failed = []\n"
+        "for path in sys.argv[1:]:\n"
+        "    sys.argv = [path, '--help']\n"
+        "    try:\n"
+        "        runpy.run_path(path, run_name='__main__')\n"
+        "    except SystemExit as stop:\n"
+        "        if stop.code not in (0, None):\n"
+        "            failed.append(path)\n"
+        "    else:\n"
+        "        failed.append(path + ' (no --help)')\n"
+        "print('FAILED', failed)\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code, *map(str, SCRIPTS)],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "FAILED []" in done.stdout, done.stdout[-2000:]
+    assert len(SCRIPTS) >= 17
+
+
+@pytest.fixture(scope="module")
+def copilots(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two untrained penalty copilots (seeds 0 and 1) in ``plain/`` and two in
+    ``relabelled/`` (the same seeds: the sets pair by seed)."""
+    root = tmp_path_factory.mktemp("copilots")
+    for folder in ("plain", "relabelled"):
+        for seed in (0, 1):
+            save_random_copilot(root / folder / f"s{seed}", "penalty", seed=seed)
+    return root
+
+
+def test_finetune_scripted_writes_every_setting_copilot_and_phase(
+    copilots: Path, tmp_path: Path
+) -> None:
+    models = [str(copilots / "plain" / s) for s in ("s0", "s1")]
+    done = run_script(
+        "finetune_scripted.py",
+        "--copilots",
+        *models,
+        "--learn-episodes",
+        "1",
+        "--eval-episodes",
+        "2",
+        "--setting",
+        "default",
+        "--setting",
+        "penalty=0.1",
+        "--out",
+        "t.csv",
+        cwd=tmp_path,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    table = pd.read_csv(tmp_path / "t.csv", keep_default_na=False)
+    phases = table.groupby(["setting", "phase"]).size().to_dict()
+    assert phases == {
+        ("", "person alone"): 1,
+        ("", "without fine-tuning"): 2,
+        ("default", "fine-tuned"): 2,
+        ("penalty=0.1", "fine-tuned"): 2,
+    }
+    assert "paired difference" in done.stdout
+    bad = run_script(
+        "finetune_scripted.py", "--copilots", *models, "--setting", "x=1", cwd=tmp_path
+    )
+    assert bad.returncode != 0 and "is not field=value" in bad.stderr
+
+
+def test_relabel_pilot_transfer_pairs_the_two_sets_by_seed(copilots: Path, tmp_path: Path) -> None:
+    plain = [str(copilots / "plain" / s) for s in ("s0", "s1")]
+    relabelled = [str(copilots / "relabelled" / s) for s in ("s0", "s1")]
+    args = ("--pilots", "noop", "--episodes", "2", "--out", "r.csv")
+    done = run_script(
+        "relabel_pilot_transfer.py", "--plain", *plain, "--relabelled", *relabelled, *args,
+        cwd=tmp_path,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    table = pd.read_csv(tmp_path / "r.csv")
+    assert len(table) == 2 * 2 * 2  # sets x copilots x (noop, the person)
+    unpaired = run_script(
+        "relabel_pilot_transfer.py", "--plain", *plain, "--relabelled", relabelled[0], *args,
+        cwd=tmp_path,
+    )  # fmt: skip
+    assert unpaired.returncode == 2 and "must have the same seeds" in unpaired.stderr
