@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -208,6 +210,23 @@ def test_play_defer_reaches_the_learner_and_the_session(copilot: Path, tmp_path:
     )
 
 
+def test_play_learning_options_reach_the_learner_and_the_session(
+    copilot: Path, tmp_path: Path
+) -> None:
+    """``--learning-rate``, ``--explore``, ``--rehearsal`` and ``--learn-penalty`` set
+    the learner's step size, exploration, rehearsal and lambda, and the session says so."""
+    app = play(tmp_path / "s", copilot, episodes=1, learning_rate=1e-3, explore=0.5,
+               rehearsal=30, learn_penalty=0.2)  # fmt: skip
+    _, steps = load_session(tmp_path / "s")
+    learner = app.learner
+    expected = OnlineConfig(learning_rate=1e-3, epsilon=0.5, rehearsal=30, penalty=0.2)
+    assert learner.config == expected
+    assert read_meta(tmp_path / "s")["online"] == asdict(expected)
+    assert learner.settings.learning_rate == 1e-3
+    assert learner.learning_penalty.tolist() == [0.2]
+    assert learner.replay.size == 30 + len(steps)  # the rehearsal's rows, then the person's
+
+
 def test_a_learning_protocol_records_learning_and_frozen_episodes(
     copilot: Path, tmp_path: Path
 ) -> None:
@@ -285,7 +304,25 @@ def test_resuming_another_session_is_refused_in_one_line(copilot: Path, tmp_path
         (["--learn", "--copilot", "COPILOT", "--out", "OUT", "--updates-per-step", "0"],
          "updates-per-step: 0.0 is not allowed"),
         (["--copilot", "COPILOT", "--out", "OUT", "--updates-per-step", "2"],
-         "updates-per-step: only with --learn"),
+         "updates-per-step: 2.0 is only used with --learn"),
+        (["--copilot", "COPILOT", "--out", "OUT", "--explore", "0.2"],
+         "explore: 0.2 is only used with --learn"),
+        (["--copilot", "COPILOT", "--out", "OUT", "--learn-penalty", "0.1"],
+         "learn-penalty: 0.1 is only used with --learn"),
+        (["--copilot", "COPILOT", "--out", "OUT", "--rehearsal", "5"],
+         "rehearsal: 5 is only used with --learn"),
+        (["--learn", "--copilot", "COPILOT", "--out", "OUT", "--rehearsal", "-1"],
+         "rehearsal: -1 is not allowed"),
+        (["--learn", "--copilot", "COPILOT", "--out", "OUT", "--learning-rate", "0"],
+         "learning-rate: 0.0 is not allowed"),
+        (["--learn", "--copilot", "COPILOT", "--out", "OUT", "--explore", "2"],
+         "explore: 2.0 is not allowed"),
+        (["--learn", "--copilot", "COPILOT", "--out", "OUT", "--learn-penalty", "nan"],
+         "learn-penalty: nan is not allowed"),
+        (["--learn", "--copilot", "BUDGET", "--out", "OUT", "--learn-penalty", "0.1"],
+         "learn-penalty: ...budget is a budget-5 copilot; a learning penalty is for penalty"),
+        (["--learn", "--copilot", "SAC", "--out", "OUT", "--rehearsal", "10"],
+         "rehearsal: Double DQN copilots only"),
         (["--copilot", "COPILOT", "--out", "OUT", "--defer", "0.3"],
          "defer: 0.3 is only used with --learn"),
         (["--learn", "--copilot", "COPILOT", "--out", "OUT", "--defer", "1.5"],
@@ -301,11 +338,17 @@ def test_learning_mistakes_are_one_line_errors(
 ) -> None:
     app = typer.Typer()
     register(app)
-    arguments = [{"COPILOT": str(copilot), "OUT": str(tmp_path / "s")}.get(a, a) for a in arguments]
+    names = {"COPILOT": str(copilot), "OUT": str(tmp_path / "s")}
+    if "BUDGET" in arguments:
+        names["BUDGET"] = str(save_random_copilot(tmp_path / "budget", "budget"))
+    if "SAC" in arguments:
+        names["SAC"] = str(save_sac_copilot(tmp_path / "sac"))
+    arguments = [names.get(a, a) for a in arguments]
     result = CliRunner().invoke(app, ["play", *arguments])
     assert result.exit_code == 2, result.output
-    assert message in result.output and "Traceback" not in result.output
-    assert len(result.output.strip().splitlines()) == 1
+    parts = message.split("...")  # "A...B": A, then B (a path between them)
+    assert re.search(".*".join(map(re.escape, parts)), result.output), result.output
+    assert "Traceback" not in result.output and len(result.output.strip().splitlines()) == 1
 
 
 # -- a real window under Xvfb: killed, then resumed ---------------------------------------

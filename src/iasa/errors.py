@@ -165,6 +165,19 @@ def renamed(name: str) -> Iterator[None]:
         raise ConfigError(f"{name}: {str(error).partition(': ')[2]}") from None
 
 
+@contextmanager
+def renaming(names: dict[str, str]) -> Iterator[None]:
+    """Report a :class:`ConfigError` about a field in ``names`` under its new name (as an
+    option of a command spells it); other errors pass unchanged."""
+    try:
+        yield
+    except ConfigError as error:
+        field, _, rest = str(error).partition(": ")
+        if field not in names:
+            raise
+        raise ConfigError(f"{names[field]}: {rest}") from None
+
+
 def from_table(
     what: str, kind: type[T], data: Any, build: Callable[[dict[str, Any]], T] | None = None
 ) -> T:

@@ -34,7 +34,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -49,7 +49,7 @@ from iasa.calibration import at_penalty, calibrate, check_conditioned
 from iasa.console import print_notice
 from iasa.continuous_env import ContinuousCopilotBatch
 from iasa.copilot_env import CopilotBatch
-from iasa.errors import ConfigError, check_choice, check_range, renamed
+from iasa.errors import ConfigError, check_choice, check_range, renaming
 from iasa.evaluation import _config_columns
 from iasa.interventions import InterventionConfig
 from iasa.io import FolderLock, check_writable
@@ -94,6 +94,26 @@ LANDERS: dict[str, tuple[type[CopilotBatch], CopilotPolicy]] = {
 }
 
 
+#: PlayConfig's learning options: the OnlineConfig field each sets, and its default
+LEARNING_OPTIONS: dict[str, tuple[str, Any]] = {
+    "updates_per_step": ("updates_per_step", None),
+    "defer": ("defer", 0.0),
+    "learning_rate": ("learning_rate", None),
+    "explore": ("epsilon", 0.0),
+    "rehearsal": ("rehearsal", 0),
+    "learn_penalty": ("penalty", None),
+}
+
+
+def option_name(name: str) -> str:
+    """A PlayConfig field as ``iasa play`` spells its option (``updates-per-step``)."""
+    return name.replace("_", "-")
+
+
+#: an OnlineConfig field as ``iasa play`` names its option, in error messages
+ONLINE_OPTION_NAMES = {key: option_name(name) for name, (key, _) in LEARNING_OPTIONS.items()}
+
+
 @dataclass
 class PlayConfig:
     """What to fly, validated at construction."""
@@ -112,8 +132,13 @@ class PlayConfig:
     penalty: float | None = None  # a conditioned copilot's starting lambda
     target_rate: float | None = None  # ... or the rate to calibrate its lambda to
     learn: bool = False  # the copilot keeps learning from the assisted episodes
-    updates_per_step: float | None = None  # with learn; None: the model's own ratio
-    defer: float = 0.0  # with learn: share of learning steps it proposes the person's action
+    # with learn, how it learns (:class:`OnlineConfig`, field in LEARNING_OPTIONS):
+    updates_per_step: float | None = None  # None: the model's own ratio
+    defer: float = 0.0  # share of learning steps it proposes the person's action
+    learning_rate: float | None = None  # Adam's step size; None: the model's
+    explore: float = 0.0  # share of learning steps that explore
+    rehearsal: int = 0  # Double DQN: transitions with its own training pilot, first
+    learn_penalty: float | None = None  # the lambda it learns with; None: the one it flies with
     actions: str | None = None  # discrete or continuous; None: the copilot's own (solo: discrete)
 
     def __post_init__(self) -> None:
@@ -154,10 +179,10 @@ class PlayConfig:
 
     def _check_learning(self) -> None:
         if not self.learn:
-            if self.updates_per_step is not None:
-                raise ConfigError("updates-per-step: only with --learn")
-            if self.defer != 0.0:
-                raise ConfigError(f"defer: {self.defer} is only used with --learn")
+            for name, (_, default) in LEARNING_OPTIONS.items():
+                value = getattr(self, name)
+                if value is not default and value != default:  # nan included
+                    raise ConfigError(f"{option_name(name)}: {value} is only used with --learn")
             return
         if self.copilot == "none":
             raise ConfigError("learn: needs a copilot to learn (--copilot MODEL), not 'none'")
@@ -166,13 +191,13 @@ class PlayConfig:
                 "learn: needs --out FOLDER, the session folder its models are saved in "
                 "(and resumed from)"
             )
-        self.online()  # checks updates_per_step and defer
+        self.online()  # checks each learning option
 
     def online(self) -> OnlineConfig:
-        """How the copilot learns (with ``learn``)."""
-        with renamed("updates-per-step"):
-            config = OnlineConfig(updates_per_step=self.updates_per_step)
-        return replace(config, defer=self.defer)  # checked as "defer", the option's name
+        """How the copilot learns (with ``learn``); a bad value is named as its option."""
+        values = {key: getattr(self, name) for name, (key, _) in LEARNING_OPTIONS.items()}
+        with renaming(ONLINE_OPTION_NAMES):
+            return OnlineConfig(**values)
 
     def plan(self) -> list[PlannedEpisode]:
         if self.protocol is not None:
@@ -394,9 +419,10 @@ class PlayApp:
         self.learner: OnlineLearner | None = None
         if config.learn:
             flight = self.flights["assisted"]
-            self.learner = OnlineLearner.resume(
-                self.folder, flight.model, flight.batch.rule, config.online(), config.seed
-            )
+            with renaming(ONLINE_OPTION_NAMES):  # e.g. rehearsal for a SAC copilot
+                self.learner = OnlineLearner.resume(
+                    self.folder, flight.model, flight.batch.rule, config.online(), config.seed
+                )
             flight.policy = self.learner.policy  # it flies with the weights it learns
 
     def close(self) -> None:

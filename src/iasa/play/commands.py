@@ -77,6 +77,31 @@ def play(
             "control is worth (0-1; default 0: it proposes its greedy action)."
         ),
     ] = 0.0,
+    learning_rate: Annotated[
+        float | None,
+        typer.Option(help="With --learn: Adam's step size (default: as trained)."),
+    ] = None,
+    explore: Annotated[
+        float,
+        typer.Option(
+            help="With --learn: share of learning steps that explore (0-1; Double DQN a "
+            "random action, SAC one sampled from its policy; default 0: you are flying)."
+        ),
+    ] = 0.0,
+    rehearsal: Annotated[
+        int,
+        typer.Option(
+            help="With --learn, Double DQN: transitions of the copilot flown with its own "
+            "training pilot, put in its replay before yours (default 0)."
+        ),
+    ] = 0,
+    learn_penalty: Annotated[
+        float | None,
+        typer.Option(
+            help="With --learn, penalty and adaptive copilots: the lambda it learns with, "
+            "reward - lambda x interventions (default: the one it flies with)."
+        ),
+    ] = None,
 ) -> None:
     """Fly the lander yourself (W/Up main engine, A/Left D/Right side engines), recorded."""
     from iasa.play.window import probe_display
@@ -101,6 +126,10 @@ def play(
         learn=learn,
         updates_per_step=updates_per_step,
         defer=defer,
+        learning_rate=learning_rate,
+        explore=explore,
+        rehearsal=rehearsal,
+        learn_penalty=learn_penalty,
     )
     app = PlayApp(config)
     if app.resumed:
