@@ -349,6 +349,7 @@ def test_learning_mistakes_are_one_line_errors(
     parts = message.split("...")  # "A...B": A, then B (a path between them)
     assert re.search(".*".join(map(re.escape, parts)), result.output), result.output
     assert "Traceback" not in result.output and len(result.output.strip().splitlines()) == 1
+    assert not (tmp_path / "s").exists()  # refused: no session folder left behind
 
 
 # -- a real window under Xvfb: killed, then resumed ---------------------------------------

@@ -398,6 +398,7 @@ class PlayApp:
         self.frame_number = 0
         self.quit_requested = False
         self.folder = Path(config.out or f"sessions/play-{datetime.now():%Y%m%d-%H%M%S}")
+        created = not self.folder.exists()
         check_writable(self.folder)  # before the window opens, not at the first episode
         # one session per folder: a second ``iasa play`` given it is refused before it
         # reads the session (released when run() ends, or here if setting up fails)
@@ -406,6 +407,8 @@ class PlayApp:
             self._open_session()
         except BaseException:
             self.close()
+            if created and not any(self.folder.iterdir()):  # refused: leave no empty folder
+                self.folder.rmdir()
             raise
 
     def _open_session(self) -> None:
