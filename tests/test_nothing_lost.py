@@ -186,6 +186,29 @@ def test_an_output_that_cannot_be_written_is_refused_before_any_work(
     assert time.perf_counter() - started < 60  # refused up front, not after training
 
 
+def test_a_refused_evaluation_leaves_no_folder_made_for_its_table(tmp_path: Path) -> None:
+    """``--out new/folders/t.csv`` is checked up front by making its folders; a command
+    refused afterwards (here: a plain copilot asked for ``--target-rate``) removes them."""
+    spec = run(0)
+    from iasa.learning.network import StackedMLP
+    from iasa.models import observation_layout
+
+    net = StackedMLP([len(observation_layout("center", "penalty")), 16, 6], [0])
+    save_model(tmp_path / "model", spec, net.member_state(0), 0.5)
+    out = tmp_path / "new" / "folders" / "t.csv"
+    result = subprocess.run(
+        [*IASA, "evaluate", str(tmp_path / "model"), "--target-rate", "0.2", "--out", str(out)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert result.returncode == 2 and "not conditioned on the penalty" in result.stderr
+    assert not (tmp_path / "new").exists()
+    (tmp_path / "kept").mkdir()  # a folder that was there stays
+    assert iasa_io.check_writable_file(tmp_path / "kept" / "a" / "t.csv") == (
+        tmp_path / "kept" / "a" / "t.csv"
+    )
+    assert [p.name for p in tmp_path.joinpath("kept").iterdir()] == []
+
+
 # -- one command per folder -----------------------------------------------------------------
 
 

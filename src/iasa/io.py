@@ -65,11 +65,23 @@ def check_writable(folder: str | Path, what: str = "out") -> Path:
 
 
 def check_writable_file(path: str | Path, what: str = "out") -> Path:
-    """Raise :class:`ConfigError` unless a file can be written at ``path`` (not a folder)."""
+    """Raise :class:`ConfigError` unless a file can be written at ``path`` (not a folder).
+
+    Folders made to find out are removed again (:func:`write_atomic` makes them when
+    the file is written), so a command refused later leaves none behind.
+    """
     path = Path(path)
     if path.is_dir():
         raise ConfigError(f"{what}: {path} is a folder; give a file name")
-    check_writable(path.parent, what)
+    missing = [p for p in (path.parent, *path.parent.parents) if not p.exists()]
+    try:
+        check_writable(path.parent, what)
+    finally:
+        for folder in missing:  # deepest first
+            try:
+                folder.rmdir()
+            except OSError:  # not made here, or no longer empty
+                break
     return path
 
 
