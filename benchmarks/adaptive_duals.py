@@ -187,8 +187,7 @@ def plot_training(curves: pd.DataFrame, rules: list[str], path: Path) -> None:
         handles.append(plt.Line2D([], [], color="gray", ls=":", label="executed rate"))
     figure.legend(handles=handles, loc="upper center", ncol=len(handles), fontsize=8)
     figure.tight_layout(rect=(0, 0, 1, 0.96))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=110)
+    write_atomic(path, lambda tmp: figure.savefig(tmp, format=path.suffix[1:] or "png", dpi=110))
     plt.close(figure)
 
 

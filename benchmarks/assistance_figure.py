@@ -29,6 +29,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
+from iasa.io import write_atomic
 from iasa.reporting.figures import ci_error
 from iasa.stats import bootstrap_ci
 
@@ -270,8 +271,8 @@ def main() -> None:
                 labels.append(label)
     figure.legend(handles, labels, loc="upper center", ncol=len(labels), fontsize=9)
     figure.tight_layout(rect=(0, 0, 1, 0.95))
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(args.out, dpi=100)
+    out = Path(args.out)
+    write_atomic(out, lambda tmp: figure.savefig(tmp, format=out.suffix[1:] or "png", dpi=100))
     print(f"wrote {args.out}")
 
     for name, table in dialled.items():

@@ -41,6 +41,7 @@ from finetune_scripted import evaluate, interval, person_batch, share_interval
 
 from iasa.cloning import CloneConfig, Demonstrations, best_clone, fidelity, save_clone
 from iasa.interventions import InterventionConfig
+from iasa.io import write_atomic
 from iasa.lander import MAX_EPISODE_STEPS
 from iasa.learning.config import RunConfig
 from iasa.learning.policy import PopulationPolicy
@@ -230,7 +231,7 @@ def with_person(runs: list[RunConfig], clones: dict[str, str], args) -> pd.DataF
             }
         )
     results = pd.DataFrame(rows)
-    results.to_csv(path, index=False)
+    write_atomic(path, lambda tmp: results.to_csv(tmp, index=False))
     return results
 
 

@@ -23,6 +23,7 @@ import pandas as pd
 
 from iasa.evaluation import evaluate_models, evaluate_pilot_alone
 from iasa.interventions import MAIN_PARAMETER, METHODS, InterventionConfig
+from iasa.io import write_atomic
 from iasa.learning.config import RunConfig
 from iasa.learning.runner import train_runs
 from iasa.models import load_model
@@ -82,7 +83,7 @@ def main() -> None:
         .mean()
         .reset_index()
     )
-    per_copilot.to_csv(args.out / "copilots.csv", index=False)
+    write_atomic(args.out / "copilots.csv", lambda tmp: per_copilot.to_csv(tmp, index=False))
     print(f"\n{args.episodes} held-out episodes per copilot; mean over seeds [95% CI]")
     for pilot in args.pilots:
         alone = evaluate_pilot_alone(pilot, episodes=args.episodes, actions="continuous").episodes

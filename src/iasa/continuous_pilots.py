@@ -11,7 +11,8 @@ over at ``reset`` by :func:`~iasa.pilots.pilot_rng`) and its parameters:
 - ``optimal``: a SAC agent trained alone on the full state (``iasa train-pilot
   --actions continuous``), flown deterministically from
   ``iasa/pilot_models/{pad}-continuous/`` (:func:`iasa.pilot_factory.continuous_optimal_policy`);
-  none is shipped yet, so it is refused in one line (:func:`check_continuous_pilot`).
+  shipped for the centre pad only (279.3, 100% success; ``PROVENANCE.md``), so on the
+  random pad it is refused in one line (:func:`check_continuous_pilot`).
 - ``laggy``: repeats its previous command with probability ``p`` (0.8), else
   takes its base policy's; nothing is repeated on an episode's first step.
 
