@@ -296,41 +296,30 @@ def test_resuming_another_session_is_refused_in_one_line(copilot: Path, tmp_path
                            max_episode_steps=40))  # fmt: skip
 
 
+LEARNING = ["--learn", "--copilot", "COPILOT", "--out", "OUT"]
+#: (option, value, as shown) without --learn, and bad values with it
+NOT_LEARNING = [("updates-per-step", "2", "2.0"), ("explore", "0.2", "0.2"),
+                ("learn-penalty", "0.1", "0.1"), ("rehearsal", "5", "5"),
+                ("defer", "0.3", "0.3")]  # fmt: skip
+BAD_VALUES = [("updates-per-step", "0", "0.0"), ("rehearsal", "-1", "-1"),
+              ("learning-rate", "0", "0.0"), ("explore", "2", "2.0"),
+              ("learn-penalty", "nan", "nan"), ("defer", "1.5", "1.5"), ("defer", "nan", "nan"),
+              ("protocol", "0", "0")]  # fmt: skip
+
+
 @pytest.mark.parametrize(
     ("arguments", "message"),
     [
         (["--learn"], "learn: needs a copilot"),
         (["--learn", "--copilot", "COPILOT"], "learn: needs --out"),
-        (["--learn", "--copilot", "COPILOT", "--out", "OUT", "--updates-per-step", "0"],
-         "updates-per-step: 0.0 is not allowed"),
-        (["--copilot", "COPILOT", "--out", "OUT", "--updates-per-step", "2"],
-         "updates-per-step: 2.0 is only used with --learn"),
-        (["--copilot", "COPILOT", "--out", "OUT", "--explore", "0.2"],
-         "explore: 0.2 is only used with --learn"),
-        (["--copilot", "COPILOT", "--out", "OUT", "--learn-penalty", "0.1"],
-         "learn-penalty: 0.1 is only used with --learn"),
-        (["--copilot", "COPILOT", "--out", "OUT", "--rehearsal", "5"],
-         "rehearsal: 5 is only used with --learn"),
-        (["--learn", "--copilot", "COPILOT", "--out", "OUT", "--rehearsal", "-1"],
-         "rehearsal: -1 is not allowed"),
-        (["--learn", "--copilot", "COPILOT", "--out", "OUT", "--learning-rate", "0"],
-         "learning-rate: 0.0 is not allowed"),
-        (["--learn", "--copilot", "COPILOT", "--out", "OUT", "--explore", "2"],
-         "explore: 2.0 is not allowed"),
-        (["--learn", "--copilot", "COPILOT", "--out", "OUT", "--learn-penalty", "nan"],
-         "learn-penalty: nan is not allowed"),
+        *[([*LEARNING[1:], f"--{option}", value], f"{option}: {shown} is only used with --learn")
+          for option, value, shown in NOT_LEARNING],
+        *[([*LEARNING, f"--{option}", value], f"{option}: {shown} is not allowed")
+          for option, value, shown in BAD_VALUES],
         (["--learn", "--copilot", "BUDGET", "--out", "OUT", "--learn-penalty", "0.1"],
          "learn-penalty: ...budget is a budget-5 copilot; a learning penalty is for penalty"),
         (["--learn", "--copilot", "SAC", "--out", "OUT", "--rehearsal", "10"],
          "rehearsal: Double DQN copilots only"),
-        (["--copilot", "COPILOT", "--out", "OUT", "--defer", "0.3"],
-         "defer: 0.3 is only used with --learn"),
-        (["--learn", "--copilot", "COPILOT", "--out", "OUT", "--defer", "1.5"],
-         "defer: 1.5 is not allowed"),
-        (["--learn", "--copilot", "COPILOT", "--out", "OUT", "--defer", "nan"],
-         "defer: nan is not allowed"),
-        (["--learn", "--copilot", "COPILOT", "--out", "OUT", "--protocol", "0"],
-         "protocol: 0 is not allowed"),
     ],
 )  # fmt: skip
 def test_learning_mistakes_are_one_line_errors(
