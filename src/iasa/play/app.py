@@ -34,7 +34,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -94,14 +94,14 @@ LANDERS: dict[str, tuple[type[CopilotBatch], CopilotPolicy]] = {
 }
 
 
-#: PlayConfig's learning options: the OnlineConfig field each sets, and its default
-LEARNING_OPTIONS: dict[str, tuple[str, Any]] = {
-    "updates_per_step": ("updates_per_step", None),
-    "defer": ("defer", 0.0),
-    "learning_rate": ("learning_rate", None),
-    "explore": ("epsilon", 0.0),
-    "rehearsal": ("rehearsal", 0),
-    "learn_penalty": ("penalty", None),
+#: PlayConfig's learning options and the OnlineConfig field each sets
+LEARNING_OPTIONS = {
+    "updates_per_step": "updates_per_step",
+    "defer": "defer",
+    "learning_rate": "learning_rate",
+    "explore": "epsilon",
+    "rehearsal": "rehearsal",
+    "learn_penalty": "penalty",
 }
 
 
@@ -111,7 +111,7 @@ def option_name(name: str) -> str:
 
 
 #: an OnlineConfig field as ``iasa play`` names its option, in error messages
-ONLINE_OPTION_NAMES = {key: option_name(name) for name, (key, _) in LEARNING_OPTIONS.items()}
+ONLINE_OPTION_NAMES = {key: option_name(name) for name, key in LEARNING_OPTIONS.items()}
 
 
 @dataclass
@@ -132,7 +132,7 @@ class PlayConfig:
     penalty: float | None = None  # a conditioned copilot's starting lambda
     target_rate: float | None = None  # ... or the rate to calibrate its lambda to
     learn: bool = False  # the copilot keeps learning from the assisted episodes
-    # with learn, how it learns (:class:`OnlineConfig`, field in LEARNING_OPTIONS):
+    # with learn, how it learns (the OnlineConfig field of each: LEARNING_OPTIONS):
     updates_per_step: float | None = None  # None: the model's own ratio
     defer: float = 0.0  # share of learning steps it proposes the person's action
     learning_rate: float | None = None  # Adam's step size; None: the model's
@@ -179,9 +179,10 @@ class PlayConfig:
 
     def _check_learning(self) -> None:
         if not self.learn:
-            for name, (_, default) in LEARNING_OPTIONS.items():
+            defaults = {f.name: f.default for f in fields(self)}
+            for name in LEARNING_OPTIONS:
                 value = getattr(self, name)
-                if value is not default and value != default:  # nan included
+                if value != defaults[name]:  # nan included
                     raise ConfigError(f"{option_name(name)}: {value} is only used with --learn")
             return
         if self.copilot == "none":
@@ -195,7 +196,7 @@ class PlayConfig:
 
     def online(self) -> OnlineConfig:
         """How the copilot learns (with ``learn``); a bad value is named as its option."""
-        values = {key: getattr(self, name) for name, (key, _) in LEARNING_OPTIONS.items()}
+        values = {key: getattr(self, name) for name, key in LEARNING_OPTIONS.items()}
         with renaming(ONLINE_OPTION_NAMES):
             return OnlineConfig(**values)
 
