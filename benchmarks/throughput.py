@@ -172,9 +172,17 @@ def main() -> None:
     parser.add_argument(
         "--only", choices=("dqn", "sac"), default=None, help="measure only these rows"
     )
+    parser.add_argument(
+        "--solo-pairs",
+        type=int,
+        default=3,
+        help="one-copilot CPU comparisons, each SB3 then ours, side by side (median reported)",
+    )
     args = parser.parse_args()
+    if args.solo_pairs < 1:
+        parser.error(f"--solo-pairs: {args.solo_pairs} is not allowed; it must be at least 1")
     if args.only != "sac":
-        dqn_rows(args.quick, args.members)
+        dqn_rows(args.quick, args.members, args.solo_pairs)
     if args.only != "dqn":
         from sac_throughput import compare  # benchmarks/ is on the path of its scripts
 
@@ -182,7 +190,13 @@ def main() -> None:
         compare(args.quick)
 
 
-def dqn_rows(quick: bool, members: int) -> None:
+def solo_ratios(steps: int, pairs: int) -> list[tuple[float, float]]:
+    """``pairs`` measurements of (SB3's, ours) CPU seconds per step of one copilot, each
+    pair run back to back so that both meet the machine in the same state."""
+    return [(_sb3(steps)[1], trainer_cpu_per_step(steps)) for _ in range(pairs)]
+
+
+def dqn_rows(quick: bool, members: int, solo_pairs: int = 3) -> None:
     """The environment, our Double DQN trainer and SB3's DQN, with their ratios."""
     env_steps = 20_000 if quick else 60_000
     train_steps = 3_000 if quick else 6_000
@@ -206,22 +220,28 @@ def dqn_rows(quick: bool, members: int) -> None:
         f"copilot env (laggy pilot), batch of 64        {batch:10,.0f}"
         f"   cost x{bare / batch:.2f} of bare per step"
     )
-    sb3, sb3_cpu = _sb3(sb3_steps)
+    sb3 = _sb3(sb3_steps)[0]
     print(f"SB3 DQN on the copilot env, one process       {sb3:10,.0f}")
     ours1 = trainer_steps_per_second(train_steps, members)
     print(f"ours, population of {members}, one process       {ours1:10,.0f}")
     ours2 = in_processes(trainer_steps_per_second, 2, train_steps, members)
     print(f"ours, 2 processes x {members} copilots             {ours2:10,.0f}")
-    solo_cpu = trainer_cpu_per_step(sb3_steps)
-    print(
-        f"CPU per step, one copilot alone: ours {solo_cpu * 1e3:.3f} ms, SB3 {sb3_cpu * 1e3:.3f} ms"
-    )
+    pairs = solo_ratios(sb3_steps, solo_pairs)
+    for k, (theirs, ours) in enumerate(pairs):
+        print(
+            f"CPU per step, one copilot alone (pair {k + 1}): ours {ours * 1e3:.3f} ms, "
+            f"SB3 {theirs * 1e3:.3f} ms, x{theirs / ours:.2f}"
+        )
+    ratios = sorted(theirs / ours for theirs, ours in pairs)
     print()
     print(f"ours (1 core)  / bare env (1 core):     {ours1 / bare:.2f}   (goal >= 0.35)")
     print(f"ours (2 cores) / SB3 DQN (1 core):      x{ours2 / sb3:.1f}   (goal >= 30)")
     print(f"ours (2 cores) / bare env (2 cores):    {ours2 / bare2:.2f}")
     print(f"ours (1 core)  / SB3 DQN (1 core):      x{ours1 / sb3:.1f}")
-    print(f"one copilot, SB3 CPU / ours CPU:        x{sb3_cpu / solo_cpu:.1f}   (goal >= 3)")
+    print(
+        f"one copilot, SB3 CPU / ours CPU:        x{float(np.median(ratios)):.1f}   (goal >= 3;"
+        f" median of {len(ratios)} pairs, lowest x{ratios[0]:.2f})"
+    )
     print("(ours and SB3 both start updating after 100 steps, then update once per step)")
 
 

@@ -287,11 +287,18 @@ def recorded_run(folder: Path) -> RunConfig | None:
 
     Only the sidecar is read: a folder whose weights are broken can still be replaced.
     """
+    found = _recorded(folder)
+    return None if found is None else found[0]
+
+
+def _recorded(folder: Path) -> tuple[RunConfig, dict] | None:
+    """The run a folder's sidecar records and the sidecar itself, read once, or ``None``."""
     sidecar = folder / SIDECAR_FILE
     if not sidecar.is_file():
         return None
     try:
-        return RunConfig.from_dict(json.loads(sidecar.read_text())["run"])
+        meta = json.loads(sidecar.read_text())
+        return RunConfig.from_dict(meta["run"]), meta
     except (ConfigError, json.JSONDecodeError, KeyError, TypeError, UnicodeDecodeError) as error:
         raise ConfigError(
             f"out: {folder} holds a model this run cannot read ({error}); "
@@ -307,15 +314,16 @@ def check_folder(folder: Path, run: RunConfig, overwrite: bool = False) -> bool:
     """
     if overwrite:
         return False
-    found = recorded_run(folder)
-    if found is None:
+    recorded = _recorded(folder)
+    if recorded is None:
         return False
+    found, meta = recorded
     if found != run:
         raise ConfigError(
             f"out: {folder} holds a different run ({found.label}, {found.steps} steps); "
             "choose another --out folder, or pass --overwrite to replace it"
         )
-    check_pilot_weights(folder, run)
+    _check_digest(folder, run, meta)
     return True
 
 
@@ -324,9 +332,15 @@ def check_pilot_weights(folder: Path, run: RunConfig) -> None:
     than its pilot has now (a clone trained again at the same path): the same config,
     another pilot. Sidecars without the digest (older runs) are not checked."""
     try:
-        recorded = json.loads((folder / SIDECAR_FILE).read_text()).get(PILOT_WEIGHTS_KEY)
-    except (OSError, ValueError, AttributeError):
+        meta = json.loads((folder / SIDECAR_FILE).read_text())
+    except (OSError, ValueError):
         return
+    _check_digest(folder, run, meta)
+
+
+def _check_digest(folder: Path, run: RunConfig, meta: object) -> None:
+    """:func:`check_pilot_weights` on a sidecar already read (``meta``)."""
+    recorded = meta.get(PILOT_WEIGHTS_KEY) if isinstance(meta, dict) else None
     if recorded is not None and recorded != pilot_weights_digest([run.pilot]):
         raise ConfigError(
             f"out: {folder} holds this run trained with other pilot weights (pilot "
