@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from play_helpers import save_random_copilot
+from play_helpers import save_random_copilot, save_sac_copilot
 
 BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
 SCRIPTS = sorted(BENCHMARKS.glob("*.py"))
@@ -125,3 +125,22 @@ def test_relabel_pilot_transfer_pairs_the_two_sets_by_seed(copilots: Path, tmp_p
         cwd=tmp_path,
     )  # fmt: skip
     assert unpaired.returncode == 2 and "must have the same seeds" in unpaired.stderr
+
+
+def test_gate_margins_opens_the_gate_by_the_margin(tmp_path: Path) -> None:
+    """An always-open gate (margin -2) intervenes on every step; a gate opened only above
+    2 never does; both fly the same evaluation episodes, tabulated in ``--out``."""
+    model = save_sac_copilot(tmp_path / "sac", "penalty")
+    out = tmp_path / "margins.csv"
+    done = run_script(
+        "gate_margins.py", str(model), "--episodes", "1", "--margins", "-2", "2",
+        "--out", str(out), cwd=tmp_path,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    table = pd.read_csv(out)
+    assert len(table) == 3 and table["margin"].isna().sum() == 1  # as trained, -2, 2
+    rates = table.set_index(table["margin"].fillna(0.0))["intervention_rate"]
+    assert rates[-2.0] == 1.0 and rates[2.0] == 0.0
+    assert table["undecided_0.5"].between(0, 1).all()
+    bad = run_script("gate_margins.py", str(tmp_path / "none"), cwd=tmp_path)
+    assert bad.returncode != 0 and "error:" in bad.stderr and "Traceback" not in bad.stderr
