@@ -15,6 +15,9 @@ starts and one update per step, on one PyTorch thread.
 Goals (issue 11): our trainer in one process at least 0.35 of the bare
 environment's steps/s, at least 30x SB3's DQN on two processes, and one
 copilot alone at least 3x SB3's DQN per CPU-second (``time.process_time``).
+SB3's steps/s, the reference of the population ratios, is the median of all its
+runs in the script (one, then one per ``--solo-pairs`` pair), and the one-copilot
+ratio the median of the pairs: one run of either moved by a third between runs.
 """
 
 from __future__ import annotations
@@ -190,10 +193,10 @@ def main() -> None:
         compare(args.quick)
 
 
-def solo_ratios(steps: int, pairs: int) -> list[tuple[float, float]]:
-    """``pairs`` measurements of (SB3's, ours) CPU seconds per step of one copilot, each
-    pair run back to back so that both meet the machine in the same state."""
-    return [(_sb3(steps)[1], trainer_cpu_per_step(steps)) for _ in range(pairs)]
+def solo_ratios(steps: int, pairs: int) -> list[tuple[float, float, float]]:
+    """``pairs`` measurements of SB3's steps/s and its and our CPU seconds per step of one
+    copilot, each pair run back to back so that both meet the machine in the same state."""
+    return [(*_sb3(steps), trainer_cpu_per_step(steps)) for _ in range(pairs)]
 
 
 def dqn_rows(quick: bool, members: int, solo_pairs: int = 3) -> None:
@@ -220,19 +223,25 @@ def dqn_rows(quick: bool, members: int, solo_pairs: int = 3) -> None:
         f"copilot env (laggy pilot), batch of 64        {batch:10,.0f}"
         f"   cost x{bare / batch:.2f} of bare per step"
     )
-    sb3 = _sb3(sb3_steps)[0]
-    print(f"SB3 DQN on the copilot env, one process       {sb3:10,.0f}")
+    first_sb3 = _sb3(sb3_steps)[0]
+    print(f"SB3 DQN on the copilot env, one process       {first_sb3:10,.0f}")
     ours1 = trainer_steps_per_second(train_steps, members)
     print(f"ours, population of {members}, one process       {ours1:10,.0f}")
     ours2 = in_processes(trainer_steps_per_second, 2, train_steps, members)
     print(f"ours, 2 processes x {members} copilots             {ours2:10,.0f}")
     pairs = solo_ratios(sb3_steps, solo_pairs)
-    for k, (theirs, ours) in enumerate(pairs):
+    for k, (_, theirs, ours) in enumerate(pairs):
         print(
             f"CPU per step, one copilot alone (pair {k + 1}): ours {ours * 1e3:.3f} ms, "
             f"SB3 {theirs * 1e3:.3f} ms, x{theirs / ours:.2f}"
         )
-    ratios = sorted(theirs / ours for theirs, ours in pairs)
+    ratios = sorted(theirs / ours for _, theirs, ours in pairs)
+    # SB3's rate, the reference of the population ratios, as the median of every run of it
+    # (one 6,000-step run moved by 602-883 steps/s between runs of this script)
+    sb3_rates = [first_sb3, *(rate for rate, _, _ in pairs)]
+    sb3 = float(np.median(sb3_rates))
+    shown = ", ".join(f"{rate:,.0f}" for rate in sb3_rates)
+    print(f"SB3 DQN, median of {len(sb3_rates)} runs (steps/s)        {sb3:10,.0f}   ({shown})")
     print()
     print(f"ours (1 core)  / bare env (1 core):     {ours1 / bare:.2f}   (goal >= 0.35)")
     print(f"ours (2 cores) / SB3 DQN (1 core):      x{ours2 / sb3:.1f}   (goal >= 30)")
