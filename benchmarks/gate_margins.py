@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from iasa.continuous_env import ContinuousCopilotBatch
 from iasa.continuous_interventions import GATE
 from iasa.errors import ConfigError
+from iasa.evaluation import evaluation_batch
 from iasa.io import write_text_atomic
 from iasa.learning.continuous_policy import copilot_policy
 from iasa.models import load_model
@@ -42,15 +42,7 @@ def fly(folder: Path, episodes: int, margin: float | None) -> dict[str, float]:
     run = model.run
     if run.actions != "continuous":
         raise ConfigError(f"model {folder}: a {run.actions} copilot; give continuous ones")
-    batch = ContinuousCopilotBatch(
-        ENVS,
-        run.pilot,
-        [run.intervention] * ENVS,
-        pad=run.pad,
-        pilot_params=dict(run.pilot_params) or None,
-        adapt_penalty=False,
-    )
-    batch.rule.set_penalty(np.full(ENVS, model.penalty))
+    batch = evaluation_batch([model], run.pilot, dict(run.pilot_params), run.pad, run.actions, ENVS)
     policy = copilot_policy([model], batch, ENVS)
     gates: list[np.ndarray] = []
 

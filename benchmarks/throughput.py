@@ -193,7 +193,7 @@ def main() -> None:
         compare(args.quick)
 
 
-def solo_ratios(steps: int, pairs: int) -> list[tuple[float, float, float]]:
+def solo_measurements(steps: int, pairs: int) -> list[tuple[float, float, float]]:
     """``pairs`` measurements of SB3's steps/s and its and our CPU seconds per step of one
     copilot, each pair run back to back so that both meet the machine in the same state."""
     return [(*_sb3(steps), trainer_cpu_per_step(steps)) for _ in range(pairs)]
@@ -229,7 +229,7 @@ def dqn_rows(quick: bool, members: int, solo_pairs: int = 3) -> None:
     print(f"ours, population of {members}, one process       {ours1:10,.0f}")
     ours2 = in_processes(trainer_steps_per_second, 2, train_steps, members)
     print(f"ours, 2 processes x {members} copilots             {ours2:10,.0f}")
-    pairs = solo_ratios(sb3_steps, solo_pairs)
+    pairs = solo_measurements(sb3_steps, solo_pairs)
     for k, (_, theirs, ours) in enumerate(pairs):
         print(
             f"CPU per step, one copilot alone (pair {k + 1}): ours {ours * 1e3:.3f} ms, "
@@ -237,7 +237,7 @@ def dqn_rows(quick: bool, members: int, solo_pairs: int = 3) -> None:
         )
     ratios = sorted(theirs / ours for _, theirs, ours in pairs)
     # SB3's rate, the reference of the population ratios, as the median of every run of it
-    # (one 6,000-step run moved by 602-883 steps/s between runs of this script)
+    # (one 6,000-step run read 602-897 steps/s in runs of this script on one day)
     sb3_rates = [first_sb3, *(rate for rate, _, _ in pairs)]
     sb3 = float(np.median(sb3_rates))
     shown = ", ".join(f"{rate:,.0f}" for rate in sb3_rates)

@@ -124,17 +124,7 @@ def evaluate_models(
     k = max(1, min(envs_per_model, episodes))
     tables, step_tables = [], []
     for (flown_by, params, pad, _, _, actions), members in groups.items():
-        configs = [m.run.intervention for m in members for _ in range(k)]
-        batch_class = ContinuousCopilotBatch if actions == "continuous" else CopilotBatch
-        batch = batch_class(
-            len(configs),
-            flown_by,
-            configs,
-            pad=pad,
-            pilot_params=dict(params) or None,
-            adapt_penalty=False,
-        )
-        batch.rule.set_penalty(np.repeat([m.penalty for m in members], k))
+        batch = evaluation_batch(members, flown_by, dict(params), pad, actions, k)
         result = run_episodes(
             batch,
             copilot_policy(members, batch, k),
@@ -150,6 +140,30 @@ def evaluate_models(
     steps = _concat(step_tables)
     steps = None if steps is None else steps.drop(columns="member")
     return Evaluation(_concat(tables).drop(columns="member"), steps)
+
+
+def evaluation_batch(
+    members: list[Model],
+    pilot: str,
+    pilot_params: dict[str, Any],
+    pad: str,
+    actions: str,
+    envs_per_model: int,
+) -> CopilotBatch:
+    """The landers :func:`evaluate_models` flies copilots of one method and network on:
+    ``envs_per_model`` consecutive ones per model, each model's lambda frozen."""
+    configs = [m.run.intervention for m in members for _ in range(envs_per_model)]
+    batch_class = ContinuousCopilotBatch if actions == "continuous" else CopilotBatch
+    batch = batch_class(
+        len(configs),
+        pilot,
+        configs,
+        pad=pad,
+        pilot_params=pilot_params or None,
+        adapt_penalty=False,
+    )
+    batch.rule.set_penalty(np.repeat([m.penalty for m in members], envs_per_model))
+    return batch
 
 
 def evaluate_pilot_alone(
