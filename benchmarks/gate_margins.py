@@ -28,20 +28,25 @@ from iasa.errors import ConfigError
 from iasa.evaluation import evaluation_batch
 from iasa.io import write_text_atomic
 from iasa.learning.continuous_policy import copilot_policy
-from iasa.models import load_model
+from iasa.models import Model, load_model
 from iasa.rollout import run_episodes, summarize
 from iasa.seeding import EVAL_SEED
 
 ENVS = 4  # landers per copilot, side by side
 
 
-def fly(folder: Path, episodes: int, margin: float | None) -> dict[str, float]:
+def load_continuous(folder: Path) -> Model:
+    """The copilot saved in ``folder``; a discrete one is refused."""
+    model = load_model(folder)
+    if model.run.actions != "continuous":
+        raise ConfigError(f"model {folder}: a {model.run.actions} copilot; give continuous ones")
+    return model
+
+
+def fly(model: Model, episodes: int, margin: float | None) -> dict[str, float]:
     """One copilot's ``episodes`` evaluation episodes, its gate opened where it exceeds
     ``margin`` (``None``: as trained); the summary and the recorded gates' shares."""
-    model = load_model(folder)
     run = model.run
-    if run.actions != "continuous":
-        raise ConfigError(f"model {folder}: a {run.actions} copilot; give continuous ones")
     batch = evaluation_batch([model], run.pilot, dict(run.pilot_params), run.pad, run.actions, ENVS)
     policy = copilot_policy([model], batch, ENVS)
     gates: list[np.ndarray] = []
@@ -78,8 +83,9 @@ def main() -> None:
     rows = []
     try:
         for folder in args.models:
+            model = load_continuous(folder)
             for margin in [None, *args.margins]:
-                row = {"model": folder.name, "margin": margin, **fly(folder, args.episodes, margin)}
+                row = {"model": folder.name, "margin": margin, **fly(model, args.episodes, margin)}
                 rows.append(row)
                 shown = "as trained" if margin is None else margin
                 line = (

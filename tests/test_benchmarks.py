@@ -142,5 +142,6 @@ def test_gate_margins_opens_the_gate_by_the_margin(tmp_path: Path) -> None:
     rates = table.set_index(table["margin"].fillna(0.0))["intervention_rate"]
     assert rates[-2.0] == 1.0 and rates[2.0] == 0.0
     assert table["undecided_0.5"].between(0, 1).all()
+    assert (table["undecided_0.25"] <= table["undecided_0.5"]).all()  # a narrower band
     bad = run_script("gate_margins.py", str(tmp_path / "none"), cwd=tmp_path)
     assert bad.returncode != 0 and "error:" in bad.stderr and "Traceback" not in bad.stderr
