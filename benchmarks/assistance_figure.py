@@ -176,8 +176,14 @@ def main() -> None:
         help="with --sweep: NAME=copilots.parquet of other conditioned copilots, drawn as NAME "
         "(comma-separated tables: a row of the first wins, e.g. a recalibration's)",
     )
+    parser.add_argument(
+        "--conditioned-label",
+        default="conditioned",
+        help="the legend's name for the conditioned copilots of --sweep (e.g. with their range)",
+    )
     parser.add_argument("--out", default="docs/images/assistance.png")
     args = parser.parse_args()
+    legend = {"conditioned": args.conditioned_label}
     variants = {}
     for item in args.variant:
         name, _, path = item.partition("=")
@@ -214,7 +220,13 @@ def main() -> None:
             rate = mine["intervention_rate"].to_numpy()
             yerr = ci_error(mine, "intervention_rate")
             ax.errorbar(
-                mine["target"], rate, yerr=yerr, capsize=2, ms=4, label=name, **STYLES[name]
+                mine["target"],
+                rate,
+                yerr=yerr,
+                capsize=2,
+                ms=4,
+                label=legend.get(name, name),
+                **STYLES[name],
             )
         ax.set(xlim=(0, 0.6), ylim=(0, 0.6), title=f"{pilot}: rate asked for and got")
         ax.set_xlabel("target intervention rate")
@@ -224,7 +236,12 @@ def main() -> None:
         ax = axes[1, column]
         for name, table in curves.items():
             curve = table[table["pilot"] == pilot].sort_values("intervention_rate")
-            ax.plot(curve["intervention_rate"], curve["return"], label=name, **STYLES[name])
+            ax.plot(
+                curve["intervention_rate"],
+                curve["return"],
+                label=legend.get(name, name),
+                **STYLES[name],
+            )
         if "penalty" in tables:
             fixed = penalty[penalty["pilot"] == pilot]
             ax.errorbar(

@@ -145,3 +145,23 @@ def test_gate_margins_opens_the_gate_by_the_margin(tmp_path: Path) -> None:
     assert (table["undecided_0.25"] <= table["undecided_0.5"]).all()  # a narrower band
     bad = run_script("gate_margins.py", str(tmp_path / "none"), cwd=tmp_path)
     assert bad.returncode != 0 and "error:" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_assistance_figure_draws_the_kept_tables(tmp_path: Path) -> None:
+    """The README figure from the tables in docs/results/assistance-dial: written where
+    asked, with each copilot's rate summary (the adaptive default within 0.03 at 20/20)."""
+    tables = BENCHMARKS.parent / "docs" / "results" / "assistance-dial"
+    sweep = ",".join(
+        str(tables / f"{name}-copilots.parquet")
+        for name in ("adaptive-500k", "assistance-500k", "penalty-500k")
+    )
+    variant = f"narrow={tables / 'conditioned-dial-30-500k-copilots.parquet'}"
+    out = tmp_path / "figure.png"
+    done = run_script(
+        "assistance_figure.py", "--sweep", sweep, "--variant", variant,
+        "--conditioned-label", "conditioned, lambda 0.01-100", "--out", str(out), cwd=tmp_path,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert out.stat().st_size > 10_000
+    assert "narrow: target -> achieved rate" in done.stdout
+    assert "within 0.03: 20/20" in done.stdout.split("adaptive (default):")[1].split("\n\n")[0]
