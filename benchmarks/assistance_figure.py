@@ -293,7 +293,8 @@ def main() -> None:
     print(f"wrote {args.out}")
 
     for name, table in dialled.items():
-        print(f"\n{name}: target -> achieved rate, return, success (mean [95% CI] over seeds)")
+        shown = legend.get(name, name)
+        print(f"\n{shown}: target -> achieved rate, return, success (mean [95% CI] over seeds)")
         misses = (table["intervention_rate"] - table["target"]).abs()
         print(
             f"mean |miss| {misses.mean():.3f}, worst {misses.max():.3f}, within 0.03: "

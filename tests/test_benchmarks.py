@@ -164,4 +164,6 @@ def test_assistance_figure_draws_the_kept_tables(tmp_path: Path) -> None:
     assert done.returncode == 0, done.stderr[-2000:]
     assert out.stat().st_size > 10_000
     assert "narrow: target -> achieved rate" in done.stdout
+    assert "conditioned, lambda 0.01-100: target -> achieved rate" in done.stdout  # the label
+    assert "\nconditioned: target" not in done.stdout
     assert "within 0.03: 20/20" in done.stdout.split("adaptive (default):")[1].split("\n\n")[0]

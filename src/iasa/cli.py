@@ -218,8 +218,8 @@ def train(
         typer.Option(
             help="LOW,HIGH: one copilot conditioned on the penalty, for every lambda in the "
             "range (penalty method; lambda drawn log-uniformly per training episode). "
-            "0.1,30 is the range we recommend: target rates 0.05-0.5 in reach for every "
-            "pilot (docs/adaptive.md, section 17)."
+            "0.1,30 is the range we recommend: target rates 0.05-0.5 were in reach for each "
+            "simulated pilot measured (docs/adaptive.md, section 17)."
         ),
     ] = None,
     relabel: Annotated[
