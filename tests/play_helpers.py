@@ -266,3 +266,28 @@ if __name__ == "__main__":
         fly_learning_session(out, copilot, int(episodes), int(slow_from))
     else:
         raise SystemExit("usage: play_helpers.py fly OUT | learn OUT COPILOT EPISODES SLOW_FROM")
+
+
+def save_constant_piece(
+    folder: str | Path, penalty_range: tuple[float, float], takes_over: bool, **run
+) -> Path:
+    """A penalty-conditioned copilot (noop pilot, centre pad) whose greedy action is always
+    0 (``takes_over``: from the noop pilot's 1, an intervention) or always the noop
+    pilot's 1, on ``penalty_range``: a piece of a pieced copilot (``iasa combine``)."""
+    from iasa.actions import NOOP
+    from iasa.interventions import InterventionConfig
+    from iasa.learning.config import RunConfig
+    from iasa.models import observation_layout, save_model
+
+    config = InterventionConfig("penalty", penalty_range=penalty_range)
+    run = RunConfig(**{"pilot": "noop", "intervention": config, "steps": 100, **run})
+    inputs = len(observation_layout("center", "penalty", conditioned=True))
+    bias = np.zeros(6, dtype=np.float32)
+    bias[0 if takes_over else NOOP] = 1.0
+    state = {
+        "layers.0.weight": np.zeros((inputs, 4), dtype=np.float32),
+        "layers.0.bias": np.zeros(4, dtype=np.float32),
+        "layers.1.weight": np.zeros((4, 6), dtype=np.float32),
+        "layers.1.bias": bias,
+    }
+    return save_model(folder, run, state, config.parameter)

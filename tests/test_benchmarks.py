@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from play_helpers import save_random_copilot, save_sac_copilot
+from play_helpers import save_constant_piece, save_random_copilot, save_sac_copilot
 
 BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
 SCRIPTS = sorted(BENCHMARKS.glob("*.py"))
@@ -167,3 +167,25 @@ def test_assistance_figure_draws_the_kept_tables(tmp_path: Path) -> None:
     assert "conditioned, lambda 0.01-100: target -> achieved rate" in done.stdout  # the label
     assert "\nconditioned: target" not in done.stdout
     assert "within 0.03: 20/20" in done.stdout.split("adaptive (default):")[1].split("\n\n")[0]
+
+
+def test_pieced_dial_combines_the_sweeps_and_calibrates_the_whole(tmp_path: Path) -> None:
+    """Two "sweeps" of one copilot each (lambda 0.01-1 always takes over, 1-10 never):
+    one pieced copilot is saved, calibrated to 0.5 across the cut, and tabulated."""
+    from iasa.experiments.sweep import RUNS_FOLDER
+    from iasa.models import load_model
+
+    for name, (low, high), takes_over in (("low", (0.01, 1.0), True), ("high", (1.0, 10.0), False)):
+        save_constant_piece(tmp_path / name / RUNS_FOLDER / "noop_s0", (low, high), takes_over)
+    out = tmp_path / "pieced.parquet"
+    done = run_script(
+        "pieced_dial.py", "--sweeps", f"{tmp_path / 'low'},{tmp_path / 'high'}",
+        "--models", str(tmp_path / "dials"), "--targets", "0.5", "--episodes", "1",
+        "--eval-episodes", "1", "--workers", "1", "--out", str(out), cwd=tmp_path,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert len(load_model(tmp_path / "dials" / "noop_s0").pieces) == 2
+    table = pd.read_parquet(out)
+    assert len(table) == 1 and table["target"].tolist() == [0.5]
+    assert table["piece"].iloc[0] == (0 if table["chosen_penalty"].iloc[0] <= 1.0 else 1)
+    assert 0.1 < table["chosen_penalty"].iloc[0] < 10  # between the grid's points at the cut

@@ -26,6 +26,7 @@ from play_helpers import (
     count_colour,
     kill_mid_episode,
     read_xvfb_screen,
+    save_constant_piece,
     save_random_copilot,
     xvfb_server,
 )
@@ -538,6 +539,38 @@ def test_a_resumed_session_keeps_the_dial_where_it_was_left(tmp_path: Path) -> N
     assert app.flights["assisted"].dial.level == app.flights["assisted"].dial.values.tolist().index(
         left
     )
+
+
+def test_the_dial_of_a_pieced_copilot_flies_the_piece_of_the_lambda_in_force(
+    tmp_path: Path,
+) -> None:
+    """Lambda 0.01-1: a piece that always takes over; 1-10: one that never does. Turned
+    from 0.5 past 1, the person's actions are executed from then on; resumed, the dial
+    and the piece stand where they were left."""
+    from iasa.models import load_model, save_pieced
+
+    pieces = [
+        load_model(save_constant_piece(tmp_path / "low", (0.01, 1.0), takes_over=True)),
+        load_model(save_constant_piece(tmp_path / "high", (1.0, 10.0), takes_over=False)),
+    ]
+    folder = save_pieced(tmp_path / "dial", pieces)
+    turns = range(2, 12)  # assist_less before each of these steps: lambda rises past 1
+
+    def script(frame) -> set[str]:
+        return {"assist_less"} if frame.step in turns and frame.episode == 0 else set()
+
+    _, steps, app = fly(tmp_path / "s", script, copilot=str(folder), episodes=1, penalty=0.5)
+    above = steps["penalty"] > 1.0
+    assert above.any() and (~above).any() and (steps["penalty"].iloc[:2] == 0.5).all()
+    took_over = steps["executed_action"] != steps["pilot_action"]
+    assert took_over[~above].all() and not took_over[above].any()
+    assert app.flights["assisted"].model.meta["piece"] == 1
+    _, steps, app = fly(tmp_path / "s", script, copilot=str(folder), episodes=2, penalty=0.5)
+    resumed = steps[steps["episode"] == 1]
+    assert (resumed["penalty"] > 1.0).all()
+    assert (resumed["executed_action"] == resumed["pilot_action"]).all()
+    with pytest.raises(ConfigError, match="is a pieced copilot, and learning needs one network"):
+        PlayApp(PlayConfig(copilot=str(folder), learn=True, out=str(tmp_path / "learn")))
 
 
 def test_dial_options_are_checked(tmp_path: Path, budget_copilot) -> None:

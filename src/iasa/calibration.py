@@ -43,7 +43,9 @@ def check_conditioned(model: Model, what: str) -> tuple[float, float]:
 
 def at_penalty(model: Model, penalty: float, target_rate: float | None = None) -> Model:
     """A copy of a conditioned model that flies at ``penalty`` (inside its training range);
-    ``target_rate``: the rate it was calibrated for (tables then say so)."""
+    ``target_rate``: the rate it was calibrated for (tables then say so). A pieced copilot
+    flies as its piece whose range holds ``penalty`` (``meta["piece"]`` says which), named
+    as the whole."""
     low, high = check_conditioned(model, "--penalty")
     if isinstance(penalty, bool) or not isinstance(penalty, (int, float, np.number)):
         raise ConfigError(f"penalty: {penalty!r} is not allowed; it must be a number")
@@ -54,6 +56,10 @@ def at_penalty(model: Model, penalty: float, target_rate: float | None = None) -
         )
     deployed = copy.copy(model)
     deployed.meta = {**model.meta, "penalty": float(penalty), "deployed": True}
+    if model.pieces:  # the piece whose range holds it, under the pieced copilot's name
+        index, piece = model.piece_at(float(penalty))
+        deployed = Model(model.path, {**piece.meta, "penalty": float(penalty)}, piece.state)
+        deployed.meta.update(deployed=True, piece=index, pieced_range=[low, high])
     if target_rate is not None:
         deployed.meta["calibrated_target_rate"] = float(target_rate)
     return deployed

@@ -922,6 +922,44 @@ def reproduce(
 
 
 @app.command()
+def combine(
+    pieces: Annotated[
+        list[str],
+        typer.Argument(help="Conditioned copilot folders whose lambda ranges adjoin."),
+    ],
+    out: Annotated[str, typer.Option(help="Folder of the pieced copilot.")],
+) -> None:
+    """Combine conditioned copilots trained on adjoining lambda ranges into one copilot
+    over the whole range: flown at a lambda (--penalty, --target-rate, play's dial) it is
+    the piece whose range holds it.
+
+    Train the pieces with the same settings and seed, one --penalty-range each, e.g.
+    0.1,0.67 then 0.67,4.5 then 4.5,30.
+    """
+    from pathlib import Path
+
+    from iasa.io import check_writable
+    from iasa.models import SIDECAR_FILE, load_model, save_pieced
+
+    folder = Path(out)
+    if (folder / SIDECAR_FILE).exists():
+        raise ConfigError(f"out: {out} holds a model already; choose another folder")
+    loaded = [load_model(path) for path in pieces]
+    check_writable(folder)
+    saved = load_model(save_pieced(folder, loaded))
+    ranges = ", ".join(
+        f"{p.run.intervention.penalty_range[0]:g}-{p.run.intervention.penalty_range[1]:g}"
+        for p in saved.pieces
+    )
+    low, high = saved.run.intervention.penalty_range
+    console.print(
+        f"wrote {folder}: one copilot for lambda {low:g}-{high:g} from {len(saved.pieces)} "
+        f"pieces ({ranges}); fly it with iasa evaluate {out} --penalty LAMBDA or "
+        "--target-rate RATE, or iasa play --copilot " + out
+    )
+
+
+@app.command()
 def version() -> None:
     """Print the package version."""
     console.print(__version__)

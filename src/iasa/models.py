@@ -19,7 +19,10 @@ sidecar without ``actions`` is a discrete (Double DQN) model.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+import math
+import re
+from dataclasses import dataclass, replace
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +50,8 @@ SAC_CRITICS = ("q1", "q2", "q1_target", "q2_target")
 #: The kind of a pilot cloned from a person's sessions (see :mod:`iasa.cloning`): a pilot
 #: model on the full state whose sidecar records under ``clone`` its sessions, episode
 #: counts, training settings and validation accuracy / log-likelihood.
+#: A pieced copilot's piece folders: ``piece-0``, ``piece-1``, ...
+PIECE_FOLDER = re.compile(r"^piece-(\d+)$")
 
 
 def observation_layout(
@@ -69,6 +74,7 @@ class Model:
     path: Path
     meta: dict[str, Any]
     state: dict[str, np.ndarray]
+    pieces: tuple[Model, ...] = ()  # a pieced copilot's pieces, by range (no state of its own)
 
     @property
     def run(self) -> RunConfig:
@@ -101,6 +107,16 @@ class Model:
         """A continuous copilot's actor weights as ``layers.{k}.*`` (a StackedMLP member)."""
         prefix = "actor."
         return {k.removeprefix(prefix): v for k, v in self.state.items() if k.startswith(prefix)}
+
+    def piece_at(self, penalty: float) -> tuple[int, Model]:
+        """A pieced copilot's piece (index, model) whose range holds ``penalty`` (at an end
+        two pieces share, the lower one)."""
+        if not self.pieces:
+            raise ValueError(f"model {self.path} is not pieced")
+        for index, piece in enumerate(self.pieces[:-1]):
+            if penalty <= piece.run.intervention.penalty_range[1]:
+                return index, piece
+        return len(self.pieces) - 1, self.pieces[-1]
 
     def check_actions(self, actions: str) -> None:
         """Raise unless the model acts in an environment whose actions are ``actions``."""
@@ -194,9 +210,8 @@ def load_model(path: str | Path) -> Model:
     sidecar, weights = folder / SIDECAR_FILE, folder / WEIGHTS_FILE
     if not folder.exists():
         raise ConfigError(f"model {folder}: no such file or folder")
-    for file in (sidecar, weights):
-        if not file.is_file():
-            raise ConfigError(f"model {folder}: {file.name} is missing (not a finished model?)")
+    if not sidecar.is_file():
+        raise ConfigError(f"model {folder}: {sidecar.name} is missing (not a finished model?)")
     try:
         meta = json.loads(sidecar.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
@@ -208,6 +223,10 @@ def load_model(path: str | Path) -> Model:
             f"model {sidecar}: format version {meta.get('format_version')!r}, "
             f"this iasa reads {FORMAT_VERSION}"
         )
+    if "pieces" in meta:
+        return _load_pieced(folder, meta)
+    if not weights.is_file():
+        raise ConfigError(f"model {folder}: {weights.name} is missing (not a finished model?)")
     try:
         state = load_file(str(weights))
     except (SafetensorError, OSError, ValueError) as error:
@@ -303,6 +322,81 @@ def _check_continuous(model: Model, sizes: list[int], layout: list[str]) -> None
     _check_finite(model)
     if layout != observation_layout(run.pad, run.method, run.conditioned, "continuous"):
         raise ConfigError(f"{where}: observation layout does not match its pad/method")
+
+
+def pieced_meta(pieces: list[Model]) -> dict[str, Any]:
+    """The sidecar of a copilot made of ``pieces``: conditioned copilots alike in all but
+    their lambda ranges, which must adjoin (in any order given; listed low to high)."""
+    if len(pieces) < 2:
+        raise ConfigError(f"pieces: {len(pieces)} given; a pieced copilot needs two or more")
+    for piece in pieces:
+        if piece.pieces or not piece.conditioned:
+            what = "pieced itself" if piece.pieces else "not conditioned on the penalty"
+            raise ConfigError(
+                f"pieces: model {piece.path} is {what}; each piece must be a copilot "
+                "trained with --penalty-range LOW,HIGH"
+            )
+    ordered = sorted(pieces, key=lambda m: m.run.intervention.penalty_range[0])
+    first = ordered[0]
+    for lower, upper in pairwise(ordered):
+        top, bottom = (
+            lower.run.intervention.penalty_range[1],
+            upper.run.intervention.penalty_range[0],
+        )
+        if not math.isclose(top, bottom, rel_tol=1e-9):
+            raise ConfigError(
+                f"pieces: the ranges of {lower.path} (up to {top:g}) and {upper.path} (from "
+                f"{bottom:g}) do not adjoin; each piece's range must start where the last ends"
+            )
+    whole = (first.run.intervention.penalty_range[0], ordered[-1].run.intervention.penalty_range[1])
+    run = replace(first.run, intervention=replace(first.run.intervention, penalty_range=whole))
+    for piece in ordered[1:]:
+        as_whole = replace(piece.run.intervention, penalty_range=whole)
+        if replace(piece.run, intervention=as_whole) != run:
+            raise ConfigError(
+                f"pieces: {piece.path} was not trained like {first.path} (pilot, pad, seed, "
+                "steps and settings must match; only the lambda range differs)"
+            )
+    meta = {
+        **{k: v for k, v in first.meta.items() if k not in ("online", "clone", "deployed")},
+        **model_meta(run, first.state, run.intervention.parameter),
+        "network": first.meta["network"],
+        "training_steps": sum(int(p.meta["training_steps"]) for p in ordered),
+        "score": {},
+    }
+    meta["pieces"] = [
+        {"folder": f"piece-{k}", "penalty_range": list(p.run.intervention.penalty_range)}
+        for k, p in enumerate(ordered)
+    ]
+    return meta
+
+
+def save_pieced(folder: str | Path, pieces: list[Model]) -> Path:
+    """Write a pieced copilot (:func:`pieced_meta`): each piece's model into its
+    ``piece-k`` folder, then the sidecar, which marks the whole complete."""
+    meta = pieced_meta(pieces)
+    ordered = sorted(pieces, key=lambda m: m.run.intervention.penalty_range[0])
+    folder = Path(folder)
+    (folder / SIDECAR_FILE).unlink(missing_ok=True)  # a kill part-way: an unfinished folder
+    for entry, piece in zip(meta["pieces"], ordered, strict=True):
+        write_files(folder / entry["folder"], model_files(piece.meta, piece.state))
+    text = json.dumps(meta, indent=2, sort_keys=True) + "\n"
+    return write_files(folder, {SIDECAR_FILE: text.encode()})
+
+
+def _load_pieced(folder: Path, meta: dict[str, Any]) -> Model:
+    """A pieced copilot: each piece loaded and checked, and the sidecar checked against them."""
+    entries = meta["pieces"]
+    if not isinstance(entries, list) or not all(
+        isinstance(e, dict) and PIECE_FOLDER.match(str(e.get("folder", ""))) for e in entries
+    ):
+        raise ConfigError(f"model {folder / SIDECAR_FILE}: its pieces are garbled")
+    pieces = [load_model(folder / entry["folder"]) for entry in entries]
+    expected = pieced_meta(pieces)
+    for key in ("run", "pieces", "observation"):
+        if expected[key] != meta.get(key):
+            raise ConfigError(f"model {folder / SIDECAR_FILE}: its {key} do not match its pieces")
+    return Model(folder, meta, {}, tuple(pieces))
 
 
 def load_clone(path: str | Path) -> Model:

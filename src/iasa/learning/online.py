@@ -183,6 +183,11 @@ class OnlineLearner:
         run = model.run
         if run.intervention is None:
             raise ConfigError(f"copilot: {model.path} is a pilot model, not a copilot")
+        if model.pieces or "piece" in model.meta:
+            raise ConfigError(
+                f"learn: {model.path} is a pieced copilot, and learning needs one network; "
+                "learn with one of its pieces (its piece-K folders)"
+            )
         self.model, self.rule = model, rule
         self.config = config or OnlineConfig()
         self._check(self.config)

@@ -221,13 +221,21 @@ class Flight:
     columns: dict[str, Any]  # the evaluation's config columns for its rows
     dial: AssistanceDial | None = None  # a conditioned copilot's live lambda
     model: Model | None = None  # the copilot as deployed (None: solo)
+    pieced: Model | None = None  # a pieced copilot, whose piece follows the dial
 
     def turn(self, command: str) -> None:
         """Turn the assistance dial (``assist_more`` / ``assist_less``), if there is one."""
         if self.dial is None:
             return
-        value = self.dial.more() if command == "assist_more" else self.dial.less()
+        self.set_penalty(self.dial.more() if command == "assist_more" else self.dial.less())
+
+    def set_penalty(self, value: float) -> None:
+        """Fly at lambda ``value`` from the next step (a pieced copilot: with the piece
+        whose range holds it)."""
         self.batch.rule.set_penalty(value)
+        if self.pieced is not None:
+            self.model = at_penalty(self.pieced, value)
+            self.policy = copilot_policy([self.model], self.batch)
 
     @property
     def budget(self) -> int | None:
@@ -310,7 +318,7 @@ def copilot_flight(
     pad = pad or run.pad
     layout = observation_layout(pad, run.method, run.conditioned, pilot.actions)
     model.check_fits(layout, pilot.actions)
-    model = deployed_model(model, penalty, target_rate)
+    loaded, model = model, deployed_model(model, penalty, target_rate)
     batch = LANDERS[pilot.actions][0](
         1,
         pilot=pilot,
@@ -327,7 +335,8 @@ def copilot_flight(
         AssistanceDial(run.intervention.penalty_range, model.penalty) if model.conditioned else None
     )
     columns = _config_columns(model, "human", pad)
-    return Flight("assisted", batch, policy, title, columns, dial, model)
+    pieced = loaded if loaded.pieces else None
+    return Flight("assisted", batch, policy, title, columns, dial, model, pieced)
 
 
 # -- the loop ------------------------------------------------------------------------
@@ -462,7 +471,7 @@ class PlayApp:
         assisted = steps[steps["condition"] == "assisted"]
         if len(assisted):
             flight.dial.set_penalty(float(assisted["penalty"].iloc[-1]))
-            flight.batch.rule.set_penalty(flight.dial.penalty)
+            flight.set_penalty(flight.dial.penalty)
 
     # -- input -----------------------------------------------------------------------
     def poll(self, episode: _Episode, phase: str) -> tuple[set[str], StickPosition, set[str]]:

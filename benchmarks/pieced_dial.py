@@ -1,0 +1,89 @@
+"""Combine the conditioned copilots of sweeps over adjoining lambda ranges into pieced
+copilots (one per pilot and seed, :func:`iasa.models.save_pieced`, as ``iasa combine``
+does), then calibrate and evaluate each as :mod:`recalibrate` does.
+
+Each ``--sweeps`` folder holds one conditioned copilot per pilot and seed, trained alike
+on its own range (``experiments/conditioned-piece-{low,mid,high}-500k.toml``). The
+pieced copilots are written to ``--models`` (``{pilot}_s{seed}``); the table (``--out``,
+parquet) has one row per copilot and target in :mod:`recalibrate`'s form, plus the piece
+each target was flown with. ``--workers`` processes share the copilots.
+
+    python benchmarks/pieced_dial.py --sweeps results/conditioned-piece-low-500k,\\
+results/conditioned-piece-mid-500k,results/conditioned-piece-high-500k \\
+        --models results/conditioned-pieced-500k \\
+        --out docs/results/assistance-dial/conditioned-pieced-500k-copilots.parquet
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import time
+from pathlib import Path
+
+import pandas as pd
+from recalibrate import conditioned_models, recalibrate
+
+from iasa.io import write_atomic
+from iasa.models import load_model, save_pieced
+
+
+def pieced_copilots(sweeps: list[Path], folder: Path) -> list[Path]:
+    """One pieced copilot per pilot and seed found in every sweep, saved under ``folder``."""
+    by_copilot: dict[tuple[str, int], list] = {}
+    for sweep in sweeps:
+        for model in conditioned_models(sweep):
+            by_copilot.setdefault((model.run.pilot, model.run.seed), []).append(model)
+    saved = []
+    for (pilot, seed), pieces in sorted(by_copilot.items()):
+        if len(pieces) != len(sweeps):
+            raise SystemExit(f"{pilot} seed {seed}: {len(pieces)} pieces, not {len(sweeps)}")
+        saved.append(save_pieced(folder / f"{pilot}_s{seed}", pieces))
+    return saved
+
+
+def _calibrate(paths: list[Path], targets: list[float], episodes: int, eval_episodes: int):
+    import torch
+
+    torch.set_num_threads(1)  # small products: more threads only contend with other jobs
+    models = [load_model(path) for path in paths]
+    table = recalibrate(models, targets, episodes, eval_episodes)
+    flown = [model for model in models for _ in targets]  # recalibrate's rows, in its order
+    table["piece"] = [
+        model.piece_at(penalty)[0]
+        for model, penalty in zip(flown, table["chosen_penalty"], strict=True)
+    ]
+    return table
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--sweeps", required=True, help="finished sweeps, comma-separated")
+    parser.add_argument("--models", required=True, help="folder for the pieced copilots")
+    parser.add_argument("--targets", default="0.05,0.1,0.2,0.3,0.5")
+    parser.add_argument("--episodes", type=int, default=100, help="calibration episodes")
+    parser.add_argument("--eval-episodes", type=int, default=100)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", required=True, help="per-copilot table (.parquet)")
+    args = parser.parse_args()
+    sweeps = [Path(s) for s in args.sweeps.split(",")]
+    targets = sorted(float(t) for t in args.targets.split(","))
+    paths = pieced_copilots(sweeps, Path(args.models))
+    print(f"{len(paths)} pieced copilots of {len(sweeps)} pieces in {args.models}", flush=True)
+    started = time.perf_counter()
+    shares = [paths[k :: args.workers] for k in range(args.workers)]
+    jobs = [(share, targets, args.episodes, args.eval_episodes) for share in shares if share]
+    with mp.get_context("spawn").Pool(len(jobs)) as pool:
+        table = pd.concat(pool.starmap(_calibrate, jobs), ignore_index=True)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(out, lambda tmp: table.to_parquet(tmp, index=False))
+    print(f"{(time.perf_counter() - started) / 60:.1f} min; wrote {out}")
+    cells = table.groupby(["pilot", "target"])
+    summary = cells[["intervention_rate", "return", "chosen_penalty"]].mean()
+    summary["pieces"] = cells["piece"].agg(lambda p: "/".join(map(str, p)))
+    print(summary.round(3).to_string())
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,139 @@
+"""A pieced copilot: conditioned copilots on adjoining lambda ranges flown as one."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from cli_helpers import run_iasa
+from fake_lander import FakeLander
+from play_helpers import save_constant_piece, save_random_copilot
+from test_conditioned import on_landers, threshold_model
+
+import iasa.evaluation as evaluation
+from iasa.calibration import at_penalty, calibrate
+from iasa.errors import ConfigError
+from iasa.evaluation import evaluate_models
+from iasa.interventions import InterventionConfig
+from iasa.learning.config import RunConfig
+from iasa.models import SIDECAR_FILE, load_model, save_model, save_pieced
+
+
+@pytest.fixture
+def pieces(tmp_path: Path) -> list[Path]:
+    """Always taking over on lambda 0.01-1, never on 1-10 (given high piece first)."""
+    return [
+        save_constant_piece(tmp_path / "high", (1.0, 10.0), takes_over=False),
+        save_constant_piece(tmp_path / "low", (0.01, 1.0), takes_over=True),
+    ]
+
+
+def test_a_pieced_copilot_flies_the_piece_whose_range_holds_lambda(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, pieces: list[Path]
+) -> None:
+    on_landers(monkeypatch, evaluation, lambda: FakeLander(episode_length=20))
+    folder = save_pieced(tmp_path / "dial", [load_model(p) for p in pieces])
+    pieced = load_model(folder)
+    assert [p.run.intervention.penalty_range for p in pieced.pieces] == [(0.01, 1.0), (1.0, 10.0)]
+    assert pieced.conditioned and pieced.run.intervention.penalty_range == (0.01, 10.0)
+    assert pieced.state == {} and pieced.meta["training_steps"] == 200
+    assert sorted(p.name for p in folder.iterdir()) == ["model.json", "piece-0", "piece-1"]
+    assert [at_penalty(pieced, p).meta["piece"] for p in (0.01, 0.5, 1.0, 1.01, 10.0)] == [
+        0, 0, 0, 1, 1,
+    ]  # fmt: skip
+    with pytest.raises(ConfigError, match=r"trained for lambda in \[0.01, 10\]"):
+        at_penalty(pieced, 20.0)
+    with pytest.raises(ConfigError, match="--penalty LAMBDA or --target-rate"):
+        evaluate_models([pieced], episodes=1)
+    table = evaluate_models([at_penalty(pieced, 0.1), at_penalty(pieced, 3.0)], 2).episodes
+    rates = table.groupby("penalty")["intervention_rate"].mean()
+    assert rates.to_dict() == {0.1: 1.0, 3.0: 0.0}
+    assert (table["model"] == str(folder)).all()  # rows named as the whole, not the piece
+
+
+def test_calibrating_a_pieced_copilot_is_calibrating_its_pieces_as_one(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """The threshold copilot cut at lambda 0.1 into two pieces with its weights: the
+    same grid, the same rates, the same lambda as the one copilot."""
+    on_landers(monkeypatch, evaluation, lambda: FakeLander(episode_length=100))
+    whole = threshold_model(tmp_path)
+    cut = []
+    for name, cut_range in {"a": (0.01, 0.1), "b": (0.1, 10.0)}.items():
+        config = InterventionConfig("penalty", penalty_range=cut_range)
+        run = RunConfig.from_dict({**whole.run.to_dict(), "intervention": config.to_dict()})
+        cut.append(load_model(save_model(tmp_path / name, run, whole.state, 1.0)))
+    pieced = load_model(save_pieced(tmp_path / "dial", cut))
+    one, two = calibrate(whole, 0.3, episodes=2), calibrate(pieced, 0.3, episodes=2)
+    assert np.log10(two.penalty) == pytest.approx(-1.3, abs=0.02)
+    assert (one.penalty, one.rate) == (two.penalty, two.rate)
+    assert one.tried.equals(two.tried)
+    flown = two.tried["penalty"]
+    assert (flown < 0.1).any() and (flown > 0.1).any()  # both pieces were flown
+
+
+def test_pieces_must_adjoin_and_be_alike(tmp_path: Path, pieces: list[Path]) -> None:
+    high, low = (load_model(p) for p in pieces)
+    gap = load_model(save_constant_piece(tmp_path / "gap", (2.0, 20.0), takes_over=False))
+    seed = load_model(save_constant_piece(tmp_path / "s1", (1.0, 10.0), False, seed=1))
+    pilot = load_model(save_constant_piece(tmp_path / "laggy", (1.0, 10.0), False, pilot="laggy"))
+    plain = load_model(save_random_copilot(tmp_path / "plain", "penalty"))
+    cases = {
+        "needs two or more": [low],
+        r"do not adjoin; each piece's range must start where the last ends": [low, gap],
+        "was not trained like": [low, seed],
+        "pilot, pad, seed, steps and settings must match": [low, pilot],
+        "not conditioned on the penalty": [plain, low],
+    }
+    for message, given in cases.items():
+        with pytest.raises(ConfigError, match=message):
+            save_pieced(tmp_path / "refused", given)
+    assert not (tmp_path / "refused").exists()  # nothing written for a refused set
+    pieced = load_model(save_pieced(tmp_path / "dial", [low, high]))
+    with pytest.raises(ConfigError, match="is pieced itself"):
+        save_pieced(tmp_path / "twice", [pieced, gap])
+
+
+def test_a_pieced_copilot_is_checked_against_its_pieces_when_loaded(
+    tmp_path: Path, pieces: list[Path]
+) -> None:
+    folder = save_pieced(tmp_path / "dial", [load_model(p) for p in pieces])
+    sidecar = folder / SIDECAR_FILE
+    meta = json.loads(sidecar.read_text())
+
+    def loading(changed: dict) -> None:
+        sidecar.write_text(json.dumps({**meta, **changed}))
+        load_model(folder)
+
+    with pytest.raises(ConfigError, match="its pieces are garbled"):
+        loading({"pieces": [{"folder": ".."}, {"folder": "piece-1"}]})
+    with pytest.raises(ConfigError, match="its run do not match its pieces"):
+        loading({"run": json.loads((folder / "piece-1" / SIDECAR_FILE).read_text())["run"]})
+    sidecar.write_text(json.dumps(meta))
+    shutil.rmtree(folder / "piece-1")
+    with pytest.raises(ConfigError, match=r"piece-1: no such file or folder"):
+        load_model(folder)
+
+
+def test_iasa_combine_writes_a_pieced_copilot_that_evaluate_flies(
+    tmp_path: Path, pieces: list[Path]
+) -> None:
+    out = tmp_path / "dial"
+    result = run_iasa("combine", *map(str, pieces), "--out", str(out), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "one copilot for lambda 0.01-10 from 2 pieces (0.01-1, 1-10)" in result.stdout
+    assert len(load_model(out).pieces) == 2
+    table = tmp_path / "e.csv"
+    flown = run_iasa(
+        "evaluate", str(out), "--penalty", "3", "--episodes", "1", "--out", str(table), cwd=tmp_path
+    )
+    assert flown.returncode == 0, flown.stderr
+    assert table.is_file()
+    again = run_iasa("combine", *map(str, pieces), "--out", str(out), cwd=tmp_path)
+    assert again.returncode == 2 and "holds a model already" in again.stderr
+    bad = run_iasa("combine", str(pieces[0]), "--out", str(tmp_path / "one"), cwd=tmp_path)
+    assert bad.returncode == 2 and "needs two or more" in bad.stderr
+    assert "Traceback" not in again.stderr + bad.stderr
