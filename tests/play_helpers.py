@@ -252,20 +252,10 @@ def kill_mid_episode(process: subprocess.Popen, partial: Path, timeout: float) -
             time.sleep(0.02)
         assert process.poll() is None, "the session ended before it could be killed"
         os.kill(process.pid, signal.SIGKILL)
-        process.wait(10)
+        process.wait(60)  # a loaded machine reaps it slowly (10 s was seen to pass)
     finally:
         if process.poll() is None:
             process.kill()
-
-
-if __name__ == "__main__":
-    if sys.argv[1:2] == ["fly"]:
-        fly_slowing_session(sys.argv[2])
-    elif sys.argv[1:2] == ["learn"]:
-        out, copilot, episodes, slow_from = sys.argv[2:6]
-        fly_learning_session(out, copilot, int(episodes), int(slow_from))
-    else:
-        raise SystemExit("usage: play_helpers.py fly OUT | learn OUT COPILOT EPISODES SLOW_FROM")
 
 
 def save_constant_piece(
@@ -291,3 +281,13 @@ def save_constant_piece(
         "layers.1.bias": bias,
     }
     return save_model(folder, run, state, config.parameter)
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] == ["fly"]:
+        fly_slowing_session(sys.argv[2])
+    elif sys.argv[1:2] == ["learn"]:
+        out, copilot, episodes, slow_from = sys.argv[2:6]
+        fly_learning_session(out, copilot, int(episodes), int(slow_from))
+    else:
+        raise SystemExit("usage: play_helpers.py fly OUT | learn OUT COPILOT EPISODES SLOW_FROM")

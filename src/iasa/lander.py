@@ -249,8 +249,10 @@ def lean_stock_step(
     angle = lander.angle
     tip0, tip1 = math.sin(angle), math.cos(angle)
     side0, side1 = -tip1, tip0
-    draw = env.np_random.uniform
-    dispersion0, dispersion1 = draw(-1.0, +1.0) / SCALE, draw(-1.0, +1.0) / SCALE
+    # Gymnasium's two draws, in one call (the same doubles: a Generator's uniform of size
+    # 2 takes the two it would take one by one)
+    dispersion0, dispersion1 = env.np_random.uniform(-1.0, +1.0, 2).tolist()
+    dispersion0, dispersion1 = dispersion0 / SCALE, dispersion1 / SCALE
     m_power = 0.0
     if a0 > 0.0:
         m_power = (min(max(a0, 0.0), 1.0) + 1.0) * 0.5
