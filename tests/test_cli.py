@@ -314,6 +314,14 @@ BAD_INPUTS: dict[str, tuple[list[str], str]] = {
     "penalty range backwards": ([*TRAIN_SMALL, "--penalty-range", "5,1"], "'5,1'"),
     "penalty range with zero": ([*TRAIN_SMALL, "--penalty-range", "0,1"], "0 < LOW < HIGH"),
     "penalty range not numbers": ([*TRAIN_SMALL, "--penalty-range", "a,b"], "'a,b'"),
+    "pieces without a range": (
+        [*TRAIN_SMALL, "--penalty", "1", "--pieces", "3"],
+        "pieces: 3 needs --penalty-range LOW,HIGH",
+    ),
+    "one piece": (
+        [*TRAIN_SMALL, "--penalty-range", "0.1,30", "--pieces", "1"],
+        "pieces: 1 is not allowed; it must be a whole number from 2 to 10",
+    ),
     "normalise and decompose": (
         [*TRAIN_SMALL, "--penalty-range", "0.1,1", "--normalise", "--decompose"],
         "normalise and decompose: choose one",
@@ -457,6 +465,28 @@ def test_a_conditioned_copilot_trains_and_is_evaluated_at_a_lambda_and_a_rate(
     assert "for target rate 0.2" in rate.stdout
     table = pd.read_csv(tmp_path / "c.csv")
     assert (table["parameter"] == "target_rate").all() and table["penalty"].between(0.1, 10).all()
+
+
+def test_pieces_train_one_copilot_per_piece_and_join_them(tmp_path: Path) -> None:
+    train = [
+        *("train", "--pilot", "sensor", "--method", "penalty", "--penalty-range", "0.1,30"),
+        *("--pieces", "2", "--seeds", "0", "--steps", "300", "--learning-starts", "100"),
+        *("--workers", "1", "--no-tensorboard", "--score-episodes", "0", "--out", "runs"),
+    ]
+    done = run_iasa(*train, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    for label in ("penalty-0.1to1.7", "penalty-1.7to30"):
+        assert load_model(folder_of(tmp_path / "runs", f"sensor__{label}__center__s0")).conditioned
+    joined = [folder_of(tmp_path / "runs", "sensor__penalty-0.1to30-2pieces__center__s0")]
+    pieced = load_model(joined[0])
+    assert [p.run.intervention.penalty_range for p in pieced.pieces] == [(0.1, 1.7), (1.7, 30.0)]
+    assert f"joined 2 pieces of seed 0: runs/{joined[0].name}" in done.stdout
+    flown = run_iasa(
+        "evaluate", str(joined[0]), "--penalty", "5", "--episodes", "1", "--out", "e.csv",
+        cwd=tmp_path,
+    )  # fmt: skip
+    assert flown.returncode == 0, flown.stderr
+    assert (pd.read_csv(tmp_path / "e.csv")["penalty"] == 5.0).all()
 
 
 def test_a_long_error_message_stays_on_one_line(bad_processes: dict[str, tuple[int, str]]) -> None:

@@ -17,7 +17,7 @@ import iasa.evaluation as evaluation
 from iasa.calibration import at_penalty, calibrate
 from iasa.errors import ConfigError
 from iasa.evaluation import evaluate_models
-from iasa.interventions import InterventionConfig
+from iasa.interventions import InterventionConfig, piece_ranges
 from iasa.learning.config import RunConfig
 from iasa.models import SIDECAR_FILE, load_model, save_model, save_pieced
 
@@ -137,3 +137,13 @@ def test_iasa_combine_writes_a_pieced_copilot_that_evaluate_flies(
     bad = run_iasa("combine", str(pieces[0]), "--out", str(tmp_path / "one"), cwd=tmp_path)
     assert bad.returncode == 2 and "needs two or more" in bad.stderr
     assert "Traceback" not in again.stderr + bad.stderr
+
+
+def test_a_range_is_cut_into_pieces_of_equal_log_width() -> None:
+    assert piece_ranges((0.1, 30.0), 3) == [(0.1, 0.67), (0.67, 4.5), (4.5, 30.0)]
+    assert piece_ranges((0.01, 100.0), 4) == [(0.01, 0.1), (0.1, 1.0), (1.0, 10.0), (10.0, 100.0)]
+    for bad in (1, 11, 2.5, True, "3"):
+        with pytest.raises(ConfigError, match=f"pieces: {bad!r} is not allowed"):
+            piece_ranges((0.1, 30.0), bad)  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="too narrow to cut into 10"):
+        piece_ranges((1.0, 1.001), 10)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import sys
 from typing import Annotated
@@ -21,7 +22,7 @@ from iasa.console import (
     usage_line,
 )
 from iasa.errors import ConfigError, check_choice
-from iasa.interventions import InterventionConfig, parse_penalty_range
+from iasa.interventions import InterventionConfig, parse_penalty_range, piece_ranges
 from iasa.options import (
     check_executor,
     check_seed,
@@ -222,6 +223,15 @@ def train(
             "simulated pilot measured (docs/adaptive.md, section 17)."
         ),
     ] = None,
+    pieces: Annotated[
+        int | None,
+        typer.Option(
+            help="With --penalty-range: cut the range into this many pieces of equal width in "
+            "log lambda, train one conditioned copilot per piece and seed, and join each "
+            "seed's pieces into one copilot (as iasa combine does; docs/adaptive.md, "
+            "section 18)."
+        ),
+    ] = None,
     relabel: Annotated[
         bool,
         typer.Option(
@@ -388,9 +398,13 @@ def train(
     runs = []
     seed_list = parse_seeds("--seeds", seeds)
     conditioned = parse_penalty_range(penalty_range) if penalty_range is not None else None
+    if pieces is not None and conditioned is None:
+        raise ConfigError(f"pieces: {pieces} needs --penalty-range LOW,HIGH, the range to cut")
+    ranges = [conditioned] if pieces is None else piece_ranges(conditioned, pieces)
     option = f"--{main_name.replace('_', '-')}"
     whole = method == "budget"
-    for value in [None] if conditioned else parse_numbers(option, values[main_name], whole):
+    settings = [None] if conditioned else parse_numbers(option, values[main_name], whole)
+    for value, piece in itertools.product(settings, ranges):
         config = intervention_config(
             method,
             **({} if conditioned else {main_name: value}),
@@ -398,7 +412,7 @@ def train(
             initial_penalty=initial_penalty,
             exhausted_penalty=exhausted_penalty,
             dual=dual,
-            penalty_range=conditioned,
+            penalty_range=piece,
             relabel=relabel or None,
             normalise=normalise or None,
             decompose=decompose or None,
@@ -439,6 +453,31 @@ def train(
             f"done: {len(trained) * steps / seconds:,.0f} aggregate steps/s over the slowest unit"
         )
     show_training_summary(results, out, score_episodes)
+    if pieces is not None:
+        join_pieces(results, out)
+
+
+def join_pieces(results: list, out: str) -> None:
+    """Each seed's pieces (``--pieces``) saved joined as one copilot under ``out``."""
+    import hashlib
+    import json
+    from pathlib import Path
+
+    from iasa.learning.config import RunConfig
+    from iasa.models import load_model, pieced_meta, save_pieced
+
+    by_seed: dict[int, list] = {}
+    for result in results:
+        by_seed.setdefault(result.run.seed, []).append(load_model(Path(out) / result.run.name))
+    for seed, models in sorted(by_seed.items()):
+        meta = pieced_meta(models)
+        whole = RunConfig.from_dict(meta["run"])
+        setting = whole.intervention.label
+        label = whole.label.replace(f"__{setting}__", f"__{setting}-{len(models)}pieces__", 1)
+        text = json.dumps([meta["run"], meta["pieces"]], sort_keys=True)
+        name = f"{label}__{hashlib.sha256(text.encode()).hexdigest()[:8]}"  # as a run's name
+        folder = save_pieced(Path(out) / name, models)
+        console.print(f"joined {len(models)} pieces of seed {seed}: {folder}")
 
 
 def show_training_summary(results: list, out: str, score_episodes: int) -> None:

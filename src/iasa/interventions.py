@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from itertools import pairwise
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -298,6 +299,23 @@ def check_penalty_range(value: Any, text: Any = None) -> tuple[float, float]:
     if not low < high:
         refuse("penalty_range", text, f"{form} {_RANGE_RULE}")
     return (low, high)
+
+
+def piece_ranges(penalty_range: tuple[float, float], pieces: int) -> list[tuple[float, float]]:
+    """``penalty_range`` cut into ``pieces`` adjoining ranges of equal width in ``log
+    lambda`` (the inner ends to 2 significant digits), low to high: the ranges of a
+    pieced copilot's pieces (:func:`iasa.models.save_pieced`)."""
+    low, high = check_penalty_range(penalty_range)
+    if isinstance(pieces, bool) or not isinstance(pieces, int) or not 2 <= pieces <= 10:
+        refuse("pieces", pieces, "a whole number from 2 to 10")
+    inner = np.geomspace(low, high, pieces + 1)[1:-1]
+    ends = [low, *(float(f"{end:.2g}") for end in inner), high]
+    if any(a >= b for a, b in pairwise(ends)):
+        raise ConfigError(
+            f"pieces: {pieces} is not allowed; lambda {low:g}-{high:g} is too narrow to cut "
+            f"into {pieces} (give fewer pieces or a wider range)"
+        )
+    return list(pairwise(ends))
 
 
 def parse_penalty_range(value: Any) -> tuple[float, float]:
