@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -132,6 +133,12 @@ def test_iasa_combine_writes_a_pieced_copilot_that_evaluate_flies(
     )
     assert flown.returncode == 0, flown.stderr
     assert table.is_file()
+    calibrated = run_iasa(
+        "evaluate", str(out), "--target-rate", "0.5", "--episodes", "1",
+        "--calibration-episodes", "1", cwd=tmp_path,
+    )  # fmt: skip
+    assert calibrated.returncode == 0, calibrated.stderr
+    assert re.search(r"piece [01], lambda (0\.01-1|1-10)\)", calibrated.stdout.replace("\n", " "))
     again = run_iasa("combine", *map(str, pieces), "--out", str(out), cwd=tmp_path)
     assert again.returncode == 2 and "holds a model already" in again.stderr
     bad = run_iasa("combine", str(pieces[0]), "--out", str(tmp_path / "one"), cwd=tmp_path)

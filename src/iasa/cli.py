@@ -625,11 +625,16 @@ def deploy(model, penalty: float | None, target_rate: float | None, episodes: in
         if abs(found.rate - target_rate) <= 0.02
         else f"; out of reach for lambda in [{low:g}, {high:g}]"
     )
+    deployed = at_penalty(model, found.penalty, target_rate)
+    piece = ""
+    if model.pieces:  # which piece flies it
+        piece_low, piece_high = deployed.run.intervention.penalty_range
+        piece = f"; piece {deployed.meta['piece']}, lambda {piece_low:g}-{piece_high:g}"
     console.print(
         f"{model.path}: lambda {found.penalty:.4g} for target rate {target_rate:g} "
-        f"(held-out rate {found.rate:.3f}; {len(found.tried)} lambdas tried{reach})"
+        f"(held-out rate {found.rate:.3f}; {len(found.tried)} lambdas tried{reach}{piece})"
     )
-    return at_penalty(model, found.penalty, target_rate)
+    return deployed
 
 
 def table_format(path: str) -> str:
