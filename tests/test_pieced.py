@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import re
 import shutil
 from pathlib import Path
 
@@ -138,7 +137,8 @@ def test_iasa_combine_writes_a_pieced_copilot_that_evaluate_flies(
         "--calibration-episodes", "1", cwd=tmp_path,
     )  # fmt: skip
     assert calibrated.returncode == 0, calibrated.stderr
-    assert re.search(r"piece [01], lambda (0\.01-1|1-10)\)", calibrated.stdout.replace("\n", " "))
+    said = "".join(calibrated.stdout.split())  # without the wrapping's line breaks
+    assert "piece0,lambda0.01-1)" in said or "piece1,lambda1-10)" in said, calibrated.stdout
     again = run_iasa("combine", *map(str, pieces), "--out", str(out), cwd=tmp_path)
     assert again.returncode == 2 and "holds a model already" in again.stderr
     bad = run_iasa("combine", str(pieces[0]), "--out", str(tmp_path / "one"), cwd=tmp_path)
