@@ -47,11 +47,11 @@ STATE_NAMES = ("x", "y", "vx", "vy", "angle", "angular_velocity", "left_leg", "r
 COMMAND_NAMES = ("main", "lateral")
 GATED_ACTION_NAMES = (*COMMAND_NAMES, "gate")
 SAC_CRITICS = ("q1", "q2", "q1_target", "q2_target")
+#: A pieced copilot's piece folders: ``piece-0``, ``piece-1``, ...
+PIECE_FOLDER = re.compile(r"^piece-(\d+)$")
 #: The kind of a pilot cloned from a person's sessions (see :mod:`iasa.cloning`): a pilot
 #: model on the full state whose sidecar records under ``clone`` its sessions, episode
 #: counts, training settings and validation accuracy / log-likelihood.
-#: A pieced copilot's piece folders: ``piece-0``, ``piece-1``, ...
-PIECE_FOLDER = re.compile(r"^piece-(\d+)$")
 
 
 def observation_layout(
