@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 import pandas as pd
-from recalibrate import conditioned_models, recalibrate
+from recalibrate import calibration_options, conditioned_models, recalibrate
 
 from iasa.io import write_atomic
 from iasa.models import load_model, save_pieced
@@ -60,11 +60,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--sweeps", required=True, help="finished sweeps, comma-separated")
     parser.add_argument("--models", required=True, help="folder for the pieced copilots")
-    parser.add_argument("--targets", default="0.05,0.1,0.2,0.3,0.5")
-    parser.add_argument("--episodes", type=int, default=100, help="calibration episodes")
-    parser.add_argument("--eval-episodes", type=int, default=100)
+    calibration_options(parser, episodes=100)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--out", required=True, help="per-copilot table (.parquet)")
     args = parser.parse_args()
     sweeps = [Path(s) for s in args.sweeps.split(",")]
     targets = sorted(float(t) for t in args.targets.split(","))

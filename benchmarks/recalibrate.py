@@ -63,14 +63,19 @@ def recalibrate(
     return pd.DataFrame(rows)
 
 
+def calibration_options(parser: argparse.ArgumentParser, episodes: int) -> None:
+    """The options of a recalibration: targets, calibration and evaluation episodes, table."""
+    parser.add_argument("--targets", default="0.05,0.1,0.2,0.3,0.5")
+    parser.add_argument("--episodes", type=int, default=episodes, help="calibration episodes")
+    parser.add_argument("--eval-episodes", type=int, default=100)
+    parser.add_argument("--out", required=True, help="per-copilot table (.parquet)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--sweep", required=True, help="a finished sweep's folder")
-    parser.add_argument("--targets", default="0.05,0.1,0.2,0.3,0.5")
-    parser.add_argument("--episodes", type=int, default=50, help="calibration episodes")
-    parser.add_argument("--eval-episodes", type=int, default=100)
+    calibration_options(parser, episodes=50)
     parser.add_argument("--tolerance", type=float, default=0.03)
-    parser.add_argument("--out", required=True, help="per-copilot table (.parquet)")
     args = parser.parse_args()
     torch.set_num_threads(1)  # small products: more threads only contend with other jobs
     sweep = Path(args.sweep)
