@@ -565,6 +565,8 @@ def test_the_dial_of_a_pieced_copilot_flies_the_piece_of_the_lambda_in_force(
     took_over = steps["executed_action"] != steps["pilot_action"]
     assert took_over[~above].all() and not took_over[above].any()
     assert app.flights["assisted"].model.meta["piece"] == 1
+    hud = app._hud_state(app_episode(app, app.flights["assisted"]))
+    assert "piece 2/2)" in hud.assistance and hud.assistance.startswith("assistance ")
     _, steps, app = fly(tmp_path / "s", script, copilot=str(folder), episodes=2, penalty=0.5)
     resumed = steps[steps["episode"] == 1]
     assert (resumed["penalty"] > 1.0).all()

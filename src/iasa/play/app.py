@@ -473,6 +473,16 @@ class PlayApp:
             flight.dial.set_penalty(float(assisted["penalty"].iloc[-1]))
             flight.set_penalty(flight.dial.penalty)
 
+    @staticmethod
+    def _assistance(flight: Flight) -> str:
+        """The HUD's dial line (a pieced copilot: and which of its pieces flies)."""
+        if flight.dial is None:
+            return ""
+        if flight.pieced is None or flight.model is None:
+            return flight.dial.describe()
+        piece = f"piece {flight.model.meta['piece'] + 1}/{len(flight.pieced.pieces)}"
+        return flight.dial.describe().replace(")", f", {piece})", 1)
+
     # -- input -----------------------------------------------------------------------
     def poll(self, episode: _Episode, phase: str) -> tuple[set[str], StickPosition, set[str]]:
         """This frame's held engine controls, stick position and given commands."""
@@ -535,7 +545,7 @@ class PlayApp:
             **self._actions_shown(last),
             intervened=bool(last.get("intervened", False)),
             note=note,
-            assistance="" if flight.dial is None else flight.dial.describe(),
+            assistance=self._assistance(flight),
         )
         for name, value in overrides.items():
             setattr(state, name, value)
