@@ -46,14 +46,7 @@ def _calibrate(paths: list[Path], targets: list[float], episodes: int, eval_epis
     import torch
 
     torch.set_num_threads(1)  # small products: more threads only contend with other jobs
-    models = [load_model(path) for path in paths]
-    table = recalibrate(models, targets, episodes, eval_episodes)
-    flown = [model for model in models for _ in targets]  # recalibrate's rows, in its order
-    table["piece"] = [
-        model.piece_at(penalty)[0]
-        for model, penalty in zip(flown, table["chosen_penalty"], strict=True)
-    ]
-    return table
+    return recalibrate([load_model(path) for path in paths], targets, episodes, eval_episodes)
 
 
 def main() -> None:

@@ -42,16 +42,18 @@ def conditioned_models(sweep: Path) -> list:
 def recalibrate(
     models: list, targets: list[float], episodes: int, eval_episodes: int
 ) -> pd.DataFrame:
-    """One row per copilot and target: chosen lambda, calibration rate, evaluation means."""
+    """One row per copilot and target: chosen lambda, calibration rate, evaluation means
+    (and for a pieced copilot the piece that flew it, else ``None``)."""
     rows = []
     for model in models:
         found, deployed = zip(*calibrated(model, targets, episodes), strict=True)
         table = per_seed(evaluate_models(list(deployed), eval_episodes, EVAL_SEED).episodes)
         table = table.sort_values("value").reset_index(drop=True)
-        for (_, row), calibration in zip(table.iterrows(), found, strict=True):
+        for (_, row), calibration, flown in zip(table.iterrows(), found, deployed, strict=True):
             rows.append(
                 {
                     **row.to_dict(),
+                    "piece": flown.meta.get("piece"),
                     "target": calibration.target_rate,
                     "chosen_penalty": calibration.penalty,
                     "calibration_rate": calibration.rate,

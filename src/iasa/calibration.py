@@ -54,12 +54,11 @@ def at_penalty(model: Model, penalty: float, target_rate: float | None = None) -
             f"penalty: {penalty!r} is not allowed; model {model.path} was trained for "
             f"lambda in [{low:g}, {high:g}]"
         )
-    deployed = copy.copy(model)
-    deployed.meta = {**model.meta, "penalty": float(penalty), "deployed": True}
+    deployed, marks = copy.copy(model), {}
     if model.pieces:  # the piece whose range holds it, under the pieced copilot's name
-        index, piece = model.piece_at(float(penalty))
-        deployed = Model(model.path, {**piece.meta, "penalty": float(penalty)}, piece.state)
-        deployed.meta.update(deployed=True, piece=index, pieced_range=[low, high])
+        marks["piece"], piece = model.piece_at(float(penalty))
+        deployed = Model(model.path, piece.meta, piece.state)
+    deployed.meta = {**deployed.meta, "penalty": float(penalty), "deployed": True, **marks}
     if target_rate is not None:
         deployed.meta["calibrated_target_rate"] = float(target_rate)
     return deployed

@@ -459,8 +459,6 @@ def train(
 
 def join_pieces(results: list, out: str) -> None:
     """Each seed's pieces (``--pieces``) saved joined as one copilot under ``out``."""
-    import hashlib
-    import json
     from pathlib import Path
 
     from iasa.learning.config import RunConfig
@@ -470,12 +468,9 @@ def join_pieces(results: list, out: str) -> None:
     for result in results:
         by_seed.setdefault(result.run.seed, []).append(load_model(Path(out) / result.run.name))
     for seed, models in sorted(by_seed.items()):
-        meta = pieced_meta(models)
-        whole = RunConfig.from_dict(meta["run"])
-        setting = whole.intervention.label
-        label = whole.label.replace(f"__{setting}__", f"__{setting}-{len(models)}pieces__", 1)
-        text = json.dumps([meta["run"], meta["pieces"]], sort_keys=True)
-        name = f"{label}__{hashlib.sha256(text.encode()).hexdigest()[:8]}"  # as a run's name
+        whole = RunConfig.from_dict(pieced_meta(models)["run"])
+        setting = whole.intervention.label  # the cut follows from the run and the count
+        name = whole.name.replace(f"__{setting}__", f"__{setting}-{len(models)}pieces__", 1)
         folder = save_pieced(Path(out) / name, models)
         console.print(f"joined {len(models)} pieces of seed {seed}: {folder}")
 

@@ -336,7 +336,7 @@ def pieced_meta(pieces: list[Model]) -> dict[str, Any]:
                 f"pieces: model {piece.path} is {what}; each piece must be a copilot "
                 "trained with --penalty-range LOW,HIGH"
             )
-    ordered = sorted(pieces, key=lambda m: m.run.intervention.penalty_range[0])
+    ordered = _by_range(pieces)
     first = ordered[0]
     for lower, upper in pairwise(ordered):
         top, bottom = (
@@ -371,11 +371,16 @@ def pieced_meta(pieces: list[Model]) -> dict[str, Any]:
     return meta
 
 
+def _by_range(pieces: list[Model]) -> list[Model]:
+    """Pieces in the order of their ranges (the order a pieced copilot lists them in)."""
+    return sorted(pieces, key=lambda m: m.run.intervention.penalty_range[0])
+
+
 def save_pieced(folder: str | Path, pieces: list[Model]) -> Path:
     """Write a pieced copilot (:func:`pieced_meta`): each piece's model into its
     ``piece-k`` folder, then the sidecar, which marks the whole complete."""
     meta = pieced_meta(pieces)
-    ordered = sorted(pieces, key=lambda m: m.run.intervention.penalty_range[0])
+    ordered = _by_range(pieces)
     folder = Path(folder)
     (folder / SIDECAR_FILE).unlink(missing_ok=True)  # a kill part-way: an unfinished folder
     for entry, piece in zip(meta["pieces"], ordered, strict=True):

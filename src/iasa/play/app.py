@@ -480,8 +480,9 @@ class PlayApp:
             return ""
         if flight.pieced is None or flight.model is None:
             return flight.dial.describe()
-        piece = f"piece {flight.model.meta['piece'] + 1}/{len(flight.pieced.pieces)}"
-        return flight.dial.describe().replace(")", f", {piece})", 1)
+        return flight.dial.describe(
+            f"piece {flight.model.meta['piece'] + 1}/{len(flight.pieced.pieces)}"
+        )
 
     # -- input -----------------------------------------------------------------------
     def poll(self, episode: _Episode, phase: str) -> tuple[set[str], StickPosition, set[str]]:

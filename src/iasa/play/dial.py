@@ -45,8 +45,8 @@ class AssistanceDial:
         """One step toward less assistance (a higher lambda)."""
         return self._set(self.level + 1)
 
-    def describe(self) -> str:
-        """For the HUD: e.g. ``assistance 7/13 (lambda 0.316)   -/+ to change``."""
-        return (
-            f"assistance {LEVELS - self.level}/{LEVELS} (lambda {self.penalty:.3g})   -/+ to change"
-        )
+    def describe(self, detail: str = "") -> str:
+        """For the HUD: e.g. ``assistance 7/13 (lambda 0.316)   -/+ to change``; ``detail``
+        is added inside the brackets (a pieced copilot's ``piece 2/3``)."""
+        inside = f"lambda {self.penalty:.3g}" + (f", {detail}" if detail else "")
+        return f"assistance {LEVELS - self.level}/{LEVELS} ({inside})   -/+ to change"
