@@ -40,13 +40,14 @@ def conditioned_models(sweep: Path) -> list:
 
 
 def recalibrate(
-    models: list, targets: list[float], episodes: int, eval_episodes: int
+    models: list, targets: list[float], episodes: int, eval_episodes: int, by_piece: bool = True
 ) -> pd.DataFrame:
     """One row per copilot and target: chosen lambda, calibration rate, evaluation means
-    (and for a pieced copilot the piece that flew it, else ``None``)."""
+    (and for a pieced copilot the piece that flew it, else ``None``; ``by_piece``: how a
+    pieced copilot is calibrated, :func:`iasa.calibration.calibrate`)."""
     rows = []
     for model in models:
-        found, deployed = zip(*calibrated(model, targets, episodes), strict=True)
+        found, deployed = zip(*calibrated(model, targets, episodes, by_piece=by_piece), strict=True)
         table = per_seed(evaluate_models(list(deployed), eval_episodes, EVAL_SEED).episodes)
         table = table.sort_values("value").reset_index(drop=True)
         for (_, row), calibration, flown in zip(table.iterrows(), found, deployed, strict=True):

@@ -169,23 +169,33 @@ def test_assistance_figure_draws_the_kept_tables(tmp_path: Path) -> None:
     assert "within 0.03: 20/20" in done.stdout.split("adaptive (default):")[1].split("\n\n")[0]
 
 
-def test_pieced_dial_combines_the_sweeps_and_calibrates_the_whole(tmp_path: Path) -> None:
+def test_pieced_dial_combines_the_sweeps_and_calibrates_by_piece_or_whole(
+    tmp_path: Path,
+) -> None:
     """Two "sweeps" of one copilot each (lambda 0.01-1 always takes over, 1-10 never):
-    one pieced copilot is saved, calibrated to 0.5 across the cut, and tabulated."""
+    one pieced copilot is saved, calibrated to 0.5 and tabulated: piece by piece, where
+    neither piece reaches 0.5 and the lower one flies it at its floor (the first of the
+    nearest rates), and with ``--whole-range`` across the cut."""
     from iasa.experiments.sweep import RUNS_FOLDER
     from iasa.models import load_model
 
     for name, (low, high), takes_over in (("low", (0.01, 1.0), True), ("high", (1.0, 10.0), False)):
         save_constant_piece(tmp_path / name / RUNS_FOLDER / "noop_s0", (low, high), takes_over)
-    out = tmp_path / "pieced.parquet"
-    done = run_script(
-        "pieced_dial.py", "--sweeps", f"{tmp_path / 'low'},{tmp_path / 'high'}",
-        "--models", str(tmp_path / "dials"), "--targets", "0.5", "--episodes", "1",
-        "--eval-episodes", "1", "--workers", "1", "--out", str(out), cwd=tmp_path,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stderr[-2000:]
-    assert len(load_model(tmp_path / "dials" / "noop_s0").pieces) == 2
-    table = pd.read_parquet(out)
-    assert len(table) == 1 and table["target"].tolist() == [0.5]
-    assert table["piece"].iloc[0] == (0 if table["chosen_penalty"].iloc[0] <= 1.0 else 1)
-    assert 0.1 < table["chosen_penalty"].iloc[0] < 10  # between the grid's points at the cut
+    chosen = {}
+    for how in ("by-piece", "--whole-range"):
+        out = tmp_path / f"{how}.parquet"
+        done = run_script(
+            "pieced_dial.py", "--sweeps", f"{tmp_path / 'low'},{tmp_path / 'high'}",
+            "--models", str(tmp_path / how), "--targets", "0.5", "--episodes", "1",
+            "--eval-episodes", "1", "--workers", "1", "--out", str(out),
+            *([how] if how.startswith("--") else []), cwd=tmp_path,
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr[-2000:]
+        assert len(load_model(tmp_path / how / "noop_s0").pieces) == 2
+        table = pd.read_parquet(out)
+        assert len(table) == 1 and table["target"].tolist() == [0.5]
+        chosen[how] = (table["piece"].iloc[0], table["chosen_penalty"].iloc[0])
+    assert chosen["by-piece"] == (0, 0.01)
+    piece, penalty = chosen["--whole-range"]
+    assert piece == (0 if penalty <= 1.0 else 1)
+    assert 0.1 < penalty < 10  # between the grid's points at the cut

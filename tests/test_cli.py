@@ -322,6 +322,37 @@ BAD_INPUTS: dict[str, tuple[list[str], str]] = {
         [*TRAIN_SMALL, "--penalty-range", "0.1,30", "--pieces", "1"],
         "pieces: 1 is not allowed; it must be a whole number from 2 to 10",
     ),
+    "one piece range": (
+        [*TRAIN_SMALL, "--piece-range", "0.1,1"],
+        "piece_range: '0.1,1' is not allowed; it must be two or more ranges",
+    ),
+    "piece ranges with a gap": (
+        [*TRAIN_SMALL, "--piece-range", "2,30", "--piece-range", "0.1,1"],
+        "piece_range: 0.1,1 and 2,30 leave a gap",
+    ),
+    "piece ranges one inside the other": (
+        [*TRAIN_SMALL, "--piece-range", "0.1,30", "--piece-range", "1,2"],
+        "piece_range: 0.1,30 and 1,2 lie one inside the other",
+    ),
+    "piece ranges and a penalty range": (
+        [
+            *TRAIN_SMALL,
+            "--penalty-range",
+            "0.1,30",
+            *("--piece-range", "0.1,1"),
+            "--piece-range",
+            "1,30",
+        ],
+        "piece_range: cannot be given with --penalty-range or --pieces",
+    ),
+    "piece ranges on tolerance": (
+        [*TRAIN_SMALL, "--method", "tolerance", "--piece-range", "0.1,1", "--piece-range", "1,3"],
+        "piece-range: '0.1,1 1,3' does not belong to method 'tolerance'",
+    ),
+    "piece range backwards": (
+        [*TRAIN_SMALL, "--piece-range", "1,0.1", "--piece-range", "1,3"],
+        "'1,0.1'",
+    ),
     "normalise and decompose": (
         [*TRAIN_SMALL, "--penalty-range", "0.1,1", "--normalise", "--decompose"],
         "normalise and decompose: choose one",
@@ -487,6 +518,21 @@ def test_pieces_train_one_copilot_per_piece_and_join_them(tmp_path: Path) -> Non
     )  # fmt: skip
     assert flown.returncode == 0, flown.stderr
     assert (pd.read_csv(tmp_path / "e.csv")["penalty"] == 5.0).all()
+
+
+def test_piece_ranges_train_overlapping_pieces_and_join_them(tmp_path: Path) -> None:
+    train = [
+        *("train", "--pilot", "sensor", "--method", "penalty", "--piece-range", "1,30"),
+        *("--piece-range", "0.1,2", "--seeds", "0", "--steps", "300", "--learning-starts", "100"),
+        *("--workers", "1", "--no-tensorboard", "--score-episodes", "0", "--out", "runs"),
+    ]
+    done = run_iasa(*train, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    name = "sensor__penalty-0.1to30-pieces-0.1to2-1to30__center__s0"
+    pieced = load_model(folder_of(tmp_path / "runs", name))
+    assert [p.run.intervention.penalty_range for p in pieced.pieces] == [(0.1, 2.0), (1.0, 30.0)]
+    assert pieced.run.intervention.penalty_range == (0.1, 30.0)
+    assert [pieced.piece_at(x)[0] for x in (1.41, 1.42)] == [0, 1]  # sqrt(2): the overlap's middle
 
 
 def test_a_long_error_message_stays_on_one_line(bad_processes: dict[str, tuple[int, str]]) -> None:

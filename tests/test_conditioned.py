@@ -343,9 +343,11 @@ def test_calibrating_several_targets_flies_each_grid_once_and_finds_the_same(
     targets = [0.3, 0.31, 0.7, 1.0]  # 0.3 and 0.31 share a bracket; 1.0 is out of reach
     alone = [calibrate(model, target, episodes=2) for target in targets]
     flown = []
-    rates = calibration._rates
+    fly = calibration._flown
     monkeypatch.setattr(
-        calibration, "_rates", lambda m, p, *a, **k: flown.append(p) or rates(m, p, *a, **k)
+        calibration,
+        "_flown",
+        lambda m, *a, **k: flown.append([c.penalty for c in m]) or fly(m, *a, **k),
     )
     together = calibration.calibrate_all(model, targets, episodes=2)
     for one, other in zip(alone, together, strict=True):

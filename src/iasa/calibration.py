@@ -9,6 +9,12 @@ evaluation episodes, keeps the bracket where the rate crosses the target,
 refines the grid inside it, and interpolates in ``log lambda``. A conditioned SAC
 copilot is calibrated alike on the continuous lander (each model flies its own kind
 of lander: :func:`~iasa.evaluation.evaluate_models`).
+
+A pieced copilot (:func:`iasa.models.save_pieced`) is calibrated piece by piece: each
+piece to the target over its own range, then each flown at its lambda on the same
+held-out episodes; of the pieces whose held-out rate is within ``PIECE_TOLERANCE`` of the
+target, the one with the highest return flies it, else the one whose rate is nearest
+(``by_piece=False``: over the whole range as one copilot, the piece holding each lambda).
 """
 
 from __future__ import annotations
@@ -28,6 +34,8 @@ from iasa.seeding import CALIBRATION_EPISODES, CALIBRATION_SEED
 
 GRID = 9  # lambdas per round
 ROUNDS = 2
+#: A piece whose held-out rate at its calibrated lambda is this near the target hits it.
+PIECE_TOLERANCE = 0.02
 
 
 def check_conditioned(model: Model, what: str) -> tuple[float, float]:
@@ -41,23 +49,29 @@ def check_conditioned(model: Model, what: str) -> tuple[float, float]:
     return float(low), float(high)
 
 
-def at_penalty(model: Model, penalty: float, target_rate: float | None = None) -> Model:
+def at_penalty(
+    model: Model, penalty: float, target_rate: float | None = None, piece: int | None = None
+) -> Model:
     """A copy of a conditioned model that flies at ``penalty`` (inside its training range);
     ``target_rate``: the rate it was calibrated for (tables then say so). A pieced copilot
-    flies as its piece whose range holds ``penalty`` (``meta["piece"]`` says which), named
-    as the whole."""
+    flies as its piece ``piece``, by default the one :meth:`~iasa.models.Model.piece_at`
+    gives (``meta["piece"]`` says which), named as the whole."""
     low, high = check_conditioned(model, "--penalty")
     if isinstance(penalty, bool) or not isinstance(penalty, (int, float, np.number)):
         raise ConfigError(f"penalty: {penalty!r} is not allowed; it must be a number")
+    if piece is not None:  # the piece's own range
+        low, high = model.pieces[piece].run.intervention.penalty_range
     if not (math.isfinite(penalty) and low <= penalty <= high):
         raise ConfigError(
             f"penalty: {penalty!r} is not allowed; model {model.path} was trained for "
-            f"lambda in [{low:g}, {high:g}]"
+            f"lambda in [{low:g}, {high:g}]" + ("" if piece is None else f" by piece {piece}")
         )
     deployed, marks = copy.copy(model), {}
-    if model.pieces:  # the piece whose range holds it, under the pieced copilot's name
-        marks["piece"], piece = model.piece_at(float(penalty))
-        deployed = Model(model.path, piece.meta, piece.state)
+    if model.pieces:  # the piece that flies it, under the pieced copilot's name
+        if piece is None:
+            piece = model.piece_at(float(penalty))[0]
+        marks["piece"] = piece
+        deployed = Model(model.path, model.pieces[piece].meta, model.pieces[piece].state)
     deployed.meta = {**deployed.meta, "penalty": float(penalty), "deployed": True, **marks}
     if target_rate is not None:
         deployed.meta["calibrated_target_rate"] = float(target_rate)
@@ -66,21 +80,29 @@ def at_penalty(model: Model, penalty: float, target_rate: float | None = None) -
 
 @dataclass
 class Calibration:
-    """The lambda found for a target rate, and every lambda tried (``tried``: one row each)."""
+    """The lambda found for a target rate, and every lambda tried (``tried``: one row each;
+    a pieced copilot's also say which piece, and its last rows are each piece flown at its
+    own calibrated lambda, ``round`` -1)."""
 
     target_rate: float
     penalty: float
-    rate: float  # the interpolated rate at ``penalty`` (the target unless out of reach)
-    tried: pd.DataFrame  # round, penalty, intervention_rate, return
+    rate: float  # interpolated at ``penalty`` (the target unless out of reach); pieced: flown
+    tried: pd.DataFrame  # round, penalty, intervention_rate, return (+ piece)
+    piece: int | None = None  # a pieced copilot's piece that flies it (its held-out rate)
 
 
-def _rates(
-    model: Model, penalties: np.ndarray, episodes: int, seed: int, pilot: str | None, **kw: Any
+Measured = dict[tuple[Any, ...], np.ndarray]  # (model path, *lambdas) -> rates; returns
+
+
+def _flown(
+    models: list[Model], episodes: int, seed: int, pilot: str | None, **kw: Any
 ) -> np.ndarray:
-    copies = [at_penalty(model, float(p)) for p in penalties]
-    table = evaluate_models(copies, episodes, seed, pilot, **kw).episodes
-    by_penalty = table.groupby("penalty", sort=False)["intervention_rate"].mean()
-    return np.array([by_penalty[float(p)] for p in penalties])
+    """Held-out mean intervention rate (row 0) and return (row 1) of each deployed model
+    (each at its own lambda; no two alike in path and lambda)."""
+    table = evaluate_models(models, episodes, seed, pilot, **kw).episodes
+    means = table.groupby(["model", "penalty"], sort=False)[["intervention_rate", "return"]]
+    by_copy = means.mean()
+    return np.array([by_copy.loc[(str(m.path), m.penalty)].to_numpy() for m in models]).T
 
 
 def calibrate(
@@ -92,7 +114,8 @@ def calibrate(
     pilot_params: dict[str, Any] | None = None,
     grid: int = GRID,
     rounds: int = ROUNDS,
-    measured: dict[tuple[float, ...], np.ndarray] | None = None,
+    measured: Measured | None = None,
+    by_piece: bool = True,
 ) -> Calibration:
     """The lambda at which ``model``'s greedy intervention rate is ``target_rate``.
 
@@ -103,12 +126,54 @@ def calibrate(
     rate is nearest (the smallest such lambda): the range's end for a rate that
     falls with lambda, the lowest point of a curve that rises again at the top of
     the range (seen at 500k steps). A nearest lambda inside the range is refined
-    like a bracket, between its two neighbours. ``measured``: rates of grids already
-    flown with these settings, by grid, and where the grids flown here are added
-    (:func:`calibrate_all`).
+    like a bracket, between its two neighbours. ``measured``: rates and returns of
+    grids already flown with these settings, by model and grid, and where the grids
+    flown here are added (:func:`calibrate_all`). A pieced copilot: piece by piece
+    (the module's docstring), or with ``by_piece=False`` over its whole range.
     """
     check_range("target_rate", target_rate, 0.0, 1.0)
-    low, high = check_conditioned(model, "--target-rate")
+    check_conditioned(model, "--target-rate")
+    flights = {"seed": seed, "pilot": pilot, "pilot_params": pilot_params}
+    settings = {**flights, "grid": grid, "rounds": rounds, "measured": measured}
+    if not (model.pieces and by_piece):
+        return _calibrate_range(model, target_rate, episodes, **settings)
+    found = [_calibrate_range(p, target_rate, episodes, **settings) for p in model.pieces]
+    flown = [at_penalty(p, f.penalty) for p, f in zip(model.pieces, found, strict=True)]
+    rates, returns = _flown(flown, episodes, **flights)
+    hits = np.flatnonzero(np.abs(rates - target_rate) <= PIECE_TOLERANCE + 1e-12)
+    best = (
+        int(hits[np.argmax(returns[hits])])
+        if len(hits)
+        else int(np.argmin(np.abs(rates - target_rate)))
+    )
+    tried = [f.tried.assign(piece=k) for k, f in enumerate(found)]
+    checks = pd.DataFrame(
+        {
+            "round": -1,
+            "penalty": [f.penalty for f in found],
+            "intervention_rate": rates,
+            "return": returns,
+            "piece": range(len(found)),
+        }
+    )
+    table = pd.concat([*tried, checks], ignore_index=True)
+    chosen = found[best]
+    return Calibration(chosen.target_rate, chosen.penalty, float(rates[best]), table, best)
+
+
+def _calibrate_range(
+    model: Model,
+    target_rate: float,
+    episodes: int,
+    seed: int,
+    pilot: str | None,
+    pilot_params: dict[str, Any] | None,
+    grid: int,
+    rounds: int,
+    measured: Measured | None,
+) -> Calibration:
+    """:func:`calibrate` over the model's whole range (a pieced copilot's as one)."""
+    low, high = model.run.intervention.penalty_range
     lo, hi = math.log(low), math.log(high)
     tried: list[dict[str, float]] = []
     for round_ in range(rounds):
@@ -116,15 +181,22 @@ def calibrate(
         penalties = np.clip(np.exp(logs), low, high)  # exp(log(x)) may round past x
         if round_ == 0:  # the range's ends exactly, as given
             penalties[0], penalties[-1] = low, high
-        key = tuple(penalties.tolist())
+        key = (str(model.path), *penalties.tolist())
         if measured is None or key not in measured:
-            rates = _rates(model, penalties, episodes, seed, pilot, pilot_params=pilot_params)
+            copies = [at_penalty(model, float(p)) for p in penalties]
+            flown = _flown(copies, episodes, seed, pilot, pilot_params=pilot_params)
             if measured is not None:
-                measured[key] = rates
-        rates = rates if measured is None else measured[key]
+                measured[key] = flown
+        flown = flown if measured is None else measured[key]
+        rates = flown[0]
         tried += [
-            {"round": round_, "penalty": float(p), "intervention_rate": float(r)}
-            for p, r in zip(penalties, rates, strict=True)
+            {
+                "round": round_,
+                "penalty": float(p),
+                "intervention_rate": float(r),
+                "return": float(g),
+            }
+            for p, r, g in zip(penalties, rates, flown[1], strict=True)
         ]
         crossed = np.flatnonzero(rates <= target_rate)
         if len(crossed) and crossed[0] > 0:  # rates[i - 1] > target >= rates[i]
@@ -155,14 +227,20 @@ def calibrate_all(
     round is the same grid over the whole range, and targets in one bracket share the
     second (five targets: at most 6 grids flown instead of 10). The same result as
     calibrating each target alone."""
-    measured: dict[tuple[float, ...], np.ndarray] = {}
+    measured: Measured = {}
     return [calibrate(model, t, episodes, measured=measured, **kwargs) for t in target_rates]
 
 
 def calibrated(
-    model: Model, target_rates: list[float], episodes: int = CALIBRATION_EPISODES
+    model: Model, target_rates: list[float], episodes: int = CALIBRATION_EPISODES, **kwargs: Any
 ) -> list[tuple[Calibration, Model]]:
     """The model calibrated to each target rate (:func:`calibrate_all`), each calibration
-    with the model to fly at its lambda (:func:`at_penalty`, recording the target)."""
-    found = calibrate_all(model, target_rates, episodes)
-    return [(f, at_penalty(model, f.penalty, f.target_rate)) for f in found]
+    with the model to fly at its lambda (:func:`at_penalty`, recording the target; a
+    pieced copilot as the piece calibration chose)."""
+    found = calibrate_all(model, target_rates, episodes, **kwargs)
+    return [(f, deploy_calibrated(model, f)) for f in found]
+
+
+def deploy_calibrated(model: Model, found: Calibration) -> Model:
+    """``model`` flown as ``found`` says: at its lambda (by its piece), for its target."""
+    return at_penalty(model, found.penalty, found.target_rate, found.piece)

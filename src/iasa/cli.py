@@ -22,7 +22,12 @@ from iasa.console import (
     usage_line,
 )
 from iasa.errors import ConfigError, check_choice
-from iasa.interventions import InterventionConfig, parse_penalty_range, piece_ranges
+from iasa.interventions import (
+    InterventionConfig,
+    parse_penalty_range,
+    parse_piece_ranges,
+    piece_ranges,
+)
 from iasa.options import (
     check_executor,
     check_seed,
@@ -219,8 +224,10 @@ def train(
         typer.Option(
             help="LOW,HIGH: one copilot conditioned on the penalty, for every lambda in the "
             "range (penalty method; lambda drawn log-uniformly per training episode). "
-            "0.1,30 is the range we recommend: target rates 0.05-0.5 were in reach for each "
-            "simulated pilot measured (docs/adaptive.md, section 17)."
+            "0.1,30 is the range we recommend for one copilot: target rates 0.05-0.5 were in "
+            "reach for each simulated pilot measured (docs/adaptive.md, section 17); three "
+            "copilots on 0.03,1 and 0.45,6.7 and 3,30 joined by iasa combine return more "
+            "(section 19)."
         ),
     ] = None,
     pieces: Annotated[
@@ -230,6 +237,15 @@ def train(
             "log lambda, train one conditioned copilot per piece and seed, and join each "
             "seed's pieces into one copilot (as iasa combine does; docs/adaptive.md, "
             "section 18)."
+        ),
+    ] = None,
+    piece_range: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="LOW,HIGH, given two or more times (instead of --penalty-range): one "
+            "conditioned copilot per range and seed, ranges adjoining or overlapping, each "
+            "seed's joined into one copilot; the recommended dial is --piece-range 0.03,1 "
+            "--piece-range 0.45,6.7 --piece-range 3,30 (docs/adaptive.md, section 19)."
         ),
     ] = None,
     relabel: Annotated[
@@ -347,15 +363,16 @@ def train(
     from iasa.interventions import MAIN_PARAMETER
 
     main_name = MAIN_PARAMETER[method]
-    if penalty_range is not None:
-        if method != "penalty":
+    ranged = {"penalty-range": penalty_range, "piece-range": " ".join(piece_range or []) or None}
+    for option, text in ranged.items():
+        if text is not None and method != "penalty":
             raise ConfigError(
-                f"penalty-range: {penalty_range!r} does not belong to method {method!r}; "
+                f"{option}: {text!r} does not belong to method {method!r}; "
                 "only penalty copilots can be conditioned"
             )
-        if penalty is not None:
+        if text is not None and penalty is not None:
             raise ConfigError(
-                f"penalty: {penalty!r} cannot be given with --penalty-range; a conditioned "
+                f"penalty: {penalty!r} cannot be given with --{option}; a conditioned "
                 "copilot is flown at a penalty chosen when it is evaluated or played"
             )
     for name, text in values.items():
@@ -401,6 +418,14 @@ def train(
     if pieces is not None and conditioned is None:
         raise ConfigError(f"pieces: {pieces} needs --penalty-range LOW,HIGH, the range to cut")
     ranges = [conditioned] if pieces is None else piece_ranges(conditioned, pieces)
+    if piece_range:
+        if conditioned is not None:
+            raise ConfigError(
+                "piece_range: cannot be given with --penalty-range or --pieces; the pieces' "
+                "ranges make the whole"
+            )
+        ranges = parse_piece_ranges(piece_range)
+        conditioned = (ranges[0][0], max(high for _, high in ranges))
     option = f"--{main_name.replace('_', '-')}"
     whole = method == "budget"
     settings = [None] if conditioned else parse_numbers(option, values[main_name], whole)
@@ -454,11 +479,14 @@ def train(
         )
     show_training_summary(results, out, score_episodes)
     if pieces is not None:
-        join_pieces(results, out)
+        join_pieces(results, out, f"{pieces}pieces")  # the cut follows from the count
+    elif piece_range:
+        join_pieces(results, out, "pieces-" + "-".join(f"{a:g}to{b:g}" for a, b in ranges))
 
 
-def join_pieces(results: list, out: str) -> None:
-    """Each seed's pieces (``--pieces``) saved joined as one copilot under ``out``."""
+def join_pieces(results: list, out: str, cut: str) -> None:
+    """Each seed's pieces (``--pieces``, ``--piece-range``) saved joined as one copilot
+    under ``out``, named as the whole with ``cut`` after its setting."""
     from pathlib import Path
 
     from iasa.learning.config import RunConfig
@@ -469,8 +497,8 @@ def join_pieces(results: list, out: str) -> None:
         by_seed.setdefault(result.run.seed, []).append(load_model(Path(out) / result.run.name))
     for seed, models in sorted(by_seed.items()):
         whole = RunConfig.from_dict(pieced_meta(models)["run"])
-        setting = whole.intervention.label  # the cut follows from the run and the count
-        name = whole.name.replace(f"__{setting}__", f"__{setting}-{len(models)}pieces__", 1)
+        setting = whole.intervention.label
+        name = whole.name.replace(f"__{setting}__", f"__{setting}-{cut}__", 1)
         folder = save_pieced(Path(out) / name, models)
         console.print(f"joined {len(models)} pieces of seed {seed}: {folder}")
 
@@ -609,7 +637,7 @@ def evaluate(
 
 def deploy(model, penalty: float | None, target_rate: float | None, episodes: int, pilot):
     """A conditioned model at ``penalty``, or calibrated to ``target_rate`` (printed)."""
-    from iasa.calibration import at_penalty, calibrate
+    from iasa.calibration import at_penalty, calibrate, deploy_calibrated
 
     if target_rate is None:
         return at_penalty(model, penalty)
@@ -620,7 +648,7 @@ def deploy(model, penalty: float | None, target_rate: float | None, episodes: in
         if abs(found.rate - target_rate) <= 0.02
         else f"; out of reach for lambda in [{low:g}, {high:g}]"
     )
-    deployed = at_penalty(model, found.penalty, target_rate)
+    deployed = deploy_calibrated(model, found)
     piece = ""
     if model.pieces:  # which piece flies it
         piece_low, piece_high = deployed.run.intervention.penalty_range
@@ -964,16 +992,18 @@ def reproduce(
 def combine(
     pieces: Annotated[
         list[str],
-        typer.Argument(help="Conditioned copilot folders whose lambda ranges adjoin."),
+        typer.Argument(help="Conditioned copilot folders whose lambda ranges adjoin or overlap."),
     ],
     out: Annotated[str, typer.Option(help="Folder of the pieced copilot.")],
 ) -> None:
-    """Combine conditioned copilots trained on adjoining lambda ranges into one copilot
-    over the whole range: flown at a lambda (--penalty, --target-rate, play's dial) it is
-    the piece whose range holds it.
+    """Combine conditioned copilots trained on adjoining or overlapping lambda ranges into
+    one copilot over the whole range: flown at a lambda (--penalty, play's dial) it is the
+    piece whose range holds it (in an overlap, the lower piece up to its geometric middle);
+    --target-rate calibrates each piece and flies the one with the best held-out return
+    among those that reach the rate.
 
     Train the pieces with the same settings and seed, one --penalty-range each, e.g.
-    0.1,0.67 then 0.67,4.5 then 4.5,30.
+    0.03,1 then 0.45,6.7 then 3,30.
     """
     from pathlib import Path
 

@@ -318,6 +318,33 @@ def piece_ranges(penalty_range: tuple[float, float], pieces: int) -> list[tuple[
     return list(pairwise(ends))
 
 
+def pieces_problem(lower: tuple[float, float], upper: tuple[float, float]) -> str | None:
+    """What keeps two pieces' lambda ranges (``upper`` starting above ``lower``) from being
+    neighbours in a pieced copilot, or ``None``: they must adjoin or overlap, and neither
+    lie inside the other."""
+    (low, top), (bottom, high) = lower, upper
+    if bottom > top and not math.isclose(top, bottom, rel_tol=1e-9):
+        return "leave a gap; each piece's range must start where the last ends or inside it"
+    if bottom <= low or high <= top:
+        return "lie one inside the other; each piece must reach beyond the last at both ends"
+    return None
+
+
+def parse_piece_ranges(values: list[str]) -> list[tuple[float, float]]:
+    """The ranges of ``--piece-range LOW,HIGH`` (given two or more times), low to high,
+    checked to make a pieced copilot (:func:`pieces_problem`)."""
+    if len(values) < 2:
+        refuse("piece_range", ", ".join(values), "two or more ranges (give --piece-range again)")
+    ranges = sorted(parse_penalty_range(value) for value in values)
+    for lower, upper in pairwise(ranges):
+        problem = pieces_problem(lower, upper)
+        if problem:
+            raise ConfigError(
+                f"piece_range: {lower[0]:g},{lower[1]:g} and {upper[0]:g},{upper[1]:g} {problem}"
+            )
+    return ranges
+
+
 def parse_penalty_range(value: Any) -> tuple[float, float]:
     """``(low, high)`` from a ``"LOW,HIGH"`` option or a pair; ``0 < low < high``, finite."""
     if not isinstance(value, str):

@@ -33,6 +33,7 @@ from safetensors.numpy import load_file, save
 from iasa import __version__
 from iasa.actions import ACTION_NAMES, NUM_ACTIONS
 from iasa.errors import ConfigError
+from iasa.interventions import pieces_problem
 from iasa.io import write_files
 from iasa.learning.config import ACTION_KINDS, RunConfig
 from iasa.learning.network import layer_sizes
@@ -109,13 +110,14 @@ class Model:
         return {k.removeprefix(prefix): v for k, v in self.state.items() if k.startswith(prefix)}
 
     def piece_at(self, penalty: float) -> tuple[int, Model]:
-        """A pieced copilot's piece (index, model) whose range holds ``penalty`` (at an end
-        two pieces share, the lower one)."""
+        """A pieced copilot's piece (index, model) that flies ``penalty``: the one whose range
+        holds it; where two ranges overlap, the lower piece up to the overlap's geometric
+        middle (:func:`piece_cuts`; at an end two pieces share, the lower one)."""
         if not self.pieces:
             raise ValueError(f"model {self.path} is not pieced")
-        for index, piece in enumerate(self.pieces[:-1]):
-            if penalty <= piece.run.intervention.penalty_range[1]:
-                return index, piece
+        for index, cut in enumerate(piece_cuts(self.pieces)):
+            if penalty <= cut:
+                return index, self.pieces[index]
         return len(self.pieces) - 1, self.pieces[-1]
 
     def check_actions(self, actions: str) -> None:
@@ -324,9 +326,20 @@ def _check_continuous(model: Model, sizes: list[int], layout: list[str]) -> None
         raise ConfigError(f"{where}: observation layout does not match its pad/method")
 
 
+def piece_cuts(pieces: tuple[Model, ...] | list[Model]) -> list[float]:
+    """Where a pieced copilot's lambda passes from each piece to the next (pieces in range
+    order): the geometric middle of the two ranges' overlap, their common end if they
+    only adjoin."""
+    return [
+        math.sqrt(lower.run.intervention.penalty_range[1] * upper.run.intervention.penalty_range[0])
+        for lower, upper in pairwise(pieces)
+    ]
+
+
 def pieced_meta(pieces: list[Model]) -> dict[str, Any]:
     """The sidecar of a copilot made of ``pieces``: conditioned copilots alike in all but
-    their lambda ranges, which must adjoin (in any order given; listed low to high)."""
+    their lambda ranges, which must adjoin or overlap, with no gap and none inside another
+    (in any order given; listed low to high)."""
     if len(pieces) < 2:
         raise ConfigError(f"pieces: {len(pieces)} given; a pieced copilot needs two or more")
     for piece in pieces:
@@ -339,14 +352,13 @@ def pieced_meta(pieces: list[Model]) -> dict[str, Any]:
     ordered = _by_range(pieces)
     first = ordered[0]
     for lower, upper in pairwise(ordered):
-        top, bottom = (
-            lower.run.intervention.penalty_range[1],
-            upper.run.intervention.penalty_range[0],
-        )
-        if not math.isclose(top, bottom, rel_tol=1e-9):
+        ranges = lower.run.intervention.penalty_range, upper.run.intervention.penalty_range
+        problem = pieces_problem(*ranges)
+        if problem:
+            (low, top), (bottom, high) = ranges
             raise ConfigError(
-                f"pieces: the ranges of {lower.path} (up to {top:g}) and {upper.path} (from "
-                f"{bottom:g}) do not adjoin; each piece's range must start where the last ends"
+                f"pieces: the ranges of {lower.path} ({low:g}-{top:g}) and {upper.path} "
+                f"({bottom:g}-{high:g}) {problem}"
             )
     whole = (first.run.intervention.penalty_range[0], ordered[-1].run.intervention.penalty_range[1])
     run = replace(first.run, intervention=replace(first.run.intervention, penalty_range=whole))

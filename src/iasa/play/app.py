@@ -45,7 +45,7 @@ import pygame
 import torch
 
 from iasa import __version__
-from iasa.calibration import at_penalty, calibrate, check_conditioned
+from iasa.calibration import at_penalty, calibrate, check_conditioned, deploy_calibrated
 from iasa.console import print_notice
 from iasa.continuous_env import ContinuousCopilotBatch
 from iasa.copilot_env import CopilotBatch
@@ -234,8 +234,9 @@ class Flight:
         whose range holds it)."""
         self.batch.rule.set_penalty(value)
         if self.pieced is not None:
-            self.model = at_penalty(self.pieced, value)
-            self.policy = copilot_policy([self.model], self.batch)
+            flown, self.model = self.model.meta["piece"], at_penalty(self.pieced, value)
+            if self.model.meta["piece"] != flown:  # a new piece's network (else the same)
+                self.policy = copilot_policy([self.model], self.batch)
 
     @property
     def budget(self) -> int | None:
@@ -297,7 +298,7 @@ def deployed_model(model: Model, penalty: float | None, target_rate: float | Non
         )
         found = calibrate(model, target_rate, CALIBRATION_EPISODES)
         print_notice(f"lambda {found.penalty:.3g} (rate {found.rate:.3f} on those episodes)")
-        penalty = found.penalty
+        return deploy_calibrated(model, found)
     return at_penalty(model, penalty)
 
 
@@ -464,12 +465,13 @@ class PlayApp:
 
     def _restore_dial(self, steps: pd.DataFrame) -> None:
         """A resumed session's dial stands where the person left it: at the lambda of the
-        last assisted step recorded."""
+        last assisted step recorded (left where it started, a pieced copilot keeps the
+        piece its calibration chose, which in an overlap may not be the dial's)."""
         flight = self.flights.get("assisted")
         if flight is None or flight.dial is None or not len(steps):
             return
         assisted = steps[steps["condition"] == "assisted"]
-        if len(assisted):
+        if len(assisted) and float(assisted["penalty"].iloc[-1]) != flight.dial.penalty:
             flight.dial.set_penalty(float(assisted["penalty"].iloc[-1]))
             flight.set_penalty(flight.dial.penalty)
 
