@@ -575,6 +575,35 @@ def test_the_dial_of_a_pieced_copilot_flies_the_piece_of_the_lambda_in_force(
         PlayApp(PlayConfig(copilot=str(folder), learn=True, out=str(tmp_path / "learn")))
 
 
+def test_a_resumed_dial_left_where_it_started_keeps_the_calibrated_piece(
+    tmp_path: Path,
+) -> None:
+    """Overlapping pieces 0.01-1 and 0.5-10 (the dial's cut at 0.71): started at lambda 0.8
+    on the lower piece (as a calibration may choose), a resumed session whose dial was
+    never turned keeps that piece; one whose dial stood elsewhere flies the dial's."""
+    from types import SimpleNamespace
+
+    from iasa.calibration import at_penalty
+    from iasa.models import load_model, save_pieced
+    from iasa.play.app import copilot_flight
+
+    pieces = [
+        load_model(save_constant_piece(tmp_path / "low", (0.01, 1.0), takes_over=True)),
+        load_model(save_constant_piece(tmp_path / "high", (0.5, 10.0), takes_over=False)),
+    ]
+    folder = save_pieced(tmp_path / "dial", pieces)
+    pieced = load_model(folder)
+    assert pieced.piece_at(0.8)[0] == 1  # the dial's piece at 0.8
+    flight = copilot_flight(str(folder), HumanPilot(), "center", 100, penalty=0.8)
+    flight.model = at_penalty(pieced, 0.8, piece=0)  # the calibrated start
+    app = SimpleNamespace(flights={"assisted": flight})
+    steps = pd.DataFrame({"condition": ["solo", "assisted"], "penalty": [0.0, 0.8]})
+    PlayApp._restore_dial(app, steps)
+    assert flight.model.meta["piece"] == 0 and flight.dial.penalty == 0.8
+    PlayApp._restore_dial(app, steps.assign(penalty=[0.0, 2.0]))
+    assert flight.model.meta["piece"] == 1 and flight.dial.penalty == 2.0
+
+
 def test_dial_options_are_checked(tmp_path: Path, budget_copilot) -> None:
     with pytest.raises(ConfigError, match="give one of them"):
         PlayConfig(copilot=str(budget_copilot), penalty=1.0, target_rate=0.2)
