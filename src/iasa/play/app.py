@@ -297,7 +297,8 @@ def deployed_model(model: Model, penalty: float | None, target_rate: float | Non
             f"({CALIBRATION_EPISODES} held-out episodes per lambda tried) ..."
         )
         found = calibrate(model, target_rate, CALIBRATION_EPISODES)
-        print_notice(f"lambda {found.penalty:.3g} (rate {found.rate:.3f} on those episodes)")
+        piece = "" if found.piece is None else f", piece {found.piece + 1}/{len(model.pieces)}"
+        print_notice(f"lambda {found.penalty:.3g}{piece} (rate {found.rate:.3f} on those episodes)")
         return deploy_calibrated(model, found)
     return at_penalty(model, penalty)
 
