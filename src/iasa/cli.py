@@ -425,7 +425,7 @@ def train(
                 "ranges make the whole"
             )
         ranges = parse_piece_ranges(piece_range)
-        conditioned = (ranges[0][0], max(high for _, high in ranges))
+        conditioned = (ranges[0][0], ranges[-1][1])  # each piece reaches beyond the last
     option = f"--{main_name.replace('_', '-')}"
     whole = method == "budget"
     settings = [None] if conditioned else parse_numbers(option, values[main_name], whole)

@@ -283,6 +283,11 @@ def copilot_title(model_run: Any, penalty: float) -> str:
     return f"COPILOT {kind}{model_run.method} {setting} (trained with {trained})"
 
 
+def piece_label(index: int, pieced: Model) -> str:
+    """How the person is told which piece of a pieced copilot flies: ``piece 2/3``."""
+    return f"piece {index + 1}/{len(pieced.pieces)}"
+
+
 def deployed_model(model: Model, penalty: float | None, target_rate: float | None) -> Model:
     """A conditioned copilot at its starting lambda: ``penalty``, the one calibrated to
     ``target_rate`` with its own trained pilot, or the middle of its range."""
@@ -297,7 +302,7 @@ def deployed_model(model: Model, penalty: float | None, target_rate: float | Non
             f"({CALIBRATION_EPISODES} held-out episodes per lambda tried) ..."
         )
         found = calibrate(model, target_rate, CALIBRATION_EPISODES)
-        piece = "" if found.piece is None else f", piece {found.piece + 1}/{len(model.pieces)}"
+        piece = "" if found.piece is None else f", {piece_label(found.piece, model)}"
         print_notice(f"lambda {found.penalty:.3g}{piece} (rate {found.rate:.3f} on those episodes)")
         return deploy_calibrated(model, found)
     return at_penalty(model, penalty)
@@ -483,9 +488,7 @@ class PlayApp:
             return ""
         if flight.pieced is None or flight.model is None:
             return flight.dial.describe()
-        return flight.dial.describe(
-            f"piece {flight.model.meta['piece'] + 1}/{len(flight.pieced.pieces)}"
-        )
+        return flight.dial.describe(piece_label(flight.model.meta["piece"], flight.pieced))
 
     # -- input -----------------------------------------------------------------------
     def poll(self, episode: _Episode, phase: str) -> tuple[set[str], StickPosition, set[str]]:
